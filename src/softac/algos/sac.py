@@ -1,0 +1,93 @@
+"""Soft Actor-Critic (Haarnoja et al. 2018): one update reads like the paper's algorithm box."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import gymnasium as gym
+import torch
+
+from softac.algos.common import adam, autocast, frozen, gradient_step
+from softac.config import SACConfig
+from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
+from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+
+
+class SAC:
+    """SAC with N critics, Polyak targets, and a fixed (v1) or learned (v2) temperature."""
+
+    off_policy = True
+
+    def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
+        self.cfg, self.device = cfg, torch.device(device)
+        self.actor = SquashedGaussianActor(make_encoder(obs_space, cfg.actor_keys), action_dim, cfg.hidden_sizes,
+                                           cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
+        self.critic = QEnsemble(make_encoder(obs_space, cfg.critic_keys), action_dim, cfg.hidden_sizes,
+                                cfg.n_critics, cfg.activation).to(self.device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
+                                      requires_grad=cfg.learn_alpha)
+        self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr_actor)
+        self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
+        self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
+        self._online = list(self.critic.parameters())
+        self._target = list(self.critic_target.parameters())
+
+    @torch.inference_mode()
+    def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        return self.actor.act(obs, deterministic)
+
+    def update(self, batch) -> dict[str, torch.Tensor]:
+        """One gradient step on critics, actor and alpha, then the Polyak step. No host syncs."""
+        cfg = self.cfg
+        alpha = self.log_alpha.detach().exp()
+        with autocast(self.device, cfg.precision):
+            # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
+            with torch.no_grad():
+                next_action, next_log_prob = self.actor.sample(batch.next_obs)
+                next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
+                y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+            q = self.critic(batch.obs, batch.action)
+            loss_q = critic_loss(q, y)
+        gradient_step(self.critic_opt, loss_q)
+
+        with autocast(self.device, cfg.precision):
+            # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
+            action, log_prob = self.actor.sample(batch.obs)
+            with frozen(self.critic):
+                q_pi = aggregate(self.critic(batch.obs, action), cfg.aggregation)
+            loss_pi = actor_loss(log_prob, q_pi, alpha)
+        gradient_step(self.actor_opt, loss_pi)
+
+        metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
+                   "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
+        if self.alpha_opt is not None:
+            # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)].
+            loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+            gradient_step(self.alpha_opt, loss_alpha)
+            metrics["loss_alpha"] = loss_alpha.detach()
+
+        polyak_(self._target, self._online, cfg.tau)
+        return metrics
+
+    # -- checkpoints: state dicts of tensors only (loaded with weights_only=True)
+    def state_dict(self) -> dict:
+        state = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                 "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
+                 "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
+        if self.alpha_opt is not None:
+            state["alpha_opt"] = self.alpha_opt.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        if self.alpha_opt is not None:
+            self.alpha_opt.load_state_dict(state["alpha_opt"])

@@ -1,0 +1,3 @@
+from softac.buffers.replay import Batch, ReplayBuffer
+
+__all__ = ["Batch", "ReplayBuffer"]

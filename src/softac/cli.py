@@ -1,0 +1,149 @@
+"""The ``softac`` command: train, eval, video, plot, presets, keys."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import typing
+from pathlib import Path
+
+from softac import config as C
+from softac.train.checkpoint import CheckpointError
+
+
+def cmd_train(args) -> None:
+    from softac.train.loop import NonFiniteLoss, load_run_config, train
+
+    target = Path(args.target)
+    if args.resume and target.is_dir():
+        # `softac train --resume RUN_DIR [overrides]`: the run's own config, overrides for its length.
+        run_dir = target
+        cfg = C.from_dict(C.apply_overrides(C.to_dict(load_run_config(run_dir)), args.overrides))
+    else:
+        cfg = C.load_config(args.target, args.overrides)
+        run_dir = Path(args.run_dir) if args.run_dir else None
+        if args.resume and run_dir is None:
+            if cfg.run.name is None:
+                raise C.ConfigError("--resume needs the run: `softac train --resume RUN_DIR`, or set run.name")
+            run_dir = Path(cfg.run.out_dir) / cfg.run.name
+    try:
+        res = train(cfg, resume=args.resume, force=args.force, run_dir=run_dir)
+    except NonFiniteLoss as e:
+        raise SystemExit(f"error: {e}")
+    from softac.train.evaluate import format_eval
+
+    print(f"run: {res.run_dir}")
+    print(f"{res.steps} env steps in {res.wall_time:.0f}s ({res.steps_per_second:.0f} steps/s)")
+    print(f"final eval: {format_eval(res.final_eval)}")
+
+
+def cmd_eval(args) -> None:
+    from softac.policy import load_learner
+    from softac.train.evaluate import evaluate, format_eval
+
+    cfg, algo, state = load_learner(args.run)
+    res = evaluate(algo.actor, cfg.env, args.episodes, args.seed, deterministic=not args.stochastic)
+    print(f"{cfg.env.id} {cfg.algo.name} at {state['step']} env steps: {format_eval(res)}")
+
+
+def cmd_video(args) -> None:
+    from softac.policy import load_learner
+    from softac.video import record
+
+    cfg, algo, _ = load_learner(args.run)
+    run = Path(args.run)
+    out = Path(args.out) if args.out else (run if run.is_dir() else run.parent) / "video.mp4"
+    info = record(algo.actor, cfg.env, out, args.episodes, args.seed, args.fps)
+    print(f"wrote {info['path']} ({info['frames']} frames, returns {', '.join(f'{r:.1f}' for r in info['returns'])})")
+
+
+def cmd_plot(args) -> None:
+    from softac.plot import plot_runs
+
+    try:
+        out = plot_runs(args.runs, Path(args.out), args.title)
+    except FileNotFoundError as e:
+        raise C.ConfigError(str(e)) from None
+    print(f"wrote {out}")
+
+
+def cmd_presets(args) -> None:
+    paths = C.preset_paths()
+    width = max(map(len, paths)) if paths else 0
+    for name in paths:
+        try:
+            desc = C.load_raw(name).get("description", "")
+        except C.ConfigError as e:
+            desc = f"(broken: {e})"
+        print(f"{name:<{width}}  {desc}")
+
+
+def cmd_keys(args) -> None:
+    sections = {"env": C.EnvConfig, "buffer": C.BufferConfig, "run": C.RunConfig,
+                **{f"algo ({name})": cls for name, cls in C.ALGO_CONFIGS.items()}}
+    for title, cls in sections.items():
+        prefix = title.split()[0]
+        print(f"[{title}]")
+        docs, hints = C.field_docs(cls), typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            print(f"  {prefix}.{f.name} = {default!r}  ({C._describe(hints[f.name])})\n      {docs.get(f.name, '')}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a preset or YAML file, with key=value overrides")
+    t.add_argument("target", help="preset name (softac presets), YAML file, or with --resume a run directory")
+    t.add_argument("overrides", nargs="*", help="key=value, e.g. algo.batch_size=512 run.seed=3")
+    t.add_argument("--resume", action="store_true", help="continue the run from its last checkpoint")
+    t.add_argument("--force", action="store_true", help="overwrite an existing run directory")
+    t.add_argument("--run-dir", help="run directory (default runs/<env>__<algo>__<seed>__<time>)")
+    t.set_defaults(fn=cmd_train)
+
+    e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
+    e.add_argument("run", help="run directory or checkpoint file")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=10_000_000, help="first episode seed")
+    e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
+    e.set_defaults(fn=cmd_eval)
+
+    v = sub.add_parser("video", help="write an mp4 or gif of the policy")
+    v.add_argument("run", help="run directory or checkpoint file")
+    v.add_argument("--out", help="output file, .mp4 or .gif (default RUN/video.mp4)")
+    v.add_argument("--episodes", type=int, default=1)
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--fps", type=int, default=50)
+    v.set_defaults(fn=cmd_video)
+
+    pl = sub.add_parser("plot", help="PNG learning curves (mean ± std over seeds) against steps and wall time")
+    pl.add_argument("runs", nargs="+", help="run directories")
+    pl.add_argument("--out", default="curves.png")
+    pl.add_argument("--title")
+    pl.set_defaults(fn=cmd_plot)
+
+    pr = sub.add_parser("presets", help="list the presets, one line each")
+    pr.set_defaults(fn=cmd_presets)
+
+    k = sub.add_parser("keys", help="list every config key with its type, default and meaning")
+    k.set_defaults(fn=cmd_keys)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.fn(args)
+    except (C.ConfigError, CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; the last checkpoint is intact (resume with `softac train --resume RUN_DIR`)", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

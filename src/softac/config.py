@@ -1,0 +1,383 @@
+"""Typed configs: frozen dataclasses are the one schema; YAML in, YAML out; ``key=value`` overrides.
+
+Every field carries a docstring (the string literal under it): that is the documentation,
+printed by ``softac keys``. Values are checked against their type, their ``Literal`` choices
+and their range when the config is built, and a bad one stops with one line (:class:`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import inspect
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional
+
+import yaml
+
+EXPERIMENTS_DIR = Path(__file__).resolve().parents[2] / "experiments"
+
+
+class ConfigError(ValueError):
+    """A config problem, worded as one line for the user (key, what was wrong, what is valid)."""
+
+
+def bounded(default, lo=None, hi=None, *, lo_open=False):
+    """A field with a numeric range, checked at build time (``lo_open``: ``lo`` itself is invalid)."""
+    return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open})
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class EnvConfig:
+    id: str = "Pendulum-v1"
+    """Gymnasium id (any registered env, including softac's own tasks)."""
+    max_episode_steps: Optional[int] = bounded(None, 1)
+    """Time limit in env steps; null keeps the env's own limit."""
+    n_envs: int = bounded(1, 1)
+    """Envs stepped in parallel by the collector (async processes when > 1)."""
+    refined_reward: bool = False
+    """Report 003's refined reward (BipedalWalker): a fall gives -10, every other reward is x10."""
+    terrain: Literal["random", "fixed"] = "random"
+    """BipedalWalker terrain (report 003): a new random terrain each episode, or one fixed terrain."""
+    terrain_seed: int = 0
+    """The seed k of the fixed terrain when ``terrain: fixed``."""
+    kwargs: dict = field(default_factory=dict)
+    """Extra keyword arguments passed to ``gymnasium.make`` (e.g. ``{hardcore: true}``)."""
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    name: Literal["sac"] = "sac"
+    """The learner."""
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    """Discount factor gamma."""
+    tau: float = bounded(0.005, 0.0, 1.0, lo_open=True)
+    """Polyak coefficient: target <- (1 - tau) target + tau online (report 001's polyak p = 1 - tau)."""
+    lr_actor: float = bounded(3e-4, 0.0, lo_open=True)
+    """Adam learning rate of the actor."""
+    lr_critic: float = bounded(3e-4, 0.0, lo_open=True)
+    """Adam learning rate of the critics."""
+    lr_alpha: float = bounded(3e-4, 0.0, lo_open=True)
+    """Adam learning rate of log(alpha) when alpha is learned."""
+    batch_size: int = bounded(256, 1)
+    """Transitions per gradient step."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics."""
+    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
+    """Hidden activation."""
+    n_critics: int = bounded(2, 1)
+    """Critics in the ensemble (report 001 uses 2)."""
+    aggregation: Literal["min", "mean", "median"] = "min"
+    """How the target (and the actor's Q) aggregates the critics (report 001 compares the three)."""
+    alpha: float = bounded(0.2, 0.0)
+    """Temperature: fixed value (SAC v1) or initial value when learned (SAC v2)."""
+    learn_alpha: bool = True
+    """Learn alpha toward ``target_entropy`` (SAC v2) instead of keeping it fixed (SAC v1)."""
+    target_entropy: Optional[float] = None
+    """Target entropy H-bar for the learned alpha; null means -dim(A)."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this before the Bellman target."""
+    log_std_min: float = -20.0
+    """Lower clamp of the actor's log sigma."""
+    log_std_max: float = 2.0
+    """Upper clamp of the actor's log sigma."""
+    learning_starts: int = bounded(5000, 0)
+    """Uniform random actions, and no updates, until this many env steps."""
+    update_every: int = bounded(1, 1)
+    """Run the updates every K env steps (K * gradient_steps updates each time)."""
+    gradient_steps: int = bounded(1, 1)
+    """Gradient steps per env step."""
+    actor_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the actor reads; null means all leaves."""
+    critic_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the critics read; null means all leaves (asymmetric SAC: add privileged ones)."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Matmul precision of the update: bf16 autocast with fp32 master weights and losses, or plain fp32."""
+
+
+@dataclass(frozen=True)
+class BufferConfig:
+    capacity: int = bounded(1_000_000, 1)
+    """Replay capacity in transitions (FIFO ring, preallocated)."""
+    save_with_checkpoint: bool = False
+    """Also write the replay buffer into the checkpoint (needed for an exact --resume)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    total_steps: int = bounded(100_000, 1)
+    """Env steps to train for."""
+    seed: int = 0
+    """Seeds torch, numpy and the envs (in one place: softac.envs.make.seed_everything)."""
+    eval_every: int = bounded(10_000, 1)
+    """Evaluate the deterministic policy every N env steps."""
+    eval_episodes: int = bounded(10, 1)
+    """Episodes per evaluation."""
+    checkpoint_every: int = bounded(50_000, 1)
+    """Write a checkpoint every N env steps (and at the end)."""
+    log_every: int = bounded(1000, 1)
+    """Write training metrics every N env steps."""
+    out_dir: str = "runs"
+    """Parent folder of run directories (runs/<env>__<algo>__<seed>__<time>)."""
+    name: Optional[str] = None
+    """Run directory name under out_dir; null makes <env>__<algo>__<seed>__<time>."""
+    device: str = "cpu"
+    """Torch device of the networks and the replay buffer."""
+    threads: int = bounded(0, 0)
+    """Torch intra-op threads; 0 keeps torch's default."""
+    progress: bool = True
+    """Show the progress bar."""
+
+
+ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig}
+
+
+@dataclass(frozen=True)
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The task."""
+    algo: Any = field(default_factory=SACConfig)
+    """The learner and its hyper-parameters (``algo.name`` picks the learner)."""
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    """Replay memory."""
+    run: RunConfig = field(default_factory=RunConfig)
+    """Length, seed, evaluation, checkpoints, logging."""
+    description: str = ""
+    """One line saying what this experiment is."""
+
+
+# --------------------------------------------------------------------------- building
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass, read from its source."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:] + [None]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant):
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def _describe(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return " or ".join(_describe(a) for a in args) + " or null"
+    if origin is tuple:
+        return f"a list of {_describe(typing.get_args(tp)[0])}"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value, tp, key):
+    """Check ``value`` against type ``tp``; return it converted (lists to tuples, ints to floats)."""
+    origin = typing.get_origin(tp)
+    bad = ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
+    if origin is typing.Union:
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, key)
+            except ConfigError:
+                pass
+        raise bad
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            close = difflib.get_close_matches(str(value), [str(a) for a in typing.get_args(tp)], 1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{key}: {value!r} is not valid; expected {_describe(tp)}{hint}")
+        return value
+    if origin is tuple:
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            raise bad
+        (inner, *_) = typing.get_args(tp)
+        return tuple(_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise bad
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        return value
+    if tp is dict:
+        if not isinstance(value, dict):
+            raise bad
+        return dict(value)
+    return value
+
+
+def _unknown_key(key: str, valid) -> ConfigError:
+    name = key.rsplit(".", 1)[-1]
+    close = difflib.get_close_matches(name, list(valid), 1)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    return ConfigError(f"unknown key {key!r}: {hint}valid keys here: {', '.join(sorted(valid))}")
+
+
+def _build(cls, data: dict, prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping of keys, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in fields:
+            raise _unknown_key(prefix + str(k), fields)
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        key = prefix + name
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, data[name], key + ".")
+            continue
+        if name == "algo" and cls is Config:
+            kwargs[name] = build_algo(data[name])
+            continue
+        value = _coerce(data[name], tp, key)
+        lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+        if value is not None and (lo is not None or hi is not None):
+            lo_bad = lo is not None and (value <= lo if f.metadata.get("lo_open") else value < lo)
+            if lo_bad or (hi is not None and value > hi):
+                left = "(" if f.metadata.get("lo_open") else "["
+                rng = f"{left}{'' if lo is None else lo}, {'inf' if hi is None else hi}]"
+                raise ConfigError(f"{key}: {value!r} is out of range; valid: {rng}")
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def build_algo(data) -> Any:
+    if isinstance(data, str):
+        data = {"name": data}
+    if not isinstance(data, dict):
+        raise ConfigError(f"algo: expected a learner name or a mapping, got {data!r}")
+    name = data.get("name", "sac")
+    if name not in ALGO_CONFIGS:
+        raise ConfigError(f"algo.name: unknown learner {name!r}; valid: {', '.join(sorted(ALGO_CONFIGS))}")
+    return _build(ALGO_CONFIGS[name], data, "algo.")
+
+
+def to_dict(obj) -> Any:
+    """A config as plain YAML-able data (tuples become lists)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def from_dict(data: dict) -> Config:
+    return _build(Config, data, "")
+
+
+# --------------------------------------------------------------------------- presets, YAML, overrides
+def preset_paths() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"))}
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark else ""
+        raise ConfigError(f"{path}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "kwargs":
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_raw(name_or_path: str, _seen=()) -> dict:
+    """The merged mapping of a preset name or YAML file, following ``extends: <preset>``."""
+    path = Path(name_or_path)
+    presets = preset_paths()
+    if not (path.suffix in (".yaml", ".yml") and path.exists()):
+        if name_or_path not in presets:
+            close = difflib.get_close_matches(name_or_path, list(presets), 1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ConfigError(f"unknown preset or file {name_or_path!r}: {hint}run `softac presets` for the list")
+        path = presets[name_or_path]
+    data = _read_yaml(path)
+    base = data.pop("extends", None)
+    if base is not None:
+        if base in _seen:
+            raise ConfigError(f"{path}: 'extends' loops back to {base!r}")
+        data = _merge(load_raw(str(base), _seen + (base,)), data)
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected key=value, e.g. algo.batch_size=512")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    """Apply ``key=value`` strings (or ``(dotted_key, value)`` pairs) to a raw config mapping."""
+    data = _merge({}, data)
+    for item in overrides:
+        (path, value), text = (parse_override(item), item) if isinstance(item, str) else ((item[0].split("."), item[1]), item[0])
+        if path == ["algo"] and isinstance(value, str):
+            # Switching learner keeps the preset's settings the new learner also has.
+            new = ALGO_CONFIGS.get(value)
+            old = data.get("algo", {}) if isinstance(data.get("algo"), dict) else {}
+            keep = {f.name for f in dataclasses.fields(new)} if new else set()
+            data["algo"] = {"name": value, **{k: v for k, v in old.items() if k in keep and k != "name"}}
+            continue
+        node = data
+        for p in path[:-1]:
+            if not isinstance(node.get(p, {}), dict):
+                raise ConfigError(f"override {text!r}: {p!r} is not a section")
+            node = node.setdefault(p, {})
+        node[path[-1]] = value
+    return data
+
+
+def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
+    """Build a :class:`Config` from a preset or YAML file plus ``key=value`` overrides."""
+    return from_dict(apply_overrides(load_raw(name_or_path), list(overrides)))
+
+
+def save_yaml(cfg: Config, path: Path) -> None:
+    Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+def replace(cfg: Config, **changes) -> Config:
+    """A copy of ``cfg`` with dotted keys changed and re-validated: ``replace(cfg, **{"run.seed": 1})``."""
+    return from_dict(apply_overrides(to_dict(cfg), list(changes.items())))

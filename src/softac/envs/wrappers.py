@@ -1,0 +1,92 @@
+"""Wrappers that turn any Gymnasium env into softac's shape: dict leaves, actions in [-1, 1]."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+
+class DictObs(gym.ObservationWrapper):
+    """A plain (non-dict) observation becomes the single leaf ``{"obs": x}``; dict observations pass through."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation_space = gym.spaces.Dict({"obs": env.observation_space})
+
+    def observation(self, observation):
+        return {"obs": observation}
+
+
+class BipedalWalkerTask(gym.Wrapper):
+    """Report 003's BipedalWalker options, and its success flag.
+
+    * ``info["is_success"]`` at the end of an episode: the walker reached the end of the terrain without falling.
+    * ``refined_reward``: a fall gives -10 instead of -100 and every other reward is multiplied by 10.
+    * ``terrain="fixed"``: every episode resets with seed ``terrain_seed``, so the terrain never changes;
+      ``"random"`` leaves the env's own generator, so each episode has a new terrain.
+    """
+
+    def __init__(self, env: gym.Env, refined_reward: bool = False, terrain: str = "random", terrain_seed: int = 0):
+        super().__init__(env)
+        from gymnasium.envs.box2d import bipedal_walker as bw
+
+        self._end_x = (bw.TERRAIN_LENGTH - bw.TERRAIN_GRASS) * bw.TERRAIN_STEP
+        self.refined_reward, self.terrain, self.terrain_seed = refined_reward, terrain, terrain_seed
+
+    def reset(self, *, seed=None, options=None):
+        if self.terrain == "fixed":
+            seed = self.terrain_seed
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        core = self.env.unwrapped
+        fell = bool(core.game_over or core.hull.position[0] < 0)
+        if self.refined_reward:
+            reward = -10.0 if fell else 10.0 * float(reward)
+        if terminated or truncated:
+            info["is_success"] = bool(not fell and core.hull.position[0] > self._end_x)
+        return obs, reward, terminated, truncated, info
+
+
+class Replayable(gym.Wrapper):
+    """Remembers how the current episode began (RNG state, reset arguments) and its actions.
+
+    The physics state of Box2D or MuJoCo cannot be saved, but it is a deterministic function of
+    those, so a checkpoint keeps them and a resumed run rebuilds the exact env state by replaying
+    the episode (``restore``). This is what lets ``--resume`` continue as the uninterrupted run would.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._start: dict = {}
+        self._actions: list = []
+
+    def reset(self, *, seed=None, options=None):
+        self._start = {"rng": self.env.unwrapped.np_random.bit_generator.state, "seed": seed}
+        self._actions = []
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        self._actions.append(np.array(action, copy=True))
+        return self.env.step(action)
+
+    def episode_state(self) -> dict:
+        acts = torch.as_tensor(np.stack(self._actions)) if self._actions else torch.zeros(0)
+        return {"start": self._start, "actions": acts}
+
+    def restore_pending(self):
+        """``restore`` with the state set beforehand as ``_pending`` (how an async vector env passes it)."""
+        return self.restore(self._pending)
+
+    def restore(self, state: dict):
+        """Rebuild the env state saved by :meth:`episode_state`; returns the current observation."""
+        start = state["start"]
+        gen = np.random.Generator(np.random.PCG64())
+        gen.bit_generator.state = start["rng"]
+        self.env.unwrapped.np_random = gen
+        obs, _ = self.reset(seed=start["seed"])
+        for a in state["actions"].numpy():
+            obs, *_ = self.step(a)
+        return obs

@@ -1,0 +1,4 @@
+from softac.nets.encoders import FlatEncoder, make_encoder, mlp
+from softac.nets.heads import QEnsemble, SquashedGaussianActor
+
+__all__ = ["FlatEncoder", "make_encoder", "mlp", "QEnsemble", "SquashedGaussianActor"]

@@ -1,0 +1,81 @@
+"""The actor (squashed Gaussian) and the critic ensemble (N Q-functions evaluated as one batched net)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from softac.losses.sac import squashed_gaussian_log_prob
+from softac.nets.encoders import ACTIVATIONS, mlp
+
+
+class SquashedGaussianActor(nn.Module):
+    """pi(a|s): u ~ N(mu(s), sigma(s)^2), a = tanh(u); log sigma clamped to [log_std_min, log_std_max]."""
+
+    def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], activation: str = "relu",
+                 log_std_min: float = -20.0, log_std_max: float = 2.0):
+        super().__init__()
+        self.encoder = encoder
+        self.trunk = mlp([encoder.out_dim, *hidden], activation, out_activation=True)
+        self.head = nn.Linear(hidden[-1] if hidden else encoder.out_dim, 2 * action_dim)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = self.head(self.trunk(self.encoder(obs))).float().chunk(2, dim=-1)
+        return mean, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def sample(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]``."""
+        mean, log_std = self(obs)
+        u = mean + log_std.exp() * torch.randn_like(mean)
+        return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
+
+    def act(self, obs, deterministic: bool = False) -> torch.Tensor:
+        """The deployed policy: tanh(mu) when deterministic, else a sample."""
+        mean, log_std = self(obs)
+        if deterministic:
+            return torch.tanh(mean)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
+
+
+class EnsembleLinear(nn.Module):
+    """N independent linear layers applied as one batched matmul: ``[N, B, in] -> [N, B, out]``."""
+
+    def __init__(self, n: int, in_features: int, out_features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_features))
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default init, per member
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:
+            # The same input for every member: one [B, in] x [in, N*out] product instead of N.
+            n, i, o = self.weight.shape
+            y = x @ self.weight.permute(1, 0, 2).reshape(i, n * o)
+            return y.reshape(x.shape[0], n, o).transpose(0, 1) + self.bias
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class QEnsemble(nn.Module):
+    """Q_i(s, a) for i = 1..N, all members in one batched MLP; returns ``q: [N, B]``."""
+
+    def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], n_critics: int = 2,
+                 activation: str = "relu"):
+        super().__init__()
+        self.encoder = encoder
+        sizes = [encoder.out_dim + action_dim, *hidden, 1]
+        layers: list[nn.Module] = []
+        for j, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            layers.append(EnsembleLinear(n_critics, a, b))
+            if j < len(sizes) - 2:
+                layers.append(ACTIVATIONS[activation]())
+        self.net = nn.Sequential(*layers)
+        self.n_critics = n_critics
+
+    def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([self.encoder(obs), action], dim=-1)
+        return self.net(x).squeeze(-1).float()

@@ -1,0 +1,28 @@
+"""Loading a trained learner (or just its deployable actor) from a run directory or checkpoint file."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softac.algos import make_algo
+from softac.config import Config, ConfigError, from_dict
+from softac.envs import make_env
+from softac.train.checkpoint import CheckpointError, load_checkpoint
+
+
+def load_learner(run_or_file, device="cpu"):
+    """Returns ``(cfg, algo, state)`` with the learner's weights restored from the checkpoint."""
+    state = load_checkpoint(run_or_file, device)
+    try:
+        cfg: Config = from_dict(state["config"])
+    except ConfigError as e:
+        raise CheckpointError(f"checkpoint config does not build: {e}") from None
+    env = make_env(cfg.env)
+    space, action_dim = env.observation_space, int(np.prod(env.action_space.shape))
+    env.close()
+    algo = make_algo(cfg.algo, space, action_dim, device)
+    try:
+        algo.load_state_dict(state["algo"])
+    except (KeyError, RuntimeError) as e:
+        raise CheckpointError(f"checkpoint weights do not match its config ({str(e).splitlines()[0][:120]})") from None
+    return cfg, algo, state

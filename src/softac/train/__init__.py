@@ -1,0 +1,3 @@
+from softac.train.loop import Results, train
+
+__all__ = ["Results", "train"]

@@ -1,0 +1,50 @@
+"""Evaluation: the deterministic (mean) action over M episodes, with success rate where the task has one."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from softac.algos.common import obs_to_tensor
+from softac.config import EnvConfig
+from softac.envs import make_env
+
+
+def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True) -> dict:
+    """Run ``episodes`` episodes on fresh envs seeded ``seed, seed+1, ...``; returns summary figures."""
+    env = make_env(env_cfg)
+    returns, lengths, successes = [], [], []
+    device = torch.device(device)
+    try:
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            total, n, done, info = 0.0, 0, False, {}
+            while not done:
+                batch = obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, device)
+                with torch.inference_mode():
+                    action = actor.act(batch, deterministic)[0].cpu().numpy()
+                obs, reward, terminated, truncated, info = env.step(action)
+                total += float(reward)
+                n += 1
+                done = terminated or truncated
+            returns.append(total)
+            lengths.append(n)
+            if "is_success" in info:
+                successes.append(bool(info["is_success"]))
+    finally:
+        env.close()
+    r = np.asarray(returns)
+    out = {"return_mean": float(r.mean()), "return_std": float(r.std()), "return_min": float(r.min()),
+           "return_max": float(r.max()), "length_mean": float(np.mean(lengths)), "episodes": episodes,
+           "returns": returns}
+    if successes:
+        out["success_rate"] = float(np.mean(successes))
+    return out
+
+
+def format_eval(res: dict) -> str:
+    line = (f"return {res['return_mean']:.1f} ± {res['return_std']:.1f} (min {res['return_min']:.1f}, "
+            f"max {res['return_max']:.1f}) over {res['episodes']} episodes, mean length {res['length_mean']:.0f}")
+    if "success_rate" in res:
+        line += f", success rate {100 * res['success_rate']:.0f}%"
+    return line

@@ -1,0 +1,231 @@
+"""The training loop: ``train(cfg) -> Results``, for every off-policy learner."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softac.algos import make_algo
+from softac.algos.common import obs_to_tensor
+from softac.buffers import ReplayBuffer
+from softac.config import Config, ConfigError, from_dict, save_yaml, to_dict
+from softac.envs import make_vector_env, seed_everything
+from softac.log import Progress, RunLogger
+from softac.train.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint
+from softac.train.collector import Collector
+from softac.train.evaluate import evaluate, format_eval
+
+# Keys a resumed run may change: how long it runs and how it reports, not what it learns.
+RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
+                     "run.log_every", "description"}
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
+
+
+class NonFiniteLoss(RuntimeError):
+    pass
+
+
+@dataclass
+class Results:
+    run_dir: Path
+    steps: int
+    wall_time: float
+    final_eval: dict
+    evals: list[tuple[int, float]] = field(default_factory=list)
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / max(self.wall_time, 1e-9)
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k != "kwargs":
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_diff(a: dict, b: dict) -> list[str]:
+    fa, fb = _flatten(a), _flatten(b)
+    return [f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in sorted(set(fa) | set(fb))
+            if fa.get(k) != fb.get(k) and k not in RESUMABLE_CHANGES]
+
+
+def run_dir_for(cfg: Config) -> Path:
+    name = cfg.run.name or (f"{cfg.env.id}__{cfg.algo.name}__{cfg.run.seed}__"
+                            f"{datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    return Path(cfg.run.out_dir) / name
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
+    if resume:
+        if not (run_dir / CHECKPOINT).exists():
+            raise CheckpointError(f"cannot resume {run_dir}: it holds no {CHECKPOINT}")
+        return
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise ConfigError(f"run directory {run_dir} already exists; pass --resume to continue it "
+                              f"or --force to overwrite it")
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+class Trainer:
+    """Holds one run's envs, buffer, learner and logs; ``run()`` trains to ``cfg.run.total_steps``."""
+
+    def __init__(self, cfg: Config, run_dir: Path):
+        self.cfg, self.run_dir = cfg, run_dir
+        if cfg.run.threads:
+            torch.set_num_threads(cfg.run.threads)
+        self.device = torch.device(cfg.run.device)
+        self.rng = seed_everything(cfg.run.seed)
+        self.envs = make_vector_env(cfg.env)
+        space = self.envs.single_observation_space
+        self.action_dim = int(np.prod(self.envs.single_action_space.shape))
+        self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
+        self.buffer = ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
+                                   cfg.algo.batch_size, self.device, seed=cfg.run.seed)
+        self.collector = Collector(self.envs, self.buffer)
+        self.step, self.updates, self.elapsed = 0, 0, 0.0
+        self.evals: list[tuple[int, float]] = []
+        self.loss_sum = torch.zeros((), device=self.device)  # non-finite once any loss was; checked without syncs
+
+    # -- state
+    def state_dict(self) -> dict:
+        return {"config": to_dict(self.cfg), "step": self.step, "updates": self.updates, "elapsed": self.elapsed,
+                "evals": [list(e) for e in self.evals], "algo": self.algo.state_dict(),
+                "collector": self.collector.state_dict(),
+                "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint else None,
+                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.step, self.updates, self.elapsed = state["step"], state["updates"], state["elapsed"]
+        self.evals = [tuple(e) for e in state["evals"]]
+        self.algo.load_state_dict(state["algo"])
+        if state["buffer"] is not None:
+            self.buffer.load_state_dict(state["buffer"])
+        self.collector.load_state_dict(state["collector"])
+        torch.set_rng_state(state["rng"]["torch"])
+        self.rng.bit_generator.state = state["rng"]["numpy"]
+
+    def checkpoint(self) -> None:
+        self._check_finite()
+        save_checkpoint(self.state_dict(), self.run_dir / CHECKPOINT)
+
+    def _check_finite(self) -> None:
+        if not bool(torch.isfinite(self.loss_sum)):
+            raise NonFiniteLoss(f"a loss became NaN or inf before step {self.step}; stopped, the last good "
+                                f"checkpoint in {self.run_dir} is kept (try a lower learning rate or reward scale)")
+
+    # -- the loop
+    def evaluate(self, episodes: int | None = None) -> dict:
+        return evaluate(self.algo.actor, self.cfg.env, episodes or self.cfg.run.eval_episodes,
+                        self.cfg.run.seed + EVAL_SEED_OFFSET, self.device)
+
+    def run(self, log: RunLogger) -> Results:
+        cfg, algo = self.cfg, self.algo
+        n = self.collector.n
+        if self.collector.obs is None:
+            self.collector.reset(cfg.run.seed)
+        progress = Progress(cfg.run.total_steps, self.step, cfg.run.progress, f"{cfg.env.id} {cfg.algo.name}")
+        t_start, step_start = time.perf_counter() - self.elapsed, self.step
+        last_eval = self.evals[-1][1] if self.evals else None
+        recent: list = []
+        metrics: dict = {}
+        updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n
+        try:
+            while self.step < cfg.run.total_steps:
+                if self.step < cfg.algo.learning_starts:
+                    action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
+                else:
+                    action = algo.act(obs_to_tensor(self.collector.obs, self.device)).cpu().numpy()
+                for ep in self.collector.step(action):
+                    recent.append(ep)
+                    log.log("episodes", self.step + n, {"return": ep.ret, "length": ep.length,
+                                                        **({"success": float(ep.success)} if ep.success is not None else {})})
+                prev, self.step = self.step, self.step + n
+                if self.step >= cfg.algo.learning_starts and (self.step // n) % cfg.algo.update_every == 0:
+                    for _ in range(updates_per_call):
+                        metrics = algo.update(self.buffer.sample())
+                        self.loss_sum += metrics["loss_q"] + metrics["loss_pi"]
+                    self.updates += updates_per_call
+                crossed = lambda every: self.step // every > prev // every or self.step >= cfg.run.total_steps
+                if crossed(cfg.run.log_every):
+                    self._check_finite()
+                    self.elapsed = time.perf_counter() - t_start
+                    row = {k: float(v) for k, v in metrics.items()}
+                    if recent:
+                        row["episode_return"] = float(np.mean([e.ret for e in recent]))
+                        row["episode_length"] = float(np.mean([e.length for e in recent]))
+                    row.update(time=self.elapsed, steps_per_s=(self.step - step_start) / max(self.elapsed, 1e-9))
+                    log.log("train", self.step, row)
+                    recent = []
+                if crossed(cfg.run.eval_every):
+                    res = self.evaluate()
+                    self.elapsed = time.perf_counter() - t_start
+                    last_eval = res["return_mean"]
+                    self.evals.append((self.step, last_eval))
+                    log.log("eval", self.step, {"return_mean": res["return_mean"], "return_std": res["return_std"],
+                                                "length_mean": res["length_mean"], "time": self.elapsed,
+                                                **({"success_rate": res["success_rate"]} if "success_rate" in res else {})})
+                if crossed(cfg.run.checkpoint_every):
+                    self.elapsed = time.perf_counter() - t_start
+                    self.checkpoint()
+                progress.update(self.step, last_eval)
+        finally:
+            progress.close()
+        final = self.evaluate()
+        return Results(self.run_dir, self.step, self.elapsed, final, list(self.evals))
+
+    def close(self) -> None:
+        self.envs.close()
+
+
+def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str | Path | None = None) -> Results:
+    """Train ``cfg`` in ``run_dir`` (default ``runs/<env>__<algo>__<seed>__<time>``); returns the results.
+
+    ``resume`` continues from the run's checkpoint exactly as the uninterrupted run would have gone
+    on (given ``buffer.save_with_checkpoint``); ``force`` replaces an existing run directory.
+    """
+    run_dir = Path(run_dir) if run_dir is not None else run_dir_for(cfg)
+    prepare_run_dir(run_dir, resume, force)
+    state = None
+    if resume:
+        state = load_checkpoint(run_dir, cfg.run.device)
+        diff = config_diff(state["config"], to_dict(cfg))
+        if diff:
+            raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
+    save_yaml(cfg, run_dir / "config.yaml")
+    trainer = Trainer(cfg, run_dir)
+    try:
+        if state is not None:
+            trainer.load_state_dict(state)
+        log = RunLogger(run_dir)
+        if state is not None:
+            log.truncate_after(state["step"])  # rows past the checkpoint are rewritten by the resumed run
+        try:
+            results = trainer.run(log)
+        finally:
+            log.close()
+    finally:
+        trainer.close()
+    (run_dir / "final_eval.txt").write_text(format_eval(results.final_eval) + "\n")
+    return results
+
+
+def load_run_config(run_dir: str | Path) -> Config:
+    import yaml
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise ConfigError(f"{run_dir} is not a run directory (no config.yaml)")
+    return from_dict(yaml.safe_load(path.read_text()))
