@@ -1,5 +1,8 @@
 """Envs: the only place that creates, wraps and seeds Gymnasium envs."""
 
 from softac.envs.make import make_env, make_vector_env, seed_everything
+from softac.envs import racing as _racing
+
+_racing.register()  # softac/Racing-v0
 
 __all__ = ["make_env", "make_vector_env", "seed_everything"]

@@ -1,0 +1,247 @@
+"""Image replay: each frame stored once, frame stacks rebuilt at sample time.
+
+Storing ``obs`` and ``next_obs`` stacks of 4 frames costs 8 frames per transition. Here a frame
+leaf (a ``[S, ...]`` stack, newest last, that slides by one frame per step) keeps only single
+frames in a ring, and every stored frame points to the frame before it in its episode; an
+episode's first frame points to itself, so a stack rebuilt near the start repeats it, exactly
+as the env padded it. A transition keeps two frame indices: its observation's newest frame and
+its next observation's newest frame (at a time limit that is the true final frame, written as an
+extra frame). A stack of S is then S - 1 pointer hops back from the newest frame, and
+``next_obs``'s stack shares S - 1 frames with ``obs``'s, so nothing crosses an episode boundary.
+
+Frames per transition: 1 + 1/episode_length (plus a frame when an episode starts), and the frame
+ring holds ``capacity * (1 + FRAME_SLACK)`` frames. When short episodes would need more, the
+oldest transitions are dropped first, so the memory bound holds for any episode length.
+Vector leaves (``state``) are stored per transition, as in :class:`ReplayBuffer`.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from softac.buffers.replay import Batch, ReplayBuffer, torch_dtype
+
+FRAME_SLACK = 0.04  # extra frame slots per transition: episode ends and starts
+CHECKED_ADDS = 64   # adds whose stacks are checked to slide by one frame (a wrong frame-leaf declaration fails early)
+
+
+def frame_stack_keys(envs) -> tuple[str, ...]:
+    """The leaves an env (or vector env) declares as frame stacks via its ``frame_stacks`` attribute."""
+    try:
+        keys = envs.get_attr("frame_stacks") if hasattr(envs, "num_envs") else [envs.get_wrapper_attr("frame_stacks")]
+    except AttributeError:
+        return ()
+    return tuple(keys[0]) if keys and keys[0] else ()
+
+
+def make_replay_buffer(envs, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float,
+                       batch_size: int, device="cpu", seed: int = 0):
+    """A :class:`FrameReplayBuffer` when the env declares frame stacks, else a :class:`ReplayBuffer`."""
+    keys = frame_stack_keys(envs)
+    if keys:
+        return FrameReplayBuffer(capacity, obs_space, action_dim, gamma, batch_size, device, seed, keys,
+                                 n_envs=getattr(envs, "num_envs", 1))
+    return ReplayBuffer(capacity, obs_space, action_dim, gamma, batch_size, device, seed)
+
+
+class FrameReplayBuffer:
+    """Replay of ``(s, a, r, s', terminated)`` with frame-stack leaves stored one frame per step."""
+
+    def __init__(self, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float, batch_size: int,
+                 device="cpu", seed: int = 0, frame_keys=("image",), n_envs: int = 1):
+        self.capacity, self.gamma, self.batch_size = capacity, gamma, batch_size
+        self.device = torch.device(device)
+        self.frame_keys = tuple(frame_keys)
+        missing = [k for k in self.frame_keys if k not in obs_space.spaces]
+        if missing:
+            raise ValueError(f"frame leaves {missing} are not observation leaves; valid: {', '.join(obs_space.spaces)}")
+        stacks = {obs_space[k].shape[0] for k in self.frame_keys}
+        if len(stacks) != 1 or len(obs_space[self.frame_keys[0]].shape) < 2:
+            raise ValueError(f"frame leaves {self.frame_keys} must be [S, ...] stacks of one length S, "
+                             f"got shapes {[obs_space[k].shape for k in self.frame_keys]}")
+        self.stack = stacks.pop()
+        self.vector_keys = tuple(k for k in obs_space.spaces if k not in self.frame_keys)
+        # Transitions in ring order read frames that are at most this much out of write order (an env's
+        # last S - 1 steps, each writing up to S + 1 frames for every env): dropping the oldest
+        # transition while it is within this margin of the overwrite keeps every later one intact too.
+        self._margin = (self.stack - 1) * n_envs * (self.stack + 1) + 1
+        self.n_frames = int(capacity * (1 + FRAME_SLACK)) + self._margin + n_envs * (self.stack + 1)
+        dev = self.device
+        self.frames = {k: torch.empty((self.n_frames, *obs_space[k].shape[1:]), dtype=torch_dtype(obs_space[k].dtype),
+                                      device=dev) for k in self.frame_keys}
+        self.prev = torch.zeros(self.n_frames, dtype=torch.long, device=dev)  # the frame before, in its episode
+        self._frame_step = np.full(self.n_frames, -1, dtype=np.int64)      # when each slot was written (host)
+        self.obs = {k: torch.empty((capacity, *obs_space[k].shape), dtype=torch_dtype(obs_space[k].dtype), device=dev)
+                    for k in self.vector_keys}
+        self.next_obs = {k: torch.empty_like(v) for k, v in self.obs.items()}
+        self.obs_frame = torch.zeros(capacity, dtype=torch.long, device=dev)
+        self.next_frame = torch.zeros(capacity, dtype=torch.long, device=dev)
+        self._oldest_frame = np.zeros(capacity, dtype=np.int64)  # write count of the oldest frame a transition reads
+        self.action = torch.empty((capacity, action_dim), dtype=torch.float32, device=dev)
+        self.reward = torch.empty(capacity, dtype=torch.float32, device=dev)
+        self.terminated = torch.empty(capacity, dtype=torch.float32, device=dev)
+        self.start, self.size = 0, 0      # valid transitions: [start, start + size) mod capacity
+        self.frames_written = 0           # total frames ever written (slot = count mod n_frames)
+        self._adds = 0
+        self._last: list[dict | None] = [None] * n_envs  # per env: its last next_obs stacks and their frame slots
+        self.generator = torch.Generator(device=dev).manual_seed(seed)
+        self._out = self._alloc(batch_size)
+        self._idx = torch.empty(batch_size, dtype=torch.long, device=dev)
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def frames_per_transition(self) -> float:
+        """Frame slots allocated per transition of capacity (the memory figure; 8 for naive obs + next_obs stacks)."""
+        return self.n_frames / self.capacity
+
+    def bytes_per_transition(self) -> float:
+        total = sum(v.element_size() * v.numel() for v in self.frames.values())
+        total += sum(2 * v.element_size() * v.numel() for v in self.obs.values())
+        total += sum(v.element_size() * v.numel() for v in (self.prev, self.obs_frame, self.next_frame, self.action,
+                                                             self.reward, self.terminated))
+        return total / self.capacity
+
+    def _alloc(self, n: int) -> Batch:
+        def leaves():
+            out = {k: torch.empty((n, *v.shape[1:]), dtype=v.dtype, device=self.device) for k, v in self.obs.items()}
+            out.update({k: torch.empty((n, self.stack, *v.shape[1:]), dtype=v.dtype, device=self.device)
+                        for k, v in self.frames.items()})
+            return out
+
+        return Batch(obs=leaves(), action=torch.empty((n, self.action.shape[1]), device=self.device),
+                     reward=torch.empty(n, device=self.device), next_obs=leaves(), discount=torch.empty(n, device=self.device))
+
+    # ------------------------------------------------------------------ writing
+    def _write_frame(self, frames: dict, prev_slot: int | None) -> int:
+        """Store one frame of every frame leaf; returns its slot. Transitions reading the slot's old frame go first."""
+        count = self.frames_written
+        while self.size and self._oldest_frame[self.start] <= count - self.n_frames + self._margin:
+            self.start, self.size = (self.start + 1) % self.capacity, self.size - 1
+        slot = count % self.n_frames
+        for k, f in frames.items():
+            self.frames[k][slot] = torch.as_tensor(f, device=self.device)
+        self.prev[slot] = slot if prev_slot is None else prev_slot
+        self._frame_step[slot] = count
+        self.frames_written += 1
+        return slot
+
+    def _write_stack(self, stacks: dict) -> list[int]:
+        """A stack that does not continue the env's last one (an episode start): its distinct frames, chained."""
+        first = {k: v[0] for k, v in stacks.items()}
+        # The reset padding (copies of the first frame) is rebuilt by the self-pointer: write it once.
+        j = 1
+        while j < self.stack and all(np.array_equal(stacks[k][j], first[k]) for k in stacks):
+            j += 1
+        slots = [self._write_frame(first, None)] * j
+        for i in range(j, self.stack):
+            slots.append(self._write_frame({k: v[i] for k, v in stacks.items()}, slots[-1]))
+        return slots  # slots[i] holds stack position i
+
+    def add(self, obs: dict, action, reward, next_obs: dict, terminated) -> None:
+        """Add ``n`` transitions (leading axis = env index), as :meth:`ReplayBuffer.add`."""
+        action = np.asarray(action, dtype=np.float32)
+        reward = np.asarray(reward, dtype=np.float32)
+        terminated = np.asarray(terminated, dtype=np.float32)
+        for i in range(len(reward)):
+            s = {k: np.asarray(obs[k][i]) for k in self.frame_keys}
+            s2 = {k: np.asarray(next_obs[k][i]) for k in self.frame_keys}
+            if self._adds < CHECKED_ADDS:
+                for k in self.frame_keys:
+                    if not np.array_equal(s2[k][:-1], s[k][1:]):
+                        raise ValueError(f"leaf {k!r} is not a frame stack that slides by one frame per step "
+                                         f"(newest last); declare only such leaves in the env's frame_stacks")
+            last = self._last[i]
+            if last is not None and all(np.array_equal(s[k], last["stacks"][k]) for k in self.frame_keys):
+                slots = last["slots"]  # continues the episode: its frames are stored already
+            else:
+                slots = self._write_stack(s)
+            if any(self._frame_step[x] < self.frames_written - self.n_frames for x in slots):
+                slots = self._write_stack(s)  # frames of a long-idle env were overwritten meanwhile
+            new = self._write_frame({k: v[-1] for k, v in s2.items()}, slots[-1])
+            # The transition slot: a full ring drops its oldest transition.
+            if self.size == self.capacity:
+                self.start, self.size = (self.start + 1) % self.capacity, self.size - 1
+            t = (self.start + self.size) % self.capacity
+            self.obs_frame[t], self.next_frame[t] = slots[-1], new
+            self._oldest_frame[t] = self._frame_step[slots[0]]
+            for k in self.vector_keys:
+                self.obs[k][t] = torch.as_tensor(np.asarray(obs[k][i]), device=self.device)
+                self.next_obs[k][t] = torch.as_tensor(np.asarray(next_obs[k][i]), device=self.device)
+            self.action[t] = torch.as_tensor(action[i], device=self.device)
+            self.reward[t] = float(reward[i])
+            self.terminated[t] = float(terminated[i])
+            self.size += 1
+            self._last[i] = {"stacks": {k: v.copy() for k, v in s2.items()}, "slots": slots[1:] + [new]}
+            self._adds += 1
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, batch_size: int | None = None) -> Batch:
+        """Uniform sample with replacement; stacks rebuilt by following ``prev`` from the newest frames."""
+        if batch_size is not None and batch_size != self.batch_size:
+            out, idx = self._alloc(batch_size), torch.empty(batch_size, dtype=torch.long, device=self.device)
+        else:
+            out, idx = self._out, self._idx
+        torch.randint(0, self.size, idx.shape, generator=self.generator, out=idx, device=self.device)
+        idx.add_(self.start).remainder_(self.capacity)
+        return self.gather(idx, out)
+
+    def index(self, i) -> torch.Tensor:
+        """Storage indices of the i-th oldest stored transitions (0 = oldest)."""
+        return (torch.as_tensor(i, device=self.device) + self.start) % self.capacity
+
+    def gather(self, idx: torch.Tensor, out: Batch | None = None) -> Batch:
+        """The transitions at storage indices ``idx``, stacks rebuilt."""
+        out = self._alloc(len(idx)) if out is None else out
+        for k in self.vector_keys:
+            torch.index_select(self.obs[k], 0, idx, out=out.obs[k])
+            torch.index_select(self.next_obs[k], 0, idx, out=out.next_obs[k])
+        # slots[j]: the frame j steps before the observation's newest one; s' = s shifted by the next frame.
+        slot = self.obs_frame[idx]
+        nxt = self.next_frame[idx]
+        S = self.stack
+        for j in range(S):
+            for k, frames in self.frames.items():
+                f = frames[slot]
+                out.obs[k][:, S - 1 - j] = f
+                if j < S - 1:
+                    out.next_obs[k][:, S - 2 - j] = f
+            if j < S - 1:
+                slot = self.prev[slot]
+        for k, frames in self.frames.items():
+            out.next_obs[k][:, S - 1] = frames[nxt]
+        torch.index_select(self.action, 0, idx, out=out.action)
+        torch.index_select(self.reward, 0, idx, out=out.reward)
+        torch.index_select(self.terminated, 0, idx, out=out.discount)
+        out.discount.mul_(-self.gamma).add_(self.gamma)  # gamma * (1 - terminated)
+        return out
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {"frames": {k: v.clone() for k, v in self.frames.items()}, "prev": self.prev.clone(),
+                "frame_step": torch.as_tensor(self._frame_step), "obs": {k: v.clone() for k, v in self.obs.items()},
+                "next_obs": {k: v.clone() for k, v in self.next_obs.items()}, "obs_frame": self.obs_frame.clone(),
+                "next_frame": self.next_frame.clone(), "oldest_frame": torch.as_tensor(self._oldest_frame),
+                "action": self.action.clone(), "reward": self.reward.clone(), "terminated": self.terminated.clone(),
+                "start": self.start, "size": self.size, "frames_written": self.frames_written, "adds": self._adds,
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["prev"].shape[0] != self.n_frames or state["action"].shape[0] != self.capacity:
+            raise ValueError(f"saved frame buffer has {state['action'].shape[0]} transitions, capacity is {self.capacity}")
+        for k in self.frames:
+            self.frames[k].copy_(state["frames"][k])
+        for k in self.obs:
+            self.obs[k].copy_(state["obs"][k])
+            self.next_obs[k].copy_(state["next_obs"][k])
+        for name in ("prev", "obs_frame", "next_frame", "action", "reward", "terminated"):
+            getattr(self, name).copy_(state[name])
+        self._frame_step[:] = state["frame_step"].numpy()
+        self._oldest_frame[:] = state["oldest_frame"].numpy()
+        self.start, self.size, self.frames_written = state["start"], state["size"], state["frames_written"]
+        self._adds = state["adds"]
+        self._last = [None] * len(self._last)  # the next add of each env starts a fresh chain
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,273 @@
+"""Racing from pixels: CarRacing-v3's car physics and tracks, rendered only as the agent sees them.
+
+CarRacing-v3 spends almost all its time drawing a 600x400 picture with pygame and scaling it
+down to 96x96. Here the track is rasterised once per episode into a grayscale top-down map, and
+each step samples the agent's view from it (one rotated nearest-neighbour gather at the size the
+agent sees, e.g. 64x64), so a step costs little more than the Box2D physics.
+
+Observation leaves (report 000's split between what the actor may see and the critic's privileges):
+
+* ``image``: uint8 ``[frame_stack, size, size]``, the last frames in grayscale, newest last. At reset
+  the stack holds copies of the first frame (what :class:`softac.buffers.FrameReplayBuffer` rebuilds).
+* ``state``: float32 ``[len(STATE_NAMES)]``, privileged car state (see ``STATE_NAMES``).
+
+Reward (report 000 §3.3, as tmrl does in Trackmania): ``tile_reward`` per track tile (checkpoint)
+passed since the previous step, minus ``time_penalty`` per step, minus ``offroad_penalty`` per step
+with all four wheels off the road. The episode terminates on a completed lap, after
+``offroad_limit`` steps off the road in a row, or on leaving the playfield; it is truncated after
+``no_progress_limit`` steps without a new tile or after ``max_frames`` physics frames.
+``info["carracing_score"]`` is CarRacing-v3's own score of the episode so far (1000/N per tile,
+-0.1 per frame, -100 for leaving the playfield), so results compare with published ones.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.box2d import car_dynamics
+from gymnasium.envs.box2d.car_racing import FPS, PLAYFIELD, TRACK_WIDTH, CarRacing
+from PIL import Image, ImageDraw
+
+ENV_ID = "softac/Racing-v0"
+
+STATE_NAMES = ("speed", "lateral_speed", "heading_error", "lateral_offset", "progress", "angular_velocity",
+               "steering_angle")
+"""The privileged ``state`` leaf: forward and sideways speed (/ 100), heading error against the track
+direction (rad), signed offset from the centre line (/ half the road width, + is right), fraction of
+the track's tiles visited, yaw rate (rad/s / 5) and front-wheel steering angle (rad)."""
+
+# CarRacing-v3's default colours, in grayscale (ITU-R 601 luma): what the frames show.
+_LUMA = np.array([0.299, 0.587, 0.114])
+ROAD, BACKGROUND, GRASS = (int(round(float(_LUMA @ c))) for c in ([102, 102, 102], [102, 204, 102], [102, 230, 102]))
+CURB_WHITE, CURB_RED = 255, int(round(float(_LUMA @ [255, 0, 0])))
+CAR, WHEEL = int(round(float(_LUMA @ [204, 0, 0]))), 0
+
+
+class RacingEnv(CarRacing):
+    """CarRacing-v3's physics and track generation with a fast agent's-eye renderer and named leaves."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
+    frame_stacks = ("image",)  # leaves that slide by one frame per step: replayed by FrameReplayBuffer
+
+    def __init__(self, size: int = 64, frame_stack: int = 4, view: float = 50.0, action_repeat: int = 1,
+                 tile_reward: float = 1.0, time_penalty: float = 0.05, offroad_penalty: float = 0.5,
+                 offroad_limit: int = 50, no_progress_limit: int = 100, max_frames: int = 1000,
+                 map_resolution: float = 2.0, lap_complete_percent: float = 0.95,
+                 render_mode: str | None = None, render_size: int = 256):
+        for name, value, lo in (("size", size, 8), ("frame_stack", frame_stack, 1), ("action_repeat", action_repeat, 1),
+                                ("offroad_limit", offroad_limit, 1), ("no_progress_limit", no_progress_limit, 1),
+                                ("max_frames", max_frames, 1)):
+            if not isinstance(value, int) or value < lo:
+                raise ValueError(f"{ENV_ID}: {name} must be an integer >= {lo}, got {value!r}")
+        if view <= 0 or map_resolution <= 0:
+            raise ValueError(f"{ENV_ID}: view and map_resolution must be > 0, got {view!r}, {map_resolution!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"{ENV_ID}: render_mode must be None or 'rgb_array', got {render_mode!r}")
+        super().__init__(render_mode=None, lap_complete_percent=lap_complete_percent, continuous=True)
+        self.render_mode, self.render_size = render_mode, render_size
+        self.size, self.frame_stack, self.view, self.action_repeat = size, frame_stack, float(view), action_repeat
+        self.tile_reward, self.time_penalty, self.offroad_penalty = tile_reward, time_penalty, offroad_penalty
+        self.offroad_limit, self.no_progress_limit, self.max_frames = offroad_limit, no_progress_limit, max_frames
+        self.map_resolution = float(map_resolution)
+        self.observation_space = spaces.Dict({
+            "image": spaces.Box(0, 255, (frame_stack, size, size), np.uint8),
+            "state": spaces.Box(-np.inf, np.inf, (len(STATE_NAMES),), np.float32),
+        })
+        # The map covers the playfield plus a view's reach, so every lookup inside the playfield is on it.
+        self._margin = PLAYFIELD + view
+        self._map_px = int(math.ceil(2 * self._margin * self.map_resolution))
+        self._grid = {s: self._view_grid(s) for s in {size, render_size}}
+        self._car_px = {s: self._car_pixels(s) for s in {size, render_size}}
+        self._stack = np.zeros((frame_stack, size, size), np.uint8)
+        self._map: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ rendering
+    def _view_grid(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Car-frame coordinates (right, forward) of each output pixel's centre; the car sits 3/4 down."""
+        s = self.view / n
+        c = (np.arange(n) + 0.5) * s
+        right = np.broadcast_to(c - self.view / 2, (n, n)).ravel()
+        forward = np.broadcast_to((0.75 * self.view - c)[:, None], (n, n)).ravel()
+        return right.astype(np.float32), forward.astype(np.float32)
+
+    def _car_pixels(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices and gray values of the car's pixels: fixed, because the camera follows the car."""
+        img = Image.new("L", (n, n), 1)  # 1 marks "not car" (CAR and WHEEL are other values)
+        draw = ImageDraw.Draw(img)
+        px = n / self.view
+
+        def to_px(points):
+            return [((x * car_dynamics.SIZE + self.view / 2) * px, (0.75 * self.view - y * car_dynamics.SIZE) * px)
+                    for x, y in points]
+
+        for poly in (car_dynamics.HULL_POLY1, car_dynamics.HULL_POLY2, car_dynamics.HULL_POLY3, car_dynamics.HULL_POLY4):
+            draw.polygon(to_px(poly), fill=CAR)
+        r, w = car_dynamics.WHEEL_R, car_dynamics.WHEEL_W
+        for wx, wy in car_dynamics.WHEELPOS:
+            draw.polygon(to_px([(wx - w, wy + r), (wx + w, wy + r), (wx + w, wy - r), (wx - w, wy - r)]), fill=WHEEL)
+        a = np.asarray(img).ravel()
+        idx = np.flatnonzero(a != 1)
+        return idx, a[idx].astype(np.uint8)
+
+    def _world_px(self, x, y):
+        return (x + self._margin) * self.map_resolution, (y + self._margin) * self.map_resolution
+
+    def _draw_map(self) -> np.ndarray:
+        """The episode's track, once: background, grass patches, road tiles and curbs, as a gray map."""
+        img = Image.new("L", (self._map_px, self._map_px), BACKGROUND)
+        draw = ImageDraw.Draw(img)
+        g = PLAYFIELD / 20.0  # CarRacing's GRASS_DIM
+        for i in range(-20, 20, 2):
+            for j in range(-20, 20, 2):
+                draw.rectangle([*self._world_px(g * i, g * j), *self._world_px(g * (i + 1), g * (j + 1))], fill=GRASS)
+        for poly, color in self.road_poly:
+            # Road tiles carry numpy colours (CarRacing's road colour); curbs are red/white tuples.
+            gray = ROAD if isinstance(color, np.ndarray) else int(round(float(_LUMA @ np.asarray(color))))
+            draw.polygon([self._world_px(x, y) for x, y in poly], fill=gray)
+        return np.asarray(img).copy()
+
+    def _frame(self, n: int) -> np.ndarray:
+        """The agent's view, ``[n, n]`` uint8: one gather from the map along the car's rotated grid."""
+        right, forward = self._grid[n]
+        x, y = self.car.hull.position
+        a = self.car.hull.angle
+        ca, sa = math.cos(a), math.sin(a)
+        # Car frame -> world: forward is the hull's +y axis (-sin a, cos a), right is (cos a, sin a).
+        wx = x + right * ca - forward * sa
+        wy = y + right * sa + forward * ca
+        cols = ((wx + self._margin) * self.map_resolution).astype(np.intp)
+        rows = ((wy + self._margin) * self.map_resolution).astype(np.intp)
+        np.clip(cols, 0, self._map_px - 1, out=cols)
+        np.clip(rows, 0, self._map_px - 1, out=rows)
+        frame = self._map[rows, cols]
+        idx, val = self._car_px[n]
+        frame[idx] = val
+        return frame.reshape(n, n)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return np.repeat(self._frame(self.render_size)[:, :, None], 3, axis=2)
+
+    # ------------------------------------------------------------------ state
+    def _nearest_tile(self) -> int:
+        """Index of the nearest centre-line point, searched near the last one (the car moves < 1 tile/frame)."""
+        x, y = self.car.hull.position
+        n = len(self._centre)
+        win = (self._tile + np.arange(-12, 13)) % n
+        d = np.square(self._centre[win] - (x, y)).sum(1)
+        self._tile = int(win[int(np.argmin(d))])
+        if d.min() > (3 * TRACK_WIDTH) ** 2:  # far off (or a jump): search the whole track
+            self._tile = int(np.argmin(np.square(self._centre - (x, y)).sum(1)))
+        return self._tile
+
+    def _state(self) -> np.ndarray:
+        hull = self.car.hull
+        i = self._nearest_tile()
+        beta = self._beta[i]
+        heading_error = (hull.angle - beta + math.pi) % (2 * math.pi) - math.pi
+        x, y = hull.position
+        cx, cy = self._centre[i]
+        lateral = ((x - cx) * math.cos(beta) + (y - cy) * math.sin(beta)) / TRACK_WIDTH
+        vx, vy = hull.linearVelocity
+        a = hull.angle
+        forward_speed = -vx * math.sin(a) + vy * math.cos(a)
+        side_speed = vx * math.cos(a) + vy * math.sin(a)
+        return np.array([forward_speed / 100.0, side_speed / 100.0, heading_error, lateral,
+                         self.tile_visited_count / len(self.track), hull.angularVelocity / 5.0,
+                         self.car.wheels[0].joint.angle], np.float32)
+
+    def _on_road(self) -> bool:
+        return any(w.tiles for w in self.car.wheels)
+
+    def _obs(self) -> dict:
+        return {"image": self._stack.copy(), "state": self._state()}
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed, options=options)  # track, car, contact listener; its step(None) is ours
+        self._map = self._draw_map()
+        track = np.asarray(self.track, dtype=np.float64)
+        self._beta, self._centre, self._tile = track[:, 1], track[:, 2:4].copy(), 0
+        self._frames = 0
+        self._offroad = self._no_progress = 0
+        self._score = 0.0
+        self._stack[:] = self._frame(self.size)
+        return self._obs(), {}
+
+    def step(self, action):
+        if action is None:  # CarRacing.reset's own first step: nothing to simulate or draw yet
+            return None, 0.0, False, False, {}
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (3,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"{ENV_ID}: action must be 3 finite numbers (steer, gas, brake), got {action!r}")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        tiles_before = self.tile_visited_count
+        score, terminated, truncated, left_playfield = 0.0, False, False, False
+        offroad_frames = 0
+        for _ in range(self.action_repeat):
+            self.car.steer(-action[0])
+            self.car.gas(action[1])
+            self.car.brake(action[2])
+            self.car.step(1.0 / FPS)
+            self.world.Step(1.0 / FPS, 6 * 30, 2 * 30)
+            self.t += 1.0 / FPS
+            self._frames += 1
+            self.reward -= 0.1  # CarRacing-v3's score: 1000/N per new tile (added by its contact listener), -0.1/frame
+            self.car.fuel_spent = 0.0
+            offroad_frames += not self._on_road()
+            x, y = self.car.hull.position
+            if abs(x) > PLAYFIELD or abs(y) > PLAYFIELD:
+                left_playfield = True
+                break
+            if self.tile_visited_count == len(self.track) or self.new_lap:
+                break
+        score = self.reward - self.prev_reward
+        self.prev_reward = self.reward
+        if left_playfield:
+            score = -100.0
+        self._score += score
+        tiles = self.tile_visited_count - tiles_before
+        offroad = offroad_frames > 0 and not self._on_road()
+        self._offroad = self._offroad + 1 if offroad else 0
+        self._no_progress = 0 if tiles else self._no_progress + 1
+        reward = self.tile_reward * tiles - self.time_penalty - (self.offroad_penalty if offroad else 0.0)
+        lap = self.tile_visited_count == len(self.track) or self.new_lap
+        terminated = lap or left_playfield or self._offroad >= self.offroad_limit
+        truncated = not terminated and (self._no_progress >= self.no_progress_limit or self._frames >= self.max_frames)
+        self._stack[:-1] = self._stack[1:]
+        self._stack[-1] = self._frame(self.size)
+        info = {"carracing_score": self._score, "tiles": self.tile_visited_count, "lap_finished": lap,
+                "offroad": offroad}
+        if terminated or truncated:
+            info["is_success"] = lap
+        return self._obs(), float(reward), terminated, truncated, info
+
+    def close(self):
+        self._destroy()
+
+
+def make_racing(features: str | None = None, vit_path: str | None = None, vit_arch: str = "dino-vits16",
+                vit_block: int = -1, vit_pool: int = 2, vit_size: int | None = None, **kwargs) -> gym.Env:
+    """The racing env; with ``features="vit"`` also a ``features`` leaf of frozen ViT (DINO) embeddings.
+
+    ``vit_path``: a local Hugging Face model directory (``facebook/dino-vits16`` or
+    ``facebook/dinov2-small``); null uses a randomly initialised ``vit_arch`` backbone and says so.
+    """
+    env = RacingEnv(**kwargs)
+    if features is None:
+        return env
+    if features != "vit":
+        raise ValueError(f"{ENV_ID}: features must be null or 'vit', got {features!r}")
+    from softac.nets.vit import FrozenViT, ViTFeatures
+
+    vit = FrozenViT.build(vit_path, vit_arch, block=vit_block, pool=vit_pool, image_size=vit_size)
+    return ViTFeatures(env, vit, keep_image=True)
+
+
+def register() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(ENV_ID, entry_point=make_racing, disable_env_checker=True, order_enforce=False)

@@ -1,0 +1,135 @@
+"""Image replay: stacks rebuilt at sample time equal the stacks the env emitted, never across episodes."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from softac.buffers import ReplayBuffer
+from softac.buffers.frames import FrameReplayBuffer, frame_stack_keys, make_replay_buffer
+
+S = 4
+
+
+def _space():
+    return gym.spaces.Dict({"image": gym.spaces.Box(0, 2**30, (S, 3), np.int32),
+                            "state": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)})
+
+
+class _Stacks:
+    """n envs whose frame (episode id, step, env) is unique; episodes of 1..3 steps, some truncated."""
+
+    def __init__(self, n, rng):
+        self.n, self.rng, self.episodes = n, rng, 0
+        self.stack = np.zeros((n, S, 3), np.int32)
+        self.step_i = np.zeros(n, np.int64)
+        self.length = np.zeros(n, np.int64)
+        self.ep = np.zeros(n, np.int64)
+        for i in range(n):
+            self._reset(i)
+
+    def _reset(self, i):
+        self.episodes += 1
+        self.ep[i], self.step_i[i], self.length[i] = self.episodes, 0, self.rng.integers(1, 4)
+        self.stack[i] = [self.episodes, 0, i]  # the reset pads the stack with its first frame
+
+    def obs(self):
+        return {"image": self.stack.copy(), "state": self.stack[:, -1, :2].astype(np.float32)}
+
+    def step(self):
+        self.step_i += 1
+        self.stack[:, :-1] = self.stack[:, 1:]
+        self.stack[:, -1] = np.stack([self.ep, self.step_i, np.arange(self.n)], 1)
+        done = self.step_i >= self.length
+        terminated = done & (self.rng.random(self.n) < 0.5)
+        final = self.obs()
+        for i in np.flatnonzero(done):
+            self._reset(i)
+        return final, terminated, done
+
+
+def _fill(buffers, n_envs, adds, seed=0):
+    rng = np.random.default_rng(seed)
+    env = _Stacks(n_envs, rng)
+    obs = env.obs()
+    for _ in range(adds):
+        action = rng.uniform(-1, 1, (n_envs, 1)).astype(np.float32)
+        reward = rng.normal(size=n_envs).astype(np.float32)
+        next_obs, terminated, _ = env.step()
+        for b in buffers:
+            b.add(obs, action, reward, next_obs, terminated)
+        obs = env.obs()
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_stacks_match_what_the_env_emitted_across_episode_ends_and_ring_wraps(n_envs):
+    naive = ReplayBuffer(10_000, _space(), 1, 0.9, 8)
+    frames = FrameReplayBuffer(60, _space(), 1, 0.9, 8, frame_keys=("image",), n_envs=n_envs)
+    _fill([naive, frames], n_envs, 300)
+    # Episodes of 1..3 steps need more than 1.04 frames per transition: the oldest ones were dropped.
+    assert 0 < len(frames) <= 60
+    k = len(frames)
+    got = frames.gather(frames.index(torch.arange(k)))
+    want = torch.arange(len(naive) - k, len(naive))
+    for key in ("image", "state"):
+        assert torch.equal(got.obs[key], naive.obs[key][want]), key
+        assert torch.equal(got.next_obs[key], naive.next_obs[key][want]), key
+    assert torch.equal(got.action, naive.action[want])
+    assert torch.equal(got.reward, naive.reward[want])
+    assert torch.allclose(got.discount, 0.9 * (1 - naive.terminated[want]))
+    # A stack never mixes episodes: every frame of obs and next_obs has the same episode id.
+    for leaf in (got.obs["image"], got.next_obs["image"]):
+        assert torch.all(leaf[:, :, 0] == leaf[:, -1:, 0])
+
+
+def test_sample_is_uniform_over_valid_transitions_and_memory_bound():
+    frames = FrameReplayBuffer(40, _space(), 1, 0.99, 512, frame_keys=("image",))
+    _fill([frames], 1, 200, seed=1)
+    batch = frames.sample()
+    assert torch.all(batch.obs["image"][:, :, 0] == batch.obs["image"][:, -1:, 0])
+    assert torch.all(batch.next_obs["image"][:, :-1] == batch.obs["image"][:, 1:])
+    # Memory: frame slots per transition for a 1e6 buffer (the stack of 4 costs 8 frames naively).
+    tiny = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (S, 1, 1), np.uint8)})
+    big = FrameReplayBuffer(1_000_000, tiny, 3, 0.99, 2, frame_keys=("image",))
+    assert big.frames_per_transition <= 1.05
+
+
+def test_a_leaf_that_does_not_slide_is_refused():
+    frames = FrameReplayBuffer(10, _space(), 1, 0.9, 2, frame_keys=("image",))
+    obs = {"image": np.zeros((1, S, 3), np.int32), "state": np.zeros((1, 2), np.float32)}
+    bad = {"image": np.ones((1, S, 3), np.int32), "state": np.zeros((1, 2), np.float32)}
+    with pytest.raises(ValueError, match="not a frame stack"):
+        frames.add(obs, np.zeros((1, 1)), np.zeros(1), bad, np.zeros(1))
+
+
+def test_racing_env_gets_the_frame_buffer_and_keeps_the_true_final_frame():
+    import softac  # noqa: F401
+    from softac.config import EnvConfig
+    from softac.envs import make_vector_env
+    from softac.train.collector import Collector
+
+    envs = make_vector_env(EnvConfig(id="softac/Racing-v0", kwargs={"max_frames": 30, "size": 16}))
+    assert frame_stack_keys(envs) == ("image",)
+    space = envs.single_observation_space
+    frames = make_replay_buffer(envs, 200, space, 3, 0.99, 4)
+    assert isinstance(frames, FrameReplayBuffer)
+    naive = ReplayBuffer(200, space, 3, 0.99, 4)
+
+    class Tee:
+        def add(self, *args):
+            frames.add(*args)
+            naive.add(*args)
+
+    collector = Collector(envs, Tee())
+    collector.reset(0)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(100):
+        ends += len(collector.step(np.stack([rng.uniform(-1, 1, 3)]).astype(np.float32)))
+    envs.close()
+    assert ends >= 3
+    got = frames.gather(frames.index(torch.arange(len(frames))))
+    want = torch.arange(len(naive) - len(frames), len(naive))
+    assert torch.equal(got.obs["image"], naive.obs["image"][want])
+    assert torch.equal(got.next_obs["image"], naive.next_obs["image"][want])
+    assert torch.equal(got.obs["state"], naive.obs["state"][want])
