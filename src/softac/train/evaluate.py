@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -11,8 +13,12 @@ from softac.envs import make_env
 
 
 def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True) -> dict:
-    """Run ``episodes`` episodes on fresh envs seeded ``seed, seed+1, ...``; returns summary figures."""
-    env = make_env(env_cfg)
+    """Run ``episodes`` episodes on fresh envs seeded ``seed, seed+1, ...``; returns summary figures.
+
+    Returns are the task's own score: a reward reshaped for training (``refined_reward``) is not
+    used here, so evaluations compare with published figures.
+    """
+    env = make_env(dataclasses.replace(env_cfg, refined_reward=False))
     returns, lengths, successes = [], [], []
     device = torch.device(device)
     try:

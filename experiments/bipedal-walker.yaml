@@ -1,0 +1,22 @@
+description: SAC tuned for BipedalWalker-v3 (goal ≥ 300 eval return by 300k env steps)
+env:
+  id: BipedalWalker-v3
+algo:
+  name: sac
+  lr_actor: 7.3e-4
+  lr_critic: 7.3e-4
+  lr_alpha: 7.3e-4
+  gamma: 0.98
+  tau: 0.02
+  batch_size: 256
+  hidden_sizes: [256, 256]
+  learning_starts: 10000
+buffer:
+  capacity: 300000
+  save_with_checkpoint: true
+run:
+  total_steps: 500000
+  eval_every: 25000
+  eval_episodes: 10
+  checkpoint_every: 50000
+  log_every: 5000

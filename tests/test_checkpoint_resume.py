@@ -1,0 +1,74 @@
+"""Checkpoints: round trip, refusal of bad files, exact resume, no silent overwrite, NaN stop."""
+
+import pytest
+import torch
+
+from softac.config import ConfigError
+from softac.policy import load_learner
+from softac.train import train
+from softac.train.checkpoint import CheckpointError, load_checkpoint
+from softac.train.loop import NonFiniteLoss
+
+
+def _params(algo):
+    return torch.cat([p.detach().flatten() for m in (algo.actor, algo.critic, algo.critic_target) for p in m.parameters()])
+
+
+def test_round_trip_and_refusals(tmp_path, tiny_cfg):
+    cfg = tiny_cfg()
+    train(cfg, run_dir=tmp_path / "a")
+    _, algo, state = load_learner(tmp_path / "a")
+    assert state["step"] == 600
+    obs = {"obs": torch.randn(5, 3)}
+    _, algo2, _ = load_learner(tmp_path / "a" / "checkpoint.pt")
+    assert torch.equal(algo.act(obs, True), algo2.act(obs, True))
+
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing")
+    raw = (tmp_path / "a" / "checkpoint.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="truncated or not a softac checkpoint") as e:
+        load_checkpoint(tmp_path / "cut.pt")
+    assert "\n" not in str(e.value)
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a softac checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    # Resuming with a different learning setup is refused.
+    with pytest.raises(CheckpointError, match="another config.*algo.batch_size"):
+        train(tiny_cfg("algo.batch_size=64"), resume=True, run_dir=tmp_path / "a")
+
+
+def test_existing_run_is_never_overwritten(tmp_path, tiny_cfg):
+    cfg = tiny_cfg("run.total_steps=250")
+    train(cfg, run_dir=tmp_path / "r")
+    before = (tmp_path / "r" / "checkpoint.pt").read_bytes()
+    with pytest.raises(ConfigError, match="already exists; pass --resume.*or --force"):
+        train(cfg, run_dir=tmp_path / "r")
+    assert (tmp_path / "r" / "checkpoint.pt").read_bytes() == before
+    train(cfg, run_dir=tmp_path / "r", force=True)
+
+
+def test_resume_reproduces_the_uninterrupted_run(tmp_path, tiny_cfg):
+    # A run killed after its checkpoint at step 300 and resumed must make the same updates
+    # (same env states, same random actions, same minibatches) as the run that never stopped.
+    full = train(tiny_cfg("buffer.save_with_checkpoint=true"), run_dir=tmp_path / "full")
+    train(tiny_cfg("buffer.save_with_checkpoint=true", "run.total_steps=300"), run_dir=tmp_path / "half")
+    resumed = train(tiny_cfg("buffer.save_with_checkpoint=true", "run.total_steps=600"), resume=True,
+                    run_dir=tmp_path / "half")
+    _, a, sa = load_learner(tmp_path / "full")
+    _, b, sb = load_learner(tmp_path / "half")
+    assert sa["step"] == sb["step"] == 600 and sa["updates"] == sb["updates"] > 0
+    assert torch.equal(_params(a), _params(b))
+    assert torch.equal(a.log_alpha, b.log_alpha)
+    assert full.final_eval["returns"] == resumed.final_eval["returns"]
+    rows = (tmp_path / "half" / "train.csv").read_text().splitlines()
+    assert len(rows) == len((tmp_path / "full" / "train.csv").read_text().splitlines())
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, tiny_cfg):
+    cfg = tiny_cfg("algo.reward_scale=1e39", "run.checkpoint_every=100", "run.log_every=50")
+    with pytest.raises(NonFiniteLoss, match="NaN or inf"):
+        train(cfg, run_dir=tmp_path / "nan")
+    _, algo, state = load_learner(tmp_path / "nan")
+    assert state["step"] == 100 and state["updates"] == 0  # the loss blew up at the first update (step 200)
+    assert torch.isfinite(_params(algo)).all()

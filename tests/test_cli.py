@@ -1,0 +1,50 @@
+"""The command line end to end on a tiny run: train -> eval -> plot -> video, and presets."""
+
+import subprocess
+import sys
+
+
+def softac(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "softac.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+def test_train_eval_plot_video(tmp_path):
+    tiny = ["algo.hidden_sizes=[16,16]", "algo.batch_size=16", "algo.learning_starts=100", "run.total_steps=400",
+            "run.eval_every=200", "run.eval_episodes=1", "run.progress=false", "buffer.capacity=1000"]
+    for seed in (0, 1):
+        p = softac("train", "pendulum", *tiny, f"run.seed={seed}", "--run-dir", tmp_path / f"run{seed}", cwd=tmp_path)
+        assert p.returncode == 0, p.stderr
+        assert "final eval: return" in p.stdout
+    run = tmp_path / "run0"
+    for f in ("config.yaml", "checkpoint.pt", "train.csv", "eval.csv", "episodes.csv", "final_eval.txt"):
+        assert (run / f).exists(), f
+    assert any((run / "tb").iterdir())
+
+    p = softac("eval", run, "--episodes", 3, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "over 3 episodes" in p.stdout and "±" in p.stdout and "min" in p.stdout
+
+    p = softac("plot", tmp_path / "run0", tmp_path / "run1", "--out", tmp_path / "curves.png", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "curves.png").read_bytes()[:4] == b"\x89PNG"
+
+    p = softac("video", run, "--out", tmp_path / "policy.gif", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "policy.gif").read_bytes()[:3] == b"GIF"
+
+    p = softac("eval", tmp_path / "nowhere", cwd=tmp_path)
+    assert p.returncode == 2 and "no checkpoint" in p.stderr
+
+
+def test_presets_lists_one_line_each(tmp_path):
+    p = softac("presets", cwd=tmp_path)
+    assert p.returncode == 0
+    lines = p.stdout.strip().splitlines()
+    assert any(line.startswith("pendulum ") for line in lines)
+    assert all(len(line.split(None, 1)) == 2 for line in lines)  # name and description
+
+
+def test_python_api_matches_cli():
+    from softac import SAC, SACConfig, train  # noqa: F401  the public API
+
+    assert SACConfig().aggregation == "min" and SACConfig().n_critics == 2
