@@ -137,6 +137,141 @@ ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig}
 
 
 @dataclass(frozen=True)
+class TD3Config:
+    name: Literal["td3"] = "td3"
+    """The learner: TD3 (Fujimoto et al. 2018); DDPG is the setting n_critics=1, policy_delay=1, target_noise=0."""
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    """Discount factor gamma."""
+    tau: float = bounded(0.005, 0.0, 1.0, lo_open=True)
+    """Polyak coefficient of the actor and critic targets (report 001's polyak p = 1 - tau)."""
+    lr_actor: float = bounded(1e-3, 0.0, lo_open=True)
+    """Adam learning rate of the actor."""
+    lr_critic: float = bounded(1e-3, 0.0, lo_open=True)
+    """Adam learning rate of the critics."""
+    batch_size: int = bounded(256, 1)
+    """Transitions per gradient step."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of actor and critics."""
+    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
+    """Hidden activation."""
+    n_critics: int = bounded(2, 1)
+    """Critics (TD3: 2, twin critics with a min target; DDPG: 1)."""
+    aggregation: Literal["min", "mean", "median"] = "min"
+    """How the target aggregates the critics (TD3's clipped double Q is min)."""
+    policy_delay: int = bounded(2, 1)
+    """Actor and target updates once every d critic updates (TD3: 2; DDPG: 1)."""
+    target_noise: float = bounded(0.2, 0.0)
+    """Target policy smoothing: std of the Gaussian noise on the target action (TD3: 0.2; DDPG: 0)."""
+    target_noise_clip: float = bounded(0.5, 0.0)
+    """Target policy smoothing: the noise is clipped to [-c, c]."""
+    exploration: Literal["gaussian", "ou"] = "gaussian"
+    """Exploration noise added to the actor's action while training: Gaussian or Ornstein-Uhlenbeck."""
+    exploration_sigma: float = bounded(0.1, 0.0)
+    """Std of the Gaussian exploration noise, or the OU diffusion sigma (actions are in [-1, 1])."""
+    ou_theta: float = bounded(0.15, 0.0)
+    """OU mean-reversion rate theta: dx = theta (mu - x) dt + sigma sqrt(dt) N(0, 1)."""
+    ou_mu: float = 0.0
+    """OU long-run mean mu."""
+    ou_dt: float = bounded(1e-2, 0.0, lo_open=True)
+    """OU time step dt (the noise state is reset to mu at each episode start)."""
+    learning_starts: int = bounded(10000, 0)
+    """Uniform random actions, and no updates, until this many env steps."""
+    update_every: int = bounded(1, 1)
+    """Run the updates every K env steps (K * gradient_steps updates each time)."""
+    gradient_steps: int = bounded(1, 1)
+    """Critic gradient steps per env step."""
+    actor_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the actor reads; null means all leaves."""
+    critic_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the critics read; null means all leaves."""
+    precision: Literal["fp32", "bf16"] = "fp32"
+    """Matmul precision of the update: bf16 autocast with fp32 master weights and losses, or plain fp32."""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    name: Literal["ppo"] = "ppo"
+    """The learner: PPO with the clipped surrogate (Schulman et al. 2017); envs: env.n_envs through the vector API."""
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    """Discount factor gamma."""
+    gae_lambda: float = bounded(0.95, 0.0, 1.0)
+    """GAE lambda (1: Monte-Carlo advantages, 0: one-step TD errors)."""
+    lr: float = bounded(3e-4, 0.0, lo_open=True)
+    """Adam learning rate of policy and value function (one optimizer, one combined loss)."""
+    n_steps: int = bounded(2048, 1)
+    """Env steps per env in each rollout (a rollout holds n_steps x env.n_envs transitions)."""
+    batch_size: int = bounded(64, 1)
+    """Transitions per minibatch."""
+    n_epochs: int = bounded(10, 1)
+    """Passes over each rollout."""
+    clip_range: float = bounded(0.2, 0.0, lo_open=True)
+    """epsilon of the clipped surrogate: the ratio is clipped to [1 - eps, 1 + eps]."""
+    clip_range_vf: Optional[float] = bounded(None, 0.0, lo_open=True)
+    """Value clipping: V is kept within this of its rollout value; null leaves the value loss unclipped."""
+    ent_coef: float = bounded(0.0, 0.0)
+    """Entropy bonus coefficient c2."""
+    vf_coef: float = bounded(0.5, 0.0)
+    """Value loss coefficient c1."""
+    max_grad_norm: Optional[float] = bounded(0.5, 0.0, lo_open=True)
+    """Gradients are clipped to this global norm; null disables clipping."""
+    normalize_advantage: bool = True
+    """Normalise advantages to zero mean, unit std within each minibatch."""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the policy and the value function (report 002: 512, 256)."""
+    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "tanh"
+    """Hidden activation (tanh as in report 002)."""
+    tanh_mean: bool = False
+    """Squash the Gaussian mean with tanh (report 002's tanh-scaled output layer)."""
+    log_std_init: float = 0.0
+    """Initial log std of the state-independent Gaussian policy."""
+    normalize_obs: bool = True
+    """Running mean/std observation normalisation; the statistics are saved and used by the deployed actor."""
+    normalize_reward: bool = True
+    """Scale rewards by the running std of the discounted return (statistics saved with the checkpoint)."""
+    clip_obs: float = bounded(10.0, 0.0, lo_open=True)
+    """Normalised observations are clipped to [-c, c]."""
+    clip_reward: float = bounded(10.0, 0.0, lo_open=True)
+    """Normalised rewards are clipped to [-c, c]."""
+    actor_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the policy reads; null means all leaves."""
+    critic_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the value function reads; null means all leaves."""
+
+
+@dataclass(frozen=True)
+class SARSAConfig:
+    name: Literal["sarsa"] = "sarsa"
+    """The learner: linear semi-gradient SARSA on one-hot binned states (report 002's feature association)."""
+    gamma: float = bounded(0.99, 0.0, 1.0)
+    """Discount factor gamma."""
+    lr: float = bounded(0.1, 0.0, lo_open=True)
+    """Step size alpha of the semi-gradient update w <- w + alpha delta x."""
+    bins: int = bounded(10, 2)
+    """Bins per state dimension; the one-hot feature vector has bins^dims entries."""
+    obs_low: Optional[tuple[float, ...]] = None
+    """Lower edge of the bins per state dimension; null takes the observation space's bounds."""
+    obs_high: Optional[tuple[float, ...]] = None
+    """Upper edge of the bins per state dimension; null takes the observation space's bounds."""
+    obs_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves that are discretised; null means all leaves."""
+    action_bins: int = bounded(3, 2)
+    """Discrete levels per action dimension, evenly spaced in [-1, 1]; the action set has action_bins^A members."""
+    epsilon_start: float = bounded(1.0, 0.0, 1.0)
+    """Exploration rate of the epsilon-greedy policy at the first step."""
+    epsilon_end: float = bounded(0.05, 0.0, 1.0)
+    """Exploration rate after the decay."""
+    epsilon_decay_steps: int = bounded(50_000, 1)
+    """Env steps over which epsilon decays linearly from epsilon_start to epsilon_end."""
+    init_q: float = 0.0
+    """Initial value of every weight (Q of unvisited states; optimistic values drive systematic exploration)."""
+    max_memory_mb: float = bounded(1024.0, 0.0, lo_open=True)
+    """Refuse settings whose weight table (bins^dims x actions x 4 bytes) would exceed this."""
+
+
+ALGO_CONFIGS.update({"td3": TD3Config, "ppo": PPOConfig, "sarsa": SARSAConfig})
+
+
+@dataclass(frozen=True)
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""

@@ -19,6 +19,15 @@ class CSVLog:
 
     def write(self, row: dict) -> None:
         new = self.fields is None
+        if not new and any(k not in self.fields for k in row):
+            # A column that appears later (losses once updates start) widens the file instead of being dropped.
+            with open(self.path) as f:
+                rows = list(csv.DictReader(f))
+            self.fields += [k for k in row if k not in self.fields]
+            with open(self.path, "w", newline="") as f:
+                w = csv.DictWriter(f, self.fields)
+                w.writeheader()
+                w.writerows(rows)
         if new:
             self.fields = list(row)
         with open(self.path, "a", newline="") as f:

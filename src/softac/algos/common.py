@@ -17,10 +17,15 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
-def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, max_grad_norm: float | None = None) -> torch.Tensor | None:
+    """Backward and step; with ``max_grad_norm``, gradients are first clipped to that global norm (returned)."""
     opt.zero_grad(set_to_none=True)
     loss.backward()
+    norm = None
+    if max_grad_norm is not None:
+        norm = nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], max_grad_norm)
     opt.step()
+    return norm
 
 
 @contextlib.contextmanager

@@ -1,4 +1,4 @@
 from softac.nets.encoders import FlatEncoder, make_encoder, mlp
-from softac.nets.heads import QEnsemble, SquashedGaussianActor
+from softac.nets.heads import DeterministicActor, QEnsemble, SquashedGaussianActor
 
-__all__ = ["FlatEncoder", "make_encoder", "mlp", "QEnsemble", "SquashedGaussianActor"]
+__all__ = ["FlatEncoder", "make_encoder", "mlp", "QEnsemble", "SquashedGaussianActor", "DeterministicActor"]

@@ -40,6 +40,22 @@ class SquashedGaussianActor(nn.Module):
         return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
 
 
+class DeterministicActor(nn.Module):
+    """mu(s) = tanh(f(s)): the deterministic policy of DDPG and TD3, actions in [-1, 1]."""
+
+    def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], activation: str = "relu"):
+        super().__init__()
+        self.encoder = encoder
+        self.net = mlp([encoder.out_dim, *hidden, action_dim], activation)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.tanh(self.net(self.encoder(obs)).float())
+
+    def act(self, obs, deterministic: bool = True) -> torch.Tensor:
+        """The deployed policy is mu(s) itself; exploration noise belongs to training, not to the actor."""
+        return self(obs)
+
+
 class EnsembleLinear(nn.Module):
     """N independent linear layers applied as one batched matmul: ``[N, B, in] -> [N, B, out]``."""
 

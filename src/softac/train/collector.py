@@ -8,6 +8,18 @@ import numpy as np
 
 
 @dataclass
+class Transition:
+    """One vector step as on-policy learners see it (``next_obs`` is the true final obs where an episode ended)."""
+
+    obs: dict
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: dict
+    terminated: np.ndarray
+    done: np.ndarray  # terminated | truncated: the episode ended here (a truncation still bootstraps)
+
+
+@dataclass
 class Episode:
     ret: float
     length: int
@@ -26,6 +38,7 @@ class Collector:
         self.envs, self.sink = envs, sink
         self.n = envs.num_envs
         self.obs: dict | None = None
+        self.transition: Transition | None = None  # the last step, for learners that observe every step
         self.ep_return = np.zeros(self.n)
         self.ep_length = np.zeros(self.n, dtype=np.int64)
 
@@ -46,6 +59,9 @@ class Collector:
                     next_obs[k][i] = info["final_obs"][i][k]
         if self.sink is not None:
             self.sink.add(self.obs, action, reward, next_obs, terminated)
+            if done.any() and hasattr(self.sink, "end_episodes"):
+                self.sink.end_episodes(done)  # hindsight replay needs episode bounds, truncations included
+        self.transition = Transition(self.obs, action, reward, next_obs, terminated, done)
         self.ep_return += reward
         self.ep_length += 1
         finished = []

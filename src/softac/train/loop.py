@@ -1,4 +1,11 @@
-"""The training loop: ``train(cfg) -> Results``, for every off-policy learner."""
+"""The training loop: ``train(cfg) -> Results``, for every learner.
+
+Off-policy learners (``algo.off_policy``: SAC, TD3/DDPG) get the replay buffer: uniform random
+actions until ``learning_starts``, then K updates every K env steps on sampled batches. On-policy
+learners (PPO, SARSA) keep their own memory: the loop hands each step to ``algo.observe(transition)``,
+which returns metrics when it has updated (PPO after a full rollout, SARSA every step), else None.
+Off-policy learners may also have ``observe`` (TD3 resets its exploration noise at episode ends).
+"""
 
 from __future__ import annotations
 
@@ -42,6 +49,11 @@ class Results:
     @property
     def steps_per_second(self) -> float:
         return self.steps / max(self.wall_time, 1e-9)
+
+
+def _loss_total(metrics: dict):
+    """The sum of the ``loss_*`` metrics: non-finite once any of them is."""
+    return sum((v for k, v in metrics.items() if k.startswith("loss_")), torch.zeros(()))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -92,8 +104,11 @@ class Trainer:
         space = self.envs.single_observation_space
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
-        self.buffer = ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
-                                   cfg.algo.batch_size, self.device, seed=cfg.run.seed)
+        self.off_policy = getattr(self.algo, "off_policy", True)
+        self.buffer = (ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
+                                    cfg.algo.batch_size, self.device, seed=cfg.run.seed) if self.off_policy else None)
+        if hasattr(self.algo, "summary"):
+            print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
         self.step, self.updates, self.elapsed = 0, 0, 0.0
         self.evals: list[tuple[int, float]] = []
@@ -104,7 +119,7 @@ class Trainer:
         return {"config": to_dict(self.cfg), "step": self.step, "updates": self.updates, "elapsed": self.elapsed,
                 "evals": [list(e) for e in self.evals], "algo": self.algo.state_dict(),
                 "collector": self.collector.state_dict(),
-                "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint else None,
+                "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
                 "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}}
 
     def load_state_dict(self, state: dict) -> None:
@@ -141,10 +156,12 @@ class Trainer:
         last_eval = self.evals[-1][1] if self.evals else None
         recent: list = []
         metrics: dict = {}
-        updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n
+        learning_starts = cfg.algo.learning_starts if self.off_policy else 0
+        updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
+        observe = getattr(algo, "observe", None)
         try:
             while self.step < cfg.run.total_steps:
-                if self.step < cfg.algo.learning_starts:
+                if self.step < learning_starts:
                     action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
                 else:
                     action = algo.act(obs_to_tensor(self.collector.obs, self.device)).cpu().numpy()
@@ -153,7 +170,13 @@ class Trainer:
                     log.log("episodes", self.step + n, {"return": ep.ret, "length": ep.length,
                                                         **({"success": float(ep.success)} if ep.success is not None else {})})
                 prev, self.step = self.step, self.step + n
-                if self.step >= cfg.algo.learning_starts and (self.step // n) % cfg.algo.update_every == 0:
+                if observe is not None:
+                    observed = observe(self.collector.transition)
+                    if observed is not None:
+                        metrics = dict(observed)
+                        self.updates += int(metrics.pop("updates", 1))
+                        self.loss_sum += _loss_total(metrics)
+                if self.off_policy and self.step >= learning_starts and (self.step // n) % cfg.algo.update_every == 0:
                     for _ in range(updates_per_call):
                         metrics = algo.update(self.buffer.sample())
                         self.loss_sum += metrics["loss_q"] + metrics["loss_pi"]
