@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from softac.buffers import ReplayBuffer
-from softac.buffers.frames import FrameReplayBuffer, frame_stack_keys, make_replay_buffer
+from softac.buffers.frames import FrameReplayBuffer, frame_replay, frame_stack_keys
 
 S = 4
 
@@ -104,14 +104,17 @@ def test_a_leaf_that_does_not_slide_is_refused():
 
 def test_racing_env_gets_the_frame_buffer_and_keeps_the_true_final_frame():
     import softac  # noqa: F401
-    from softac.config import EnvConfig
     from softac.envs import make_vector_env
     from softac.train.collector import Collector
 
-    envs = make_vector_env(EnvConfig(id="softac/Racing-v0", kwargs={"max_frames": 30, "size": 16}))
+    from softac.config import Config, replace
+
+    cfg = replace(Config(), **{"env.id": "softac/Racing-v0", "env.kwargs": {"max_frames": 30, "size": 16},
+                               "buffer.capacity": 200})
+    envs = make_vector_env(cfg.env)
     assert frame_stack_keys(envs) == ("image",)
     space = envs.single_observation_space
-    frames = make_replay_buffer(envs, 200, space, 3, 0.99, 4)
+    frames = frame_replay(cfg, envs, 3)
     assert isinstance(frames, FrameReplayBuffer)
     naive = ReplayBuffer(200, space, 3, 0.99, 4)
 

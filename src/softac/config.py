@@ -95,6 +95,15 @@ class SACConfig:
     """Observation leaves the actor reads; null means all leaves."""
     critic_keys: Optional[tuple[str, ...]] = None
     """Observation leaves the critics read; null means all leaves (asymmetric SAC: add privileged ones)."""
+    share_encoder: bool = True
+    """Actor and critics read an image (or ViT-feature) leaf through one encoder, trained by the critic loss
+    (report 000 §3.3); off gives each network its own encoder."""
+    actor_encoder_grad: bool = False
+    """With a shared encoder, the actor loss trains it too; off, the actor reads its features detached."""
+    cnn_channels: tuple[int, ...] = (32, 64, 64)
+    """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
+    encoder_features: int = bounded(256, 1)
+    """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
     precision: Literal["fp32", "bf16"] = "fp32"
     """Matmul precision of the update: bf16 autocast with fp32 master weights and losses, or plain fp32."""
 

@@ -21,15 +21,22 @@ class SAC:
 
     def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
-        self.actor = SquashedGaussianActor(make_encoder(obs_space, cfg.actor_keys), action_dim, cfg.hidden_sizes,
+        # Image leaves: with share_encoder the critic's encoder is the actor's too (detached unless actor_encoder_grad).
+        critic_encoder = make_encoder(obs_space, cfg.critic_keys, cfg)
+        actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
+                                     detach_shared=not cfg.actor_encoder_grad)
+        self.actor = SquashedGaussianActor(actor_encoder, action_dim, cfg.hidden_sizes,
                                            cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
-        self.critic = QEnsemble(make_encoder(obs_space, cfg.critic_keys), action_dim, cfg.hidden_sizes,
+        self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)
         self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
-        self.actor_opt = adam(self.actor.parameters(), cfg.lr_actor)
+        critic_params = {id(p) for p in self.critic.parameters()}
+        # A detached shared encoder belongs to the critic's optimizer alone.
+        self.actor_opt = adam([p for p in self.actor.parameters()
+                               if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
         self._online = list(self.critic.parameters())

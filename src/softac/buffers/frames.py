@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from softac.buffers.replay import Batch, ReplayBuffer, torch_dtype
+from softac.buffers.replay import Batch, torch_dtype
 
 FRAME_SLACK = 0.04  # extra frame slots per transition: episode ends and starts
 CHECKED_ADDS = 64   # adds whose stacks are checked to slide by one frame (a wrong frame-leaf declaration fails early)
@@ -36,14 +36,13 @@ def frame_stack_keys(envs) -> tuple[str, ...]:
     return tuple(keys[0]) if keys and keys[0] else ()
 
 
-def make_replay_buffer(envs, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float,
-                       batch_size: int, device="cpu", seed: int = 0):
-    """A :class:`FrameReplayBuffer` when the env declares frame stacks, else a :class:`ReplayBuffer`."""
+def frame_replay(cfg, envs, action_dim: int, device="cpu") -> "FrameReplayBuffer | None":
+    """The Trainer's replay for an env that declares frame stacks (``cfg`` a :class:`Config`); else None."""
     keys = frame_stack_keys(envs)
-    if keys:
-        return FrameReplayBuffer(capacity, obs_space, action_dim, gamma, batch_size, device, seed, keys,
-                                 n_envs=getattr(envs, "num_envs", 1))
-    return ReplayBuffer(capacity, obs_space, action_dim, gamma, batch_size, device, seed)
+    if not keys:
+        return None
+    return FrameReplayBuffer(cfg.buffer.capacity, envs.single_observation_space, action_dim, cfg.algo.gamma,
+                             cfg.algo.batch_size, device, cfg.run.seed, keys, n_envs=envs.num_envs)
 
 
 class FrameReplayBuffer:

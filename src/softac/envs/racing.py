@@ -17,7 +17,9 @@ with all four wheels off the road. The episode terminates on a completed lap, af
 ``offroad_limit`` steps off the road in a row, or on leaving the playfield; it is truncated after
 ``no_progress_limit`` steps without a new tile or after ``max_frames`` physics frames.
 ``info["carracing_score"]`` is CarRacing-v3's own score of the episode so far (1000/N per tile,
--0.1 per frame, -100 for leaving the playfield), so results compare with published ones.
+-0.1 per frame, -100 for leaving the playfield), so results compare with published ones;
+``rules="carracing"`` makes that score the reward and keeps only CarRacing-v3's endings (lap,
+playfield, ``max_frames`` = 1000 frames), which is how a trained policy is scored against them.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class RacingEnv(CarRacing):
     def __init__(self, size: int = 64, frame_stack: int = 4, view: float = 50.0, action_repeat: int = 1,
                  tile_reward: float = 1.0, time_penalty: float = 0.05, offroad_penalty: float = 0.5,
                  offroad_limit: int = 50, no_progress_limit: int = 100, max_frames: int = 1000,
-                 map_resolution: float = 2.0, lap_complete_percent: float = 0.95,
+                 map_resolution: float = 2.0, lap_complete_percent: float = 0.95, rules: str = "softac",
                  render_mode: str | None = None, render_size: int = 256):
         for name, value, lo in (("size", size, 8), ("frame_stack", frame_stack, 1), ("action_repeat", action_repeat, 1),
                                 ("offroad_limit", offroad_limit, 1), ("no_progress_limit", no_progress_limit, 1),
@@ -64,6 +66,9 @@ class RacingEnv(CarRacing):
                 raise ValueError(f"{ENV_ID}: {name} must be an integer >= {lo}, got {value!r}")
         if view <= 0 or map_resolution <= 0:
             raise ValueError(f"{ENV_ID}: view and map_resolution must be > 0, got {view!r}, {map_resolution!r}")
+        if rules not in ("softac", "carracing"):
+            raise ValueError(f"{ENV_ID}: rules must be 'softac' or 'carracing', got {rules!r}")
+        self.rules = rules
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"{ENV_ID}: render_mode must be None or 'rgb_array', got {render_mode!r}")
         super().__init__(render_mode=None, lap_complete_percent=lap_complete_percent, continuous=True)
@@ -199,7 +204,10 @@ class RacingEnv(CarRacing):
         return self._obs(), {}
 
     def step(self, action):
-        if action is None:  # CarRacing.reset's own first step: nothing to simulate or draw yet
+        if action is None:  # CarRacing.reset's own first step: one physics frame (as v3 does), nothing drawn
+            self.car.step(1.0 / FPS)
+            self.world.Step(1.0 / FPS, 6 * 30, 2 * 30)
+            self.t += 1.0 / FPS
             return None, 0.0, False, False, {}
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (3,) or not np.all(np.isfinite(action)):
@@ -236,8 +244,14 @@ class RacingEnv(CarRacing):
         self._no_progress = 0 if tiles else self._no_progress + 1
         reward = self.tile_reward * tiles - self.time_penalty - (self.offroad_penalty if offroad else 0.0)
         lap = self.tile_visited_count == len(self.track) or self.new_lap
-        terminated = lap or left_playfield or self._offroad >= self.offroad_limit
-        truncated = not terminated and (self._no_progress >= self.no_progress_limit or self._frames >= self.max_frames)
+        terminated = lap or left_playfield
+        truncated = self._frames >= self.max_frames
+        if self.rules == "carracing":
+            reward = score  # CarRacing-v3's reward and endings, to score a policy as published results are
+        else:
+            terminated = terminated or self._offroad >= self.offroad_limit
+            truncated = truncated or self._no_progress >= self.no_progress_limit
+        truncated = truncated and not terminated
         self._stack[:-1] = self._stack[1:]
         self._stack[-1] = self._frame(self.size)
         info = {"carracing_score": self._score, "tiles": self.tile_visited_count, "lap_finished": lap,

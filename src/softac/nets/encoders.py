@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torch import nn
 
@@ -45,5 +46,69 @@ def resolve_keys(space: gym.spaces.Dict, keys) -> tuple[str, ...]:
     return tuple(keys)
 
 
-def make_encoder(space: gym.spaces.Dict, keys) -> nn.Module:
-    return FlatEncoder(space, resolve_keys(space, keys))
+def is_image_leaf(space: gym.spaces.Space) -> bool:
+    """uint8 ``[C, H, W]`` (a frame stack): read by a CNN."""
+    return isinstance(space, gym.spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
+
+
+def is_token_leaf(space: gym.spaces.Space) -> bool:
+    """Float ``[S, T, D]`` (stored frozen ViT tokens of a frame stack): read by a trainable head."""
+    return isinstance(space, gym.spaces.Box) and np.issubdtype(space.dtype, np.floating) and len(space.shape) == 3
+
+
+class Detached(nn.Module):
+    """Another network's encoder, read without gradients: the actor's view of the critic's shared encoder."""
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.module = module
+        self.out_dim = module.out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.module(x)
+
+
+class LeafEncoder(nn.Module):
+    """Each leaf by its own encoder (image: CNN; ViT tokens: a head; vectors: flattened), concatenated."""
+
+    def __init__(self, space: gym.spaces.Dict, keys: tuple[str, ...], cnn_channels=(32, 64, 64), features: int = 256,
+                 shared: "LeafEncoder | None" = None, detach_shared: bool = True):
+        super().__init__()
+        from softac.nets.cnn import NatureCNN
+        from softac.nets.vit import FeatureHead
+
+        self.keys = tuple(keys)
+        self.leaf = nn.ModuleDict()
+        dims = []
+        for k in self.keys:
+            s = space[k]
+            if shared is not None and k in shared.leaf:
+                module = shared.leaf[k]
+                self.leaf[k] = Detached(module) if detach_shared else module
+            elif is_image_leaf(s):
+                self.leaf[k] = NatureCNN(s.shape[0], s.shape[-1], features, tuple(cnn_channels))
+            elif is_token_leaf(s):
+                self.leaf[k] = FeatureHead(*s.shape, out_dim=features)
+            dims.append(self.leaf[k].out_dim if k in self.leaf else int(torch.Size(s.shape).numel()))
+        self.out_dim = sum(dims)
+
+    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        parts = [self.leaf[k](obs[k]) if k in self.leaf else obs[k].reshape(obs[k].shape[0], -1).float()
+                 for k in self.keys]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | None = None,
+                 detach_shared: bool = True) -> nn.Module:
+    """The encoder of the leaves ``keys``: flat when they are all vectors, else one encoder per leaf.
+
+    ``cfg`` (a learner config) may set ``cnn_channels`` and ``encoder_features``; ``shared`` is another
+    network's :class:`LeafEncoder` whose trainable leaf encoders are reused (``detach_shared``: without
+    gradients from this network's loss).
+    """
+    keys = resolve_keys(space, keys)
+    if not any(is_image_leaf(space[k]) or is_token_leaf(space[k]) for k in keys):
+        return FlatEncoder(space, keys)
+    return LeafEncoder(space, keys, getattr(cfg, "cnn_channels", (32, 64, 64)), getattr(cfg, "encoder_features", 256),
+                       shared if isinstance(shared, LeafEncoder) else None, detach_shared)

@@ -21,6 +21,7 @@ import torch
 from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
 from softac.buffers import ReplayBuffer
+from softac.buffers.frames import frame_replay
 from softac.config import Config, ConfigError, from_dict, save_yaml, to_dict
 from softac.envs import make_vector_env, seed_everything
 from softac.log import Progress, RunLogger
@@ -105,8 +106,11 @@ class Trainer:
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
-        self.buffer = (ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
-                                    cfg.algo.batch_size, self.device, seed=cfg.run.seed) if self.off_policy else None)
+        # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
+        self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device) if self.off_policy else None
+        if self.off_policy and self.buffer is None:
+            self.buffer = ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
+                                       cfg.algo.batch_size, self.device, seed=cfg.run.seed)
         if hasattr(self.algo, "summary"):
             print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)

@@ -1,0 +1,28 @@
+description: Report 000 §3.4 - asymmetric SAC on softac/Racing-v0, the actor drives from 4 gray 64x64 frames, the critics also read the car state
+env:
+  id: softac/Racing-v0
+  kwargs: {size: 64, frame_stack: 4, action_repeat: 2}
+algo:
+  name: sac
+  actor_keys: [image]
+  critic_keys: [image, state]
+  share_encoder: true
+  actor_encoder_grad: false
+  hidden_sizes: [256, 256]
+  encoder_features: 64
+  batch_size: 128
+  lr_actor: 3.0e-4
+  lr_critic: 3.0e-4
+  lr_alpha: 3.0e-4
+  learning_starts: 2000
+  update_every: 2
+  precision: fp32
+buffer:
+  capacity: 200000
+run:
+  total_steps: 250000
+  eval_every: 10000
+  eval_episodes: 3
+  checkpoint_every: 10000
+  log_every: 2000
+  threads: 1

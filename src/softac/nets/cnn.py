@@ -1,0 +1,53 @@
+"""The CNN that reads a uint8 frame stack ``[B, S, H, W]`` (report 000, figure 7's role).
+
+Frames stay uint8 in the buffer and become float in [0, 1] only here. Three convolutions as in
+the DQN Nature network (8x8/4, 4x4/2, 3x3/1), then a linear projection with LayerNorm and tanh:
+the bounded, normalised features that SAC from pixels trains stably on (SAC-AE, DrQ).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+KERNELS = ((8, 4), (4, 2), (3, 1))  # (kernel, stride) of each convolution
+
+
+def conv_out(size: int) -> int:
+    for k, s in KERNELS:
+        size = (size - k) // s + 1
+    return size
+
+
+class NatureCNN(nn.Module):
+    """uint8 ``[B, C, H, W]`` -> ``[B, out_dim]`` features in (-1, 1)."""
+
+    def __init__(self, in_channels: int, size: int, out_dim: int = 256, channels: tuple[int, ...] = (32, 64, 64)):
+        super().__init__()
+        if len(channels) != len(KERNELS):
+            raise ValueError(f"cnn_channels: expected {len(KERNELS)} widths (one per convolution), got {channels!r}")
+        if conv_out(size) < 1:
+            raise ValueError(f"frames of {size}x{size} are too small for the CNN (8x8/4, 4x4/2, 3x3/1): use 36 or more")
+        layers: list[nn.Module] = []
+        c = in_channels
+        for (k, s), width in zip(KERNELS, channels):
+            layers += [nn.Conv2d(c, width, k, s), nn.ReLU()]
+            c = width
+        self.convs = nn.Sequential(*layers)
+        self.project = nn.Sequential(nn.Linear(c * conv_out(size) ** 2, out_dim), nn.LayerNorm(out_dim), nn.Tanh())
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.float() / 255.0 if x.dtype == torch.uint8 else x
+        return self.project(self.convs(x).flatten(1))
+
+    @torch.no_grad()
+    def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees."""
+        x = x.float() / 255.0 if x.dtype == torch.uint8 else x
+        maps = []
+        for layer in self.convs:
+            x = layer(x)
+            if isinstance(layer, nn.ReLU):
+                maps.append(x)
+        return maps

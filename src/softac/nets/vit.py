@@ -1,0 +1,234 @@
+"""A frozen vision transformer (DINO ViT-S/16 or DINOv2-small) as a feature extractor (report 000 §3.5).
+
+The backbone is Hugging Face transformers' ``ViTModel`` (DINO, ``facebook/dino-vits16``) or
+``Dinov2Model`` (``facebook/dinov2-small``), loaded from a local directory (or a weights file) the
+user names; nothing is downloaded. Patch embeddings are taken with a forward hook on a chosen
+block, as report 000 does, average-pooled to a ``pool x pool`` grid and kept with the CLS token:
+``[B, 1 + pool^2, D]`` per frame. The backbone is frozen and runs once per frame when the frame is
+collected (:class:`ViTFeatures`), so the replay buffer stores features and training never
+re-encodes; a small trainable :class:`FeatureHead` turns the stored tokens into features.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
+HUB_NAMES = {"dino-vits16": "facebook/dino-vits16", "dinov2-small": "facebook/dinov2-small"}
+
+# The backbones' shapes: ViT-S/16 (DINO), ViT-S/14 (DINOv2), and a tiny ViT for tests built by the same code.
+ARCHS = {
+    "dino-vits16": ("vit", dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536,
+                                patch_size=16, image_size=224, qkv_bias=True)),
+    "dinov2-small": ("dinov2", dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, mlp_ratio=4,
+                                    patch_size=14, image_size=518)),
+    "tiny": ("vit", dict(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
+                         patch_size=16, image_size=64, qkv_bias=True)),
+}
+
+
+class ViTWeightsError(ValueError):
+    """Missing or mismatched backbone weights, worded as one line that says what to put where."""
+
+
+def _classes(kind: str):
+    from transformers import Dinov2Config, Dinov2Model, ViTConfig, ViTModel
+
+    return (ViTConfig, ViTModel) if kind == "vit" else (Dinov2Config, Dinov2Model)
+
+
+def _where(arch: str) -> str:
+    hub = HUB_NAMES.get(arch, "facebook/dino-vits16")
+    return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory and give it as "
+            f"env.kwargs.vit_path, or set vit_path: null for a random-init backbone")
+
+
+def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = False) -> tuple[nn.Module, str, bool]:
+    """``(model, kind, pretrained)``: a Hugging Face ViT/DINOv2 from ``path``, or random-init ``arch``."""
+    if arch not in ARCHS:
+        raise ViTWeightsError(f"vit_arch: unknown backbone {arch!r}; valid: {', '.join(ARCHS)}")
+    kind, shape = ARCHS[arch]
+    if path is None:
+        Config, Model = _classes(kind)
+        if not quiet:
+            print(f"softac: no vit_path given, using a RANDOMLY INITIALISED {arch} backbone "
+                  f"(no DINO features; {_where(arch)})", file=sys.stderr)
+        return Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape)), kind, False
+    p = Path(path).expanduser()
+    if p.is_dir():
+        cfg_file = p / "config.json"
+        if not cfg_file.exists() or not any((p / w).exists() for w in WEIGHT_FILES):
+            raise ViTWeightsError(f"no ViT weights in {p}: {_where(arch)}")
+        import json
+
+        model_type = json.loads(cfg_file.read_text()).get("model_type")
+        if model_type not in ("vit", "dinov2"):
+            raise ViTWeightsError(f"{cfg_file} describes a {model_type!r} model, not a ViT or DINOv2: {_where(arch)}")
+        Config, Model = _classes(model_type)
+        extra = {"add_pooling_layer": False} if model_type == "vit" else {}
+        try:
+            model, info = Model.from_pretrained(str(p), local_files_only=True, output_loading_info=True, **extra)
+        except (OSError, ValueError, RuntimeError) as e:
+            raise ViTWeightsError(f"cannot load the ViT in {p} ({str(e).splitlines()[0][:100]}): {_where(arch)}") from None
+        missing = [k for k in info.get("missing_keys", []) if "pooler" not in k]
+        if missing or info.get("mismatched_keys"):
+            raise ViTWeightsError(f"the weights in {p} do not fit its config.json ({len(missing)} missing, "
+                                  f"{len(info.get('mismatched_keys', []))} mismatched tensors): {_where(arch)}")
+        return model, model_type, True
+    if p.is_file():
+        Config, Model = _classes(kind)
+        model = Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape))
+        try:
+            if p.suffix == ".safetensors":
+                from safetensors.torch import load_file
+
+                state = load_file(str(p))
+            else:
+                state = torch.load(p, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line answer
+            raise ViTWeightsError(f"{p} is not a readable weights file ({type(e).__name__}): {_where(arch)}") from None
+        prefix = f"{kind}."
+        state = {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in state.items()}
+        result = model.load_state_dict({k: v for k, v in state.items() if "pooler" not in k}, strict=False)
+        mine = model.state_dict()
+        bad = [k for k, v in state.items() if k in mine and mine[k].shape != v.shape]
+        if result.missing_keys or bad:
+            raise ViTWeightsError(f"{p} does not hold {arch} weights ({len(result.missing_keys)} tensors missing, "
+                                  f"{len(bad)} of another shape): {_where(arch)}")
+        return model, kind, True
+    raise ViTWeightsError(f"no ViT weights at {p}: {_where(arch)}")
+
+
+class FrozenViT(nn.Module):
+    """uint8 grayscale frames ``[B, H, W]`` -> tokens ``[B, 1 + pool^2, D]`` from block ``block``'s output."""
+
+    def __init__(self, backbone: nn.Module, kind: str, block: int = -1, pool: int = 2, image_size: int | None = None,
+                 pretrained: bool = False):
+        super().__init__()
+        self.backbone = backbone.eval().requires_grad_(False)
+        self.kind, self.pool, self.image_size, self.pretrained = kind, pool, image_size, pretrained
+        cfg = backbone.config
+        self.dim, self.patch = cfg.hidden_size, cfg.patch_size
+        # transformers 5 keeps ViT's blocks in ``layers``; DINOv2 (and older ViT) in ``encoder.layer``.
+        layers = backbone.layers if hasattr(backbone, "layers") else backbone.encoder.layer
+        if not -len(layers) <= block < len(layers):
+            raise ValueError(f"vit_block: {block} is not a block of this {len(layers)}-block backbone")
+        self.block = block % len(layers)
+        self._tokens: torch.Tensor | None = None
+        # Report 000 takes the patch embeddings with a forward hook on a block.
+        layers[self.block].register_forward_hook(self._hook)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1))
+        self.n_tokens = 1 + pool * pool
+
+    @classmethod
+    def build(cls, path: str | None, arch: str = "dino-vits16", block: int = -1, pool: int = 2,
+              image_size: int | None = None, quiet: bool = False) -> "FrozenViT":
+        backbone, kind, pretrained = load_backbone(path, arch, quiet)
+        return cls(backbone, kind, block, pool, image_size, pretrained)
+
+    def _hook(self, module, inputs, output):
+        self._tokens = output[0] if isinstance(output, tuple) else output
+
+    def pixels(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[B, H, W]`` -> normalised RGB ``[B, 3, h, w]`` (h, w a multiple of the patch size)."""
+        x = frames.float().div(255.0).unsqueeze(1)
+        size = self.image_size or frames.shape[-1]
+        size = max(self.patch, size // self.patch * self.patch)
+        if x.shape[-1] != size or x.shape[-2] != size:
+            x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
+        return (x.expand(-1, 3, -1, -1) - self.mean) / self.std
+
+    def _run(self, frames: torch.Tensor, **kwargs):
+        pixels = self.pixels(frames)
+        extra = {"interpolate_pos_encoding": True} if self.kind == "vit" else {}
+        out = self.backbone(pixel_values=pixels, **extra, **kwargs)
+        return out, pixels.shape[-1] // self.patch
+
+    @torch.no_grad()
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        _, grid = self._run(frames)
+        tokens = self._tokens  # [B, 1 (+ registers) + grid^2, D]
+        cls_token, patches = tokens[:, :1], tokens[:, -grid * grid:]
+        patches = patches.transpose(1, 2).reshape(len(frames), self.dim, grid, grid)
+        pooled = F.adaptive_avg_pool2d(patches, self.pool).flatten(2).transpose(1, 2)  # [B, pool^2, D]
+        return torch.cat([cls_token, pooled], dim=1)
+
+    @torch.no_grad()
+    def attention(self, frames: torch.Tensor) -> torch.Tensor:
+        """The last block's CLS-to-patch attention, averaged over heads: ``[B, grid, grid]`` (DINO's maps)."""
+        if getattr(self.backbone.config, "_attn_implementation", None) != "eager":
+            self.backbone.set_attn_implementation("eager")
+        out, grid = self._run(frames, output_attentions=True)
+        att = out.attentions[-1][:, :, 0, -grid * grid:].mean(1)
+        return att.reshape(len(frames), grid, grid)
+
+
+class FeatureHead(nn.Module):
+    """Trainable head over stored ViT tokens: ``[B, S, T, D]`` -> ``[B, out_dim]``.
+
+    Per token LayerNorm and a linear projection to ``token_dim``, then one linear layer over the
+    stack with LayerNorm and tanh, like the CNN's projection.
+    """
+
+    def __init__(self, stack: int, tokens: int, dim: int, out_dim: int = 256, token_dim: int = 32):
+        super().__init__()
+        self.tokens = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, token_dim), nn.ReLU())
+        self.project = nn.Sequential(nn.Linear(stack * tokens * token_dim, out_dim), nn.LayerNorm(out_dim), nn.Tanh())
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.project(self.tokens(x.float()).flatten(1))
+
+
+class ViTFeatures(gym.Wrapper):
+    """Adds the leaf ``features``: frozen ViT tokens of each frame of ``image``, ``[S, T, D]`` (float16).
+
+    Only the newest frame is encoded at each step (the older ones were encoded when they were new),
+    so the cost is one backbone forward per env step; the buffer stores the result.
+    """
+
+    frame_stacks = ("image", "features")
+
+    def __init__(self, env: gym.Env, vit: FrozenViT, keep_image: bool = True, image_key: str = "image"):
+        super().__init__(env)
+        self.vit, self.image_key, self.keep_image = vit, image_key, keep_image
+        space = env.observation_space[image_key]
+        self.stack = space.shape[0]
+        leaves = dict(env.observation_space.spaces)
+        if not keep_image:
+            leaves.pop(image_key)
+            self.frame_stacks = ("features",)
+        leaves["features"] = gym.spaces.Box(-np.inf, np.inf, (self.stack, vit.n_tokens, vit.dim), np.float16)
+        self.observation_space = gym.spaces.Dict(leaves)
+        self._features = np.zeros((self.stack, vit.n_tokens, vit.dim), np.float16)
+
+    def _encode(self, frame: np.ndarray) -> np.ndarray:
+        return self.vit(torch.as_tensor(frame)[None])[0].numpy().astype(np.float16)
+
+    def _out(self, obs: dict) -> dict:
+        obs = dict(obs)
+        if not self.keep_image:
+            obs.pop(self.image_key)
+        obs["features"] = self._features.copy()
+        return obs
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._features[:] = self._encode(obs[self.image_key][-1])
+        return self._out(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._features[:-1] = self._features[1:]
+        self._features[-1] = self._encode(obs[self.image_key][-1])
+        return self._out(obs), reward, terminated, truncated, info

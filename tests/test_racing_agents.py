@@ -1,0 +1,117 @@
+"""Report 000's agents by observation keys: symmetric, asymmetric, state-only; the shared encoder's gradients."""
+
+import numpy as np
+import pytest
+import torch
+
+import softac  # noqa: F401
+from softac.algos.sac import SAC
+from softac.buffers.frames import FrameReplayBuffer
+from softac.config import SACConfig, load_config
+from softac.envs import make_env
+from softac.nets.cnn import NatureCNN
+from softac.nets.encoders import Detached, FlatEncoder, LeafEncoder
+
+
+@pytest.fixture(scope="module")
+def space():
+    env = make_env(load_config("racing-asymmetric", ["env.kwargs.size=40"]).env)
+    s = env.observation_space
+    env.close()
+    return s
+
+
+def _batch(space, n=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+
+    def obs():
+        return {"image": torch.randint(0, 256, (n, *space["image"].shape), generator=g, dtype=torch.uint8),
+                "state": torch.randn((n, *space["state"].shape), generator=g)}
+
+    from softac.buffers import Batch
+    return Batch(obs(), torch.rand((n, 3), generator=g) * 2 - 1, torch.randn(n, generator=g), obs(),
+                 torch.full((n,), 0.99))
+
+
+def _sac(space, **kw):
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=(32,), encoder_features=16, cnn_channels=(4, 8, 8), precision="fp32", **kw)
+    return SAC(cfg, space, 3)
+
+
+def test_asymmetric_routing_is_keys_only(space):
+    algo = _sac(space, actor_keys=("image",), critic_keys=("image", "state"))
+    actor_enc, critic_enc = algo.actor.encoder, algo.critic.encoder
+    assert isinstance(actor_enc, LeafEncoder) and actor_enc.keys == ("image",)
+    assert critic_enc.keys == ("image", "state")
+    assert critic_enc.out_dim == 16 + space["state"].shape[0]
+    # One CNN: the critic's, read by the actor without gradients (report 000 §3.3's shared module).
+    assert isinstance(actor_enc.leaf["image"], Detached) and actor_enc.leaf["image"].module is critic_enc.leaf["image"]
+    cnn_ids = {id(p) for p in critic_enc.leaf["image"].parameters()}
+    assert not cnn_ids & {id(p) for g in algo.actor_opt.param_groups for p in g["params"]}
+    # The actor runs on the image leaf alone.
+    act = algo.act({"image": torch.zeros((1, *space["image"].shape), dtype=torch.uint8)}, deterministic=True)
+    assert act.shape == (1, 3)
+
+
+def test_symmetric_and_state_only(space):
+    sym = _sac(space, actor_keys=("image", "state"), critic_keys=("image", "state"))
+    assert sym.actor.encoder.leaf["image"].module is sym.critic.encoder.leaf["image"]
+    state = _sac(space, actor_keys=("state",), critic_keys=("state",))
+    assert isinstance(state.actor.encoder, FlatEncoder) and isinstance(state.critic.encoder, FlatEncoder)
+    own = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), share_encoder=False)
+    assert isinstance(own.actor.encoder.leaf["image"], NatureCNN)
+    assert own.actor.encoder.leaf["image"] is not own.critic.encoder.leaf["image"]
+
+
+@pytest.mark.parametrize("actor_grad", [False, True])
+def test_who_trains_the_shared_encoder(space, actor_grad):
+    algo = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), actor_encoder_grad=actor_grad)
+    cnn = algo.critic.encoder.leaf["image"]
+    before = [p.detach().clone() for p in cnn.parameters()]
+    algo.update(_batch(space))
+    assert any(not torch.equal(a, p) for a, p in zip(before, cnn.parameters()))  # the critic trained it
+    # The actor loss alone: gradients reach the CNN only with actor_encoder_grad.
+    cnn.zero_grad(set_to_none=True)
+    obs = _batch(space, seed=1).obs
+    action, log_prob = algo.actor.sample(obs)
+    (log_prob.mean() - algo.critic(obs, action).mean()).backward()
+    grads = [p.grad for p in cnn.parameters()]
+    if actor_grad:
+        assert all(g is not None and g.abs().sum() > 0 for g in grads)
+        assert {id(p) for p in cnn.parameters()} <= {id(p) for g in algo.actor_opt.param_groups for p in g["params"]}
+    else:
+        # (the critic's own forward in this loss gives the CNN gradients; the actor's branch gives none)
+        algo.critic.zero_grad(set_to_none=True)
+        algo.actor.sample(obs)[1].mean().backward()
+        assert all(p.grad is None for p in cnn.parameters())
+
+
+def test_checkpoint_round_trip_keeps_the_shared_encoder_shared(space):
+    a = _sac(space, actor_keys=("image",), critic_keys=("image", "state"))
+    a.update(_batch(space))
+    b = _sac(space, actor_keys=("image",), critic_keys=("image", "state"))
+    b.load_state_dict(a.state_dict())
+    obs = {"image": _batch(space).obs["image"][:2]}
+    assert torch.equal(a.act(obs, True), b.act(obs, True))
+    assert b.actor.encoder.leaf["image"].module is b.critic.encoder.leaf["image"]
+
+
+def test_training_from_pixels_runs_with_the_frame_buffer(tmp_path):
+    from softac.train.loop import Trainer
+    from softac.log import RunLogger
+
+    cfg = load_config("racing-asymmetric", [
+        "env.kwargs.size=40", "run.total_steps=120", "algo.learning_starts=60", "algo.batch_size=8",
+        "algo.hidden_sizes=[32]", "algo.cnn_channels=[4,8,8]", "algo.encoder_features=16", "run.eval_every=120",
+        "run.eval_episodes=1", "run.progress=false", "run.checkpoint_every=1000", "env.kwargs.max_frames=80"])
+    trainer = Trainer(cfg, tmp_path)
+    assert isinstance(trainer.buffer, FrameReplayBuffer)
+    log = RunLogger(tmp_path)
+    try:
+        res = trainer.run(log)
+    finally:
+        log.close()
+        trainer.close()
+    assert res.steps == 120 and trainer.updates > 0 and len(trainer.buffer) == 120
+    assert np.isfinite(res.final_eval["return_mean"])
