@@ -1,0 +1,89 @@
+"""Frozen ViT features: the hooked block's tokens, local loading, one-line weight errors, once per frame."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import softac  # noqa: F401
+from softac.nets.vit import FeatureHead, FrozenViT, ViTFeatures, ViTWeightsError, load_backbone
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    torch.manual_seed(0)
+    return FrozenViT.build(None, "tiny", block=0, pool=2, quiet=True)
+
+
+def test_tokens_are_the_hooked_blocks_cls_and_pooled_patches(tiny):
+    frames = torch.randint(0, 256, (3, 64, 64), dtype=torch.uint8)
+    tokens = tiny(frames)
+    assert tokens.shape == (3, 5, 32)
+    with torch.no_grad():
+        hidden = tiny.backbone(pixel_values=tiny.pixels(frames), interpolate_pos_encoding=True,
+                               output_hidden_states=True).hidden_states[1]  # output of block 0
+    assert torch.allclose(tokens[:, 0], hidden[:, 0], atol=1e-5)
+    patches = hidden[:, 1:].reshape(3, 4, 4, 32)  # 64 / 16 = 4 x 4 patches
+    top_left = patches[:, :2, :2].mean((1, 2))
+    assert torch.allclose(tokens[:, 1], top_left, atol=1e-5)
+    assert not any(p.requires_grad for p in tiny.parameters())
+    assert tiny.attention(frames).shape == (3, 4, 4)
+
+
+def test_loads_from_a_local_directory_and_reports_missing_or_mismatched_weights(tiny, tmp_path):
+    model_dir = tmp_path / "dino"
+    tiny.backbone.save_pretrained(model_dir)
+    loaded = FrozenViT.build(str(model_dir), block=0, pool=2)
+    frames = torch.randint(0, 256, (2, 64, 64), dtype=torch.uint8)
+    assert loaded.pretrained and torch.allclose(loaded(frames), tiny(frames), atol=1e-6)
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ViTWeightsError, match=r"no ViT weights in .*config\.json and model\.safetensors"):
+        load_backbone(str(empty))
+    with pytest.raises(ViTWeightsError, match="no ViT weights at"):
+        load_backbone(str(tmp_path / "nowhere"))
+    cfg = json.loads((model_dir / "config.json").read_text())
+    cfg["hidden_size"] = 48
+    cfg["intermediate_size"] = 96
+    (model_dir / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(ViTWeightsError) as e:
+        load_backbone(str(model_dir))
+    assert "\n" not in str(e.value) and "facebook/dino-vits16" in str(e.value)
+    with pytest.raises(ViTWeightsError, match="unknown backbone"):
+        load_backbone(None, "vit-huge")
+
+
+def test_env_features_leaf_encodes_each_frame_once(tiny):
+    env = gym.make("softac/Racing-v0", size=64)
+    calls = []
+    tiny.backbone.register_forward_hook(lambda *a: calls.append(1))
+    env = ViTFeatures(env, tiny)
+    obs, _ = env.reset(seed=0)
+    assert obs["features"].shape == (4, 5, 32) and obs["features"].dtype == np.float16
+    assert len(calls) == 1
+    for _ in range(5):
+        prev = obs
+        obs, *_ = env.step(np.array([0.0, 0.5, 0.0], np.float32))
+        assert np.array_equal(obs["features"][:-1], prev["features"][1:])
+    assert len(calls) == 6  # one backbone call per frame collected
+    newest = tiny(torch.as_tensor(obs["image"][-1])[None])[0].numpy().astype(np.float16)
+    assert np.array_equal(obs["features"][-1], newest)
+    assert env.get_wrapper_attr("frame_stacks") == ("image", "features")
+
+
+def test_dino_asymmetric_agent_reads_stored_features_through_a_trainable_head():
+    from softac.algos.sac import SAC
+    from softac.config import SACConfig
+
+    env = gym.make("softac/Racing-v0", features="vit", vit_arch="tiny", vit_block=-1)
+    space = env.observation_space
+    algo = SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), hidden_sizes=(16,),
+                         encoder_features=8, precision="fp32"), space, 3)
+    head = algo.critic.encoder.leaf["features"]
+    assert isinstance(head, FeatureHead) and algo.actor.encoder.leaf["features"].module is head
+    obs, _ = env.reset(seed=0)
+    a = algo.act({"features": torch.as_tensor(obs["features"])[None]}, deterministic=True)
+    assert a.shape == (1, 3) and torch.all(a.abs() <= 1)
