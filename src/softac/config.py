@@ -32,6 +32,24 @@ def bounded(default, lo=None, hi=None, *, lo_open=False):
 
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
+class ParkingConfig:
+    walls: bool = True
+    """Walls around the parking lot (highway-env's default); report 002 trains without them."""
+    parked_vehicles: int = bounded(0, 0, 26)
+    """Parked vehicles placed on random free spots (obstacles the ego car can crash into)."""
+    episode_steps: int = bounded(100, 1)
+    """Time limit in policy steps (report 002 uses 200)."""
+    reward_weights: tuple[float, ...] = (1.0, 0.3, 0.0, 0.0, 0.02, 0.02)
+    """Weights of the goal distance over (x, y, vx, vy, cos h, sin h): r = -(sum_i w_i |achieved_i - desired_i|)^p."""
+    reward_p: float = bounded(0.5, 0.0, lo_open=True)
+    """The exponent p of the weighted goal distance."""
+    success_goal_reward: float = bounded(0.12, 0.0, lo_open=True)
+    """Success (and termination) when the goal reward is above minus this."""
+    collision_reward: float = -5.0
+    """Reward added at a step where the ego car is crashed."""
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     id: str = "Pendulum-v1"
     """Gymnasium id (any registered env, including softac's own tasks)."""
@@ -47,6 +65,8 @@ class EnvConfig:
     """The seed k of the fixed terrain when ``terrain: fixed``."""
     kwargs: dict = field(default_factory=dict)
     """Extra keyword arguments passed to ``gymnasium.make`` (e.g. ``{hardcore: true}``)."""
+    parking: ParkingConfig = field(default_factory=ParkingConfig)
+    """highway-env parking options (``env.id: parking-v0``, report 002)."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +134,11 @@ class BufferConfig:
     """Replay capacity in transitions (FIFO ring, preallocated)."""
     save_with_checkpoint: bool = False
     """Also write the replay buffer into the checkpoint (needed for an exact --resume)."""
+    her_strategy: Literal["none", "future", "final", "episode"] = "none"
+    """Hindsight experience replay on goal envs: where relabelled goals come from in the transition's episode
+    (later steps, the last step, any step); ``none`` replays the original goals only."""
+    her_k: int = bounded(4, 1)
+    """HER goals sampled per real goal: a fraction k / (k + 1) of each batch is relabelled."""
 
 
 @dataclass(frozen=True)

@@ -80,13 +80,18 @@ class ReplayBuffer:
         else:
             out, idx = self._out, self._idx
         torch.randint(0, self.size, idx.shape, generator=self.generator, out=idx, device=self.device)
+        self.gather(idx, out)
+        out.discount.mul_(-self.gamma).add_(self.gamma)  # gamma * (1 - terminated)
+        return out
+
+    def gather(self, idx: torch.Tensor, out: Batch) -> Batch:
+        """Copy the transitions ``idx`` into ``out``; ``out.discount`` holds ``terminated`` until it is formed."""
         for k in self.obs:
             torch.index_select(self.obs[k], 0, idx, out=out.obs[k])
             torch.index_select(self.next_obs[k], 0, idx, out=out.next_obs[k])
         torch.index_select(self.action, 0, idx, out=out.action)
         torch.index_select(self.reward, 0, idx, out=out.reward)
         torch.index_select(self.terminated, 0, idx, out=out.discount)
-        out.discount.mul_(-self.gamma).add_(self.gamma)  # gamma * (1 - terminated)
         return out
 
     # -- checkpoints

@@ -1,6 +1,7 @@
 """Envs: the only place that creates, wraps and seeds Gymnasium envs."""
 
 from softac.envs.make import make_env, make_vector_env, seed_everything
+from softac.envs import parking as _goal_tasks  # noqa: F401  (registers softac/PointGoal-v0)
 from softac.envs import racing as _racing
 
 _racing.register()  # softac/Racing-v0

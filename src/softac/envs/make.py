@@ -31,6 +31,12 @@ def _check_id(env_id: str) -> None:
 
 def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     """One env with softac's wrappers: dict leaves, actions in [-1, 1], task options, replayable episodes."""
+    if cfg.id.startswith("parking"):
+        from softac.envs.parking import make_parking  # imports highway-env only when parking is asked for
+
+        return Replayable(make_parking(cfg, render_mode))
+    if cfg.parking != type(cfg.parking)():
+        raise ConfigError(f"env.parking applies to highway-env's parking-v0 only, not {cfg.id}")
     _check_id(cfg.id)
     kwargs = dict(cfg.kwargs)
     if cfg.max_episode_steps is not None:

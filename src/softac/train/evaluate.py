@@ -20,6 +20,7 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     """
     env = make_env(dataclasses.replace(env_cfg, refined_reward=False))
     returns, lengths, successes = [], [], []
+    crashes = []  # info["crashed"] at an episode's end, where the task reports collisions (highway-env)
     device = torch.device(device)
     try:
         for ep in range(episodes):
@@ -37,6 +38,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
             lengths.append(n)
             if "is_success" in info:
                 successes.append(bool(info["is_success"]))
+            if "crashed" in info:
+                crashes.append(bool(info["crashed"]))
     finally:
         env.close()
     r = np.asarray(returns)
@@ -45,6 +48,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
            "returns": returns}
     if successes:
         out["success_rate"] = float(np.mean(successes))
+    if crashes:
+        out["crash_rate"] = float(np.mean(crashes))
     return out
 
 
@@ -53,4 +58,6 @@ def format_eval(res: dict) -> str:
             f"max {res['return_max']:.1f}) over {res['episodes']} episodes, mean length {res['length_mean']:.0f}")
     if "success_rate" in res:
         line += f", success rate {100 * res['success_rate']:.0f}%"
+    if "crash_rate" in res:
+        line += f", crash rate {100 * res['crash_rate']:.0f}%"
     return line

@@ -21,6 +21,7 @@ import torch
 from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
 from softac.buffers import ReplayBuffer
+from softac.buffers.her import make_replay
 from softac.buffers.frames import frame_replay
 from softac.config import Config, ConfigError, from_dict, save_yaml, to_dict
 from softac.envs import make_vector_env, seed_everything
@@ -109,8 +110,7 @@ class Trainer:
         # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
         self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device) if self.off_policy else None
         if self.off_policy and self.buffer is None:
-            self.buffer = ReplayBuffer(cfg.buffer.capacity, space, self.action_dim, cfg.algo.gamma,
-                                       cfg.algo.batch_size, self.device, seed=cfg.run.seed)
+            self.buffer = make_replay(cfg, space, self.action_dim, self.device)
         if hasattr(self.algo, "summary"):
             print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
@@ -203,7 +203,8 @@ class Trainer:
                     self.evals.append((self.step, last_eval))
                     log.log("eval", self.step, {"return_mean": res["return_mean"], "return_std": res["return_std"],
                                                 "length_mean": res["length_mean"], "time": self.elapsed,
-                                                **({"success_rate": res["success_rate"]} if "success_rate" in res else {})})
+                                                **({"success_rate": res["success_rate"]} if "success_rate" in res else {}),
+                                                **({"crash_rate": res["crash_rate"]} if "crash_rate" in res else {})})
                 if crossed(cfg.run.checkpoint_every):
                     self.elapsed = time.perf_counter() - t_start
                     self.checkpoint()

@@ -1,0 +1,164 @@
+"""Goal-conditioned tasks: highway-env's parking (report 002) and a small point-reaching task for tests.
+
+Both emit the goal-env leaves ``observation``, ``achieved_goal`` and ``desired_goal`` and expose
+``goal_spec()``: the reward as a pure, vectorised function of (achieved, desired) goals, which is
+what hindsight relabelling (``softac.buffers.her``) recomputes on a sampled batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from softac.config import ConfigError, EnvConfig, ParkingConfig
+
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+POINT_GOAL_ID = "softac/PointGoal-v0"
+
+
+@dataclass(frozen=True)
+class GoalSpec:
+    """How a goal env scores a goal; every function maps ``[B, G]`` tensors to ``[B]``.
+
+    The env's reward at a step must equal ``compute_reward(achieved, desired)`` plus a part that
+    does not depend on the goal (a collision penalty), and its ``terminated`` must be
+    ``is_success(achieved, desired)`` (when ``terminate_on_success``) or a goal-free event (a crash).
+    """
+
+    compute_reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    is_success: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    terminate_on_success: bool
+
+
+# --------------------------------------------------------------------------- parking-v0
+def parking_reward(achieved, desired, weights, p: float = 0.5):
+    """highway-env's parking reward, batched: r = -(sum_i w_i |achieved_i - desired_i|)^p.
+
+    Works on numpy arrays and on torch tensors of shape ``[..., 6]`` (x, y, vx, vy, cos h, sin h).
+    """
+    if isinstance(achieved, torch.Tensor):
+        w = torch.as_tensor(weights, dtype=achieved.dtype, device=achieved.device)
+        return -((achieved - desired).abs() @ w).pow(p)
+    return -np.power(np.abs(np.asarray(achieved) - np.asarray(desired)) @ np.asarray(weights, dtype=np.float64), p)
+
+
+def parking_goal_spec(cfg: ParkingConfig) -> GoalSpec:
+    weights, p, threshold = tuple(cfg.reward_weights), cfg.reward_p, cfg.success_goal_reward
+    reward = lambda a, d: parking_reward(a, d, weights, p)
+    # highway-env: success is a goal reward above -success_goal_reward, and success ends the episode.
+    return GoalSpec(reward, lambda a, d: reward(a, d) > -threshold, terminate_on_success=True)
+
+
+class ParkingTask(gym.Wrapper):
+    """float32 goal leaves, ``info["crashed"]`` and ``info["is_success"]`` as plain bools, and the goal spec."""
+
+    def __init__(self, env: gym.Env, cfg: ParkingConfig):
+        super().__init__(env)
+        self.cfg = cfg
+        self.observation_space = gym.spaces.Dict(
+            {k: gym.spaces.Box(-np.inf, np.inf, env.observation_space[k].shape, np.float32) for k in GOAL_KEYS})
+
+    def _obs(self, obs: dict) -> dict:
+        return {k: np.asarray(obs[k], dtype=np.float32) for k in GOAL_KEYS}
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._obs(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["crashed"] = bool(info.get("crashed", False))
+        info["is_success"] = bool(info.get("is_success", False))
+        return self._obs(obs), float(reward), bool(terminated), bool(truncated), info
+
+    def goal_spec(self) -> GoalSpec:
+        return parking_goal_spec(self.cfg)
+
+
+def highway_config(cfg: ParkingConfig) -> dict:
+    """The highway-env ``config`` dict of a :class:`ParkingConfig`."""
+    if len(cfg.reward_weights) != 6:
+        raise ConfigError(f"env.parking.reward_weights: expected 6 weights (x, y, vx, vy, cos h, sin h), "
+                          f"got {len(cfg.reward_weights)}")
+    return {"add_walls": cfg.walls, "vehicles_count": cfg.parked_vehicles,
+            "reward_weights": list(cfg.reward_weights), "success_goal_reward": cfg.success_goal_reward,
+            "collision_reward": cfg.collision_reward,
+            # The time limit is counted in policy steps by gymnasium's TimeLimit, not in highway-env's seconds.
+            "duration": 1e9}
+
+
+def make_parking(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
+    """highway-env's parking env with the options of ``cfg.parking``."""
+    try:
+        import highway_env  # noqa: F401  (registers parking-v0 and its variants)
+    except ImportError:
+        raise ConfigError(f"env.id: {cfg.id} needs highway-env: pip install highway-env") from None
+    if cfg.id != "parking-v0":
+        raise ConfigError(f"env.id: {cfg.id!r} is not a softac parking task; use parking-v0 and choose the variant "
+                          f"with env.parking.* (walls, parked_vehicles, episode_steps, reward weights)")
+    if cfg.refined_reward or cfg.terrain != "random":
+        raise ConfigError(f"env.refined_reward / env.terrain apply to BipedalWalker only, not {cfg.id}")
+    if cfg.max_episode_steps is not None:
+        raise ConfigError("env.max_episode_steps: parking counts its time limit in env.parking.episode_steps; set that")
+    if "config" in cfg.kwargs:
+        raise ConfigError("env.kwargs.config: parking options are env.parking.* keys (softac keys lists them)")
+    try:
+        env = gym.make(cfg.id, render_mode=render_mode, config=highway_config(cfg.parking), **cfg.kwargs)
+    except TypeError as e:
+        raise ConfigError(f"env.kwargs: {cfg.id} refused them: {e}") from None
+    env = gym.wrappers.TimeLimit(env, cfg.parking.episode_steps)
+    env = ParkingTask(env, cfg.parking)
+    return env
+
+
+# --------------------------------------------------------------------------- a fast goal task for tests
+class PointGoalEnv(gym.Env):
+    """A point in the square [-1, 1]^2 that must reach a random goal: the smallest goal task worth learning.
+
+    Action: a velocity in [-1, 1]^2, scaled by ``step_size``. Reward -1 per step until the point is
+    within ``radius`` of the goal, 0 then (the step ends the episode). Sparse on purpose: random
+    exploration rarely succeeds, hindsight relabelling makes it learnable in a few thousand steps.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, radius: float = 0.1, step_size: float = 0.1, render_mode: str | None = None):
+        self.radius, self.step_size, self.render_mode = radius, step_size, render_mode
+        box = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space = gym.spaces.Dict({k: box for k in GOAL_KEYS})
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def _obs(self) -> dict:
+        return {"observation": self.pos.copy(), "achieved_goal": self.pos.copy(), "desired_goal": self.goal.copy()}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        self.goal = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        return self._obs(), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + self.step_size * np.clip(action, -1, 1), -1, 1).astype(np.float32)
+        success = bool(np.linalg.norm(self.pos - self.goal) <= self.radius)
+        return self._obs(), 0.0 if success else -1.0, success, False, {"is_success": success}
+
+    def goal_spec(self) -> GoalSpec:
+        r = self.radius
+        near = lambda a, d: torch.linalg.vector_norm(a - d, dim=-1) <= r
+        return GoalSpec(lambda a, d: near(a, d).float() - 1.0, near, terminate_on_success=True)
+
+    def render(self):
+        size = 64
+        img = np.full((size, size, 3), 255, np.uint8)
+        for p, color in ((self.goal, (0, 160, 0)), (self.pos, (200, 0, 0))):
+            x, y = ((np.asarray(p) + 1) / 2 * (size - 1)).astype(int)
+            img[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3] = color
+        return img
+
+
+if POINT_GOAL_ID not in gym.registry:
+    gym.register(POINT_GOAL_ID, entry_point=PointGoalEnv, max_episode_steps=30)
