@@ -1,0 +1,131 @@
+"""PPO: GAE on a hand-worked rollout with a truncation, the clipped losses, normalisation kept for evaluation,
+exact resume mid-rollout, several envs through the vector API, and learning InvertedPendulum."""
+
+import math
+
+import pytest
+import torch
+
+from softac.algos.ppo import RunningMeanStd
+from softac.buffers.rollout import RolloutBuffer
+from softac.config import load_config
+from softac.losses.ppo import clipped_surrogate_loss, generalized_advantage_estimate, value_loss
+from softac.policy import load_learner
+from softac.train import train
+
+
+def test_gae_on_a_hand_worked_four_step_rollout_with_a_truncation():
+    gamma, lam = 0.9, 0.8
+    buf = RolloutBuffer(4, 1, {"obs": (1,)}, 1)
+    # Step 1 ends in a time limit (V of its final obs = 3.0 is kept); step 3 ends in a termination.
+    rows = [(1.0, 0.5, 0, 0, 0.0), (2.0, 1.0, 0, 1, 3.0), (3.0, 1.5, 0, 0, 0.0), (4.0, 2.0, 1, 1, 0.0)]
+    for r, v, term, done, nv in rows:
+        buf.add({"obs": torch.zeros(1, 1)}, torch.zeros(1, 1), torch.zeros(1), torch.tensor([v]), torch.tensor([r]),
+                torch.tensor([term]), torch.tensor([done]), torch.tensor([nv]))
+    next_value = buf.bootstrapped_next_value(last_value=torch.tensor([99.0]))  # unused: the last step terminated
+    assert next_value[:, 0].tolist() == [1.0, 3.0, 2.0, 0.0]
+    adv, ret = generalized_advantage_estimate(buf.reward, buf.value, next_value, buf.terminated, buf.done, gamma, lam)
+    # delta = r + gamma (1 - term) V' - V:  [1 + .9*1 - .5, 2 + .9*3 - 1, 3 + .9*2 - 1.5, 4 - 2] = [1.4, 3.7, 3.3, 2.0]
+    # A_3 = 2.0;  A_2 = 3.3 + .72 * 2.0 = 4.74;  A_1 = 3.7 (the episode ended: nothing flows back);  A_0 = 1.4 + .72 * 3.7
+    expected = [1.4 + 0.72 * 3.7, 3.7, 3.3 + 0.72 * 2.0, 2.0]
+    assert adv[:, 0].tolist() == pytest.approx(expected)
+    assert ret[:, 0].tolist() == pytest.approx([a + v for a, (_, v, *_) in zip(expected, rows)])
+
+
+def test_gae_bootstraps_the_last_step_from_the_given_value():
+    buf = RolloutBuffer(2, 1, {"obs": (1,)}, 1)
+    for _ in range(2):
+        buf.add({"obs": torch.zeros(1, 1)}, torch.zeros(1, 1), torch.zeros(1), torch.tensor([1.0]), torch.tensor([0.0]),
+                torch.tensor([0]), torch.tensor([0]), torch.tensor([0.0]))
+    nv = buf.bootstrapped_next_value(torch.tensor([5.0]))
+    adv, _ = generalized_advantage_estimate(buf.reward, buf.value, nv, buf.terminated, buf.done, 0.5, 1.0)
+    # delta_1 = 0 + .5 * 5 - 1 = 1.5;  delta_0 = .5 * 1 - 1 = -0.5;  A_0 = -0.5 + .5 * 1.5 = 0.25
+    assert adv[:, 0].tolist() == pytest.approx([0.25, 1.5])
+
+
+@pytest.mark.parametrize("ratio, advantage, expected", [
+    (1.1, 2.0, -2.2),    # inside the clip range: -r A
+    (1.5, 2.0, -2.4),    # above 1 + eps with A > 0: clipped to -(1.2 * 2)
+    (0.5, 2.0, -1.0),    # below 1 - eps with A > 0: the unclipped term is smaller, so it is kept (pessimism)
+    (0.5, -1.0, 0.8),    # below 1 - eps with A < 0: clipped to -(0.8 * -1)
+    (1.5, -1.0, 1.5),    # above 1 + eps with A < 0: the unclipped term is kept
+])
+def test_clipped_surrogate_inside_and_outside_the_clip(ratio, advantage, expected):
+    log_prob = torch.tensor([math.log(ratio)], requires_grad=True)
+    loss = clipped_surrogate_loss(log_prob, torch.zeros(1), torch.tensor([advantage]), clip_range=0.2)
+    assert loss.item() == pytest.approx(expected)
+    loss.backward()
+    clipped = (ratio > 1.2 and advantage > 0) or (ratio < 0.8 and advantage < 0)
+    # Where the clipped term is the minimum the objective is flat: no gradient pushes the ratio further.
+    assert (log_prob.grad.item() == 0.0) == clipped
+
+
+def test_value_loss_with_and_without_clipping():
+    v, old, ret = torch.tensor([3.0]), torch.tensor([1.0]), torch.tensor([2.5])
+    assert value_loss(v, ret).item() == pytest.approx(0.5 * 0.25)
+    # V_clip = 1 + clip(2, -.5, .5) = 1.5: max((3 - 2.5)^2, (1.5 - 2.5)^2) = 1.0
+    assert value_loss(v, ret, old, 0.5).item() == pytest.approx(0.5)
+
+
+def test_running_mean_std_matches_the_batch_statistics():
+    x = torch.randn(1000, 3, dtype=torch.float64) * torch.tensor([1.0, 5.0, 0.1]) + torch.tensor([2.0, -1.0, 0.0])
+    rms = RunningMeanStd((3,))
+    for chunk in x.split(137):
+        rms.update(chunk)
+    assert torch.allclose(rms.mean, x.mean(0), atol=1e-3)
+    assert torch.allclose(rms.var, x.var(0, unbiased=False), rtol=1e-3)
+
+
+def _tiny(*extra):
+    return load_config("pendulum", ["algo=ppo", "algo.hidden_sizes=[32,32]", "algo.n_steps=128", "algo.batch_size=64",
+                                    "algo.n_epochs=2", "run.total_steps=600", "run.eval_every=100000",
+                                    "run.eval_episodes=1", "run.checkpoint_every=300", "run.log_every=100",
+                                    "run.progress=false", *extra])
+
+
+def test_normalisation_statistics_are_saved_and_used_by_the_deployed_actor(tmp_path):
+    train(_tiny(), run_dir=tmp_path / "r")
+    _, algo, state = load_learner(tmp_path / "r")
+    norm = algo.actor.obs_norm.stats["obs"]
+    assert norm.count.item() == pytest.approx(600, abs=1) and norm.mean.abs().sum() > 0
+    assert "obs_norm.stats.obs.mean" in state["algo"]["actor"]
+    assert state["algo"]["return_rms"]["count"].item() == pytest.approx(600, abs=1)
+    obs = {"obs": torch.tensor([[0.3, -0.9, 4.0]])}
+    x = ((obs["obs"].double() - norm.mean) / torch.sqrt(norm.var + 1e-8)).clamp(-10, 10).float()
+    mean, _ = algo.actor.policy({"obs": x})
+    assert torch.allclose(algo.actor.act(obs, True), mean.clamp(-1, 1))
+    # Without the statistics the same weights would act differently.
+    algo.actor.obs_norm.stats["obs"].mean.zero_()
+    algo.actor.obs_norm.stats["obs"].var.fill_(1.0)
+    assert not torch.allclose(algo.actor.act(obs, True), mean.clamp(-1, 1))
+
+
+def test_resume_mid_rollout_reproduces_the_uninterrupted_run(tmp_path):
+    # 300 steps is 2 rollouts of 128 and 44 steps into the third: the partial rollout is in the checkpoint.
+    full = train(_tiny(), run_dir=tmp_path / "full")
+    train(_tiny("run.total_steps=300"), run_dir=tmp_path / "half")
+    resumed = train(_tiny(), resume=True, run_dir=tmp_path / "half")
+    _, a, sa = load_learner(tmp_path / "full")
+    _, b, sb = load_learner(tmp_path / "half")
+    assert sa["updates"] == sb["updates"] == 4 * 2 * 2  # 4 rollouts x 2 epochs x 2 minibatches
+    for k, v in sa["algo"]["actor"].items():
+        assert torch.equal(v, sb["algo"]["actor"][k]), k
+    assert full.final_eval["returns"] == resumed.final_eval["returns"]
+
+
+def test_several_envs_through_the_vector_api(tmp_path):
+    cfg = _tiny("env.n_envs=2", "algo.n_steps=64", "run.total_steps=256", "run.checkpoint_every=1000")
+    res = train(cfg, run_dir=tmp_path / "v")
+    _, algo, state = load_learner(tmp_path / "v")
+    assert res.steps == 256 and state["updates"] == 2 * 2 * 2  # 256 / (64 x 2) rollouts x 2 epochs x 2 minibatches
+    assert state["algo"]["n_envs"] == 2
+
+
+def test_learns_inverted_pendulum(tmp_path):
+    # An untrained policy balances for about 5-10 steps (return 5-10); 1000 is the maximum.
+    cfg = load_config("pendulum", ["env.id=InvertedPendulum-v5", "algo=ppo", "algo.hidden_sizes=[64,64]",
+                                   "algo.n_steps=1024", "algo.batch_size=64", "run.total_steps=10240",
+                                   "run.eval_every=100000", "run.eval_episodes=3", "run.progress=false",
+                                   "run.threads=1", "run.seed=0"])
+    res = train(cfg, run_dir=tmp_path / "ppo")
+    assert res.final_eval["return_mean"] > 200, res.final_eval["return_mean"]

@@ -1,0 +1,134 @@
+"""TD3 and DDPG: the smoothed target on hand numbers, the policy delay, OU noise, resume, learning on Pendulum."""
+
+import math
+
+import pytest
+import torch
+
+from softac.algos.td3 import TD3
+from softac.buffers.replay import Batch
+from softac.config import load_config
+from softac.envs import make_env
+from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
+from softac.noise import GaussianNoise, OrnsteinUhlenbeckNoise
+from softac.policy import load_learner
+from softac.train import train
+
+DDPG = ["algo.n_critics=1", "algo.policy_delay=1", "algo.target_noise=0.0"]
+
+
+def test_target_policy_smoothing_on_hand_numbers():
+    mu_targ = torch.tensor([[0.5, -0.9], [0.2, 0.0]])
+    eps = torch.tensor([[0.7, -0.3], [-0.1, 0.6]])
+    # Noise clipped to [-0.5, 0.5] first, then the action to [-1, 1]:
+    # [0.5 + 0.5, -0.9 - 0.3] = [1.0, -1.2] -> [1.0, -1.0];  [0.2 - 0.1, 0.0 + 0.5] = [0.1, 0.5].
+    out = target_policy_smoothing(mu_targ, eps, noise_clip=0.5)
+    assert torch.allclose(out, torch.tensor([[1.0, -1.0], [0.1, 0.5]]))
+
+
+def test_clipped_double_q_target_on_hand_numbers():
+    from softac.losses.sac import aggregate
+
+    q_next = torch.tensor([[3.0, -1.0], [2.0, 4.0]])  # [N=2 critics, B=2]
+    reward = torch.tensor([1.0, 0.5])
+    discount = torch.tensor([0.99, 0.0])  # the second transition is terminal
+    y = clipped_double_q_target(reward, discount, aggregate(q_next, "min"))
+    # y_0 = 1 + 0.99 * min(3, 2) = 2.98;  y_1 = 0.5 + 0 * min(-1, 4) = 0.5
+    assert torch.allclose(y, torch.tensor([2.98, 0.5]))
+    assert deterministic_policy_loss(torch.tensor([1.0, 3.0])).item() == -2.0
+
+
+def _batch(obs_dim=3, action_dim=1, n=16):
+    g = torch.Generator().manual_seed(0)
+    obs = {"obs": torch.randn(n, obs_dim, generator=g)}
+    nxt = {"obs": torch.randn(n, obs_dim, generator=g)}
+    return Batch(obs, torch.rand(n, action_dim, generator=g) * 2 - 1, torch.randn(n, generator=g), nxt,
+                 torch.full((n,), 0.99))
+
+
+def _flat(module):
+    return torch.cat([p.detach().flatten().clone() for p in module.parameters()])
+
+
+def test_actor_and_targets_update_every_d_critic_steps():
+    cfg = load_config("pendulum", ["algo=td3", "algo.policy_delay=3", "algo.hidden_sizes=[16,16]"]).algo
+    env = make_env(load_config("pendulum").env)
+    algo = TD3(cfg, env.observation_space, 1)
+    batch = _batch()
+    changed_actor, changed_target, changed_critic = [], [], []
+    for _ in range(7):
+        a, t, c = _flat(algo.actor), _flat(algo.critic_target), _flat(algo.critic)
+        algo.update(batch)
+        changed_actor.append(not torch.equal(a, _flat(algo.actor)))
+        changed_target.append(not torch.equal(t, _flat(algo.critic_target)))
+        changed_critic.append(not torch.equal(c, _flat(algo.critic)))
+    assert changed_critic == [True] * 7
+    assert changed_actor == [False, False, True, False, False, True, False]
+    assert changed_target == changed_actor
+    assert algo.critic_updates == 7 and algo.actor_updates == 2
+
+
+def test_ou_noise_reverts_to_mu_with_the_stated_variance():
+    theta, sigma, mu, dt = 0.5, 0.3, 0.2, 0.05
+    torch.manual_seed(0)
+    # Without diffusion the state decays to mu geometrically: x_t - mu = (1 - theta dt)^t (x_0 - mu).
+    quiet = OrnsteinUhlenbeckNoise(theta, 0.0, mu, dt, action_dim=1)
+    quiet.sample(1)
+    quiet.x.fill_(2.0)
+    for _ in range(40):
+        x = quiet.sample(1)
+    assert x.item() == pytest.approx(mu + (1 - theta * dt) ** 40 * (2.0 - mu), rel=1e-5)
+    # With diffusion, many independent envs after 40 time constants: N(mu, sigma^2 dt / (1 - (1 - theta dt)^2)),
+    # which is sigma^2 / (2 theta) as dt -> 0.
+    ou = OrnsteinUhlenbeckNoise(theta, sigma, mu, dt, action_dim=2)
+    for _ in range(int(40 / (theta * dt))):
+        x = ou.sample(4000)
+    stationary = sigma**2 * dt / (1 - (1 - theta * dt) ** 2)
+    assert x.mean().item() == pytest.approx(mu, abs=0.01)
+    assert x.var().item() == pytest.approx(stationary, rel=0.05)
+    assert stationary == pytest.approx(sigma**2 / (2 * theta), rel=0.02)
+    # Successive samples are correlated (that is the point of OU), Gaussian noise is not.
+    y = ou.sample(4000)
+    assert torch.corrcoef(torch.stack([x.flatten(), y.flatten()]))[0, 1] > 0.9
+    g = GaussianNoise(sigma, 2)
+    a, b = g.sample(4000), g.sample(4000)
+    assert abs(torch.corrcoef(torch.stack([a.flatten(), b.flatten()]))[0, 1]) < 0.05
+    assert a.std().item() == pytest.approx(sigma, rel=0.05)
+    # An episode end resets that env's state to mu, the others keep theirs.
+    done = torch.zeros(4000, dtype=torch.bool)
+    done[:10] = True
+    keep = ou.x[10:].clone()
+    ou.reset(done)
+    assert torch.all(ou.x[:10] == mu) and torch.equal(ou.x[10:], keep)
+
+
+def _tiny(*extra):
+    return load_config("pendulum", ["algo=td3", "algo.hidden_sizes=[32,32]", "algo.batch_size=32",
+                                    "algo.learning_starts=200", "algo.exploration=ou", "algo.exploration_sigma=0.3",
+                                    "run.total_steps=600", "run.eval_every=100000", "run.eval_episodes=1",
+                                    "run.checkpoint_every=300", "run.log_every=100", "run.progress=false",
+                                    "buffer.capacity=10000", "buffer.save_with_checkpoint=true", *extra])
+
+
+def test_td3_with_ou_noise_resumes_exactly(tmp_path):
+    train(_tiny(), run_dir=tmp_path / "full")
+    train(_tiny("run.total_steps=300"), run_dir=tmp_path / "half")
+    train(_tiny(), resume=True, run_dir=tmp_path / "half")
+    _, a, sa = load_learner(tmp_path / "full")
+    _, b, sb = load_learner(tmp_path / "half")
+    assert sa["updates"] == sb["updates"] > 300
+    for m in ("actor", "critic", "actor_target", "critic_target"):
+        assert torch.equal(_flat(getattr(a, m)), _flat(getattr(b, m))), m
+    assert torch.equal(sa["algo"]["noise"]["x"], sb["algo"]["noise"]["x"])
+
+
+@pytest.mark.parametrize("variant", ["td3", "ddpg"])
+def test_learns_pendulum(tmp_path, variant):
+    # Untrained (and uniformly random) policies score about -1200 to -1500 on Pendulum-v1.
+    cfg = load_config("pendulum", ["algo=td3", *(DDPG if variant == "ddpg" else []), "algo.hidden_sizes=[64,64]",
+                                   "algo.batch_size=128", "algo.learning_starts=1000", "run.total_steps=6000",
+                                   "run.eval_every=100000", "run.eval_episodes=5", "run.progress=false",
+                                   "run.threads=1", "run.seed=0"])
+    res = train(cfg, run_dir=tmp_path / variant)
+    assert res.final_eval["return_mean"] > -700, res.final_eval["return_mean"]
+    assert math.isfinite(res.final_eval["return_mean"])
