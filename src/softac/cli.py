@@ -91,6 +91,21 @@ def cmd_keys(args) -> None:
             print(f"  {prefix}.{f.name} = {default!r}  ({C._describe(hints[f.name])})\n      {docs.get(f.name, '')}")
 
 
+def cmd_export(args) -> None:
+    from softac.export import export_onnx
+
+    info = export_onnx(args.run, args.out)
+    print(f"wrote {info['path']}: actor + encoder, {info['parameters']} parameters, inputs {', '.join(info['inputs'])}; "
+          f"onnxruntime matches PyTorch to {info['max_abs_diff']:.1e}")
+
+
+def cmd_inspect(args) -> None:
+    from softac.inspect import inspect_run
+
+    paths = inspect_run(args.run, args.frames, args.out, args.seed)
+    print(f"wrote {len(paths)} PNGs to {paths[0].parent}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -129,6 +144,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     k = sub.add_parser("keys", help="list every config key with its type, default and meaning")
     k.set_defaults(fn=cmd_keys)
+
+    ex = sub.add_parser("export", help="write the actor alone with its encoder as ONNX, checked with onnxruntime")
+    ex.add_argument("run", help="run directory or checkpoint file")
+    ex.add_argument("--out", help="output .onnx file (default RUN/actor.onnx)")
+    ex.set_defaults(fn=cmd_export)
+
+    ins = sub.add_parser("inspect", help="PNGs of the CNN's feature maps / the ViT's attention over the agent's frames")
+    ins.add_argument("run", help="run directory or checkpoint file")
+    ins.add_argument("--frames", type=int, default=8, help="steps of the deterministic policy to picture")
+    ins.add_argument("--out", help="output folder (default RUN/inspect)")
+    ins.add_argument("--seed", type=int, default=0)
+    ins.set_defaults(fn=cmd_inspect)
     return p
 
 

@@ -108,6 +108,19 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
     raise ViTWeightsError(f"no ViT weights at {p}: {_where(arch)}")
 
 
+def _pool_matrix(grid: int, pool: int) -> torch.Tensor:
+    """``[pool^2, grid^2]``: adaptive average pooling of a grid x grid patch map as one matmul (exports to ONNX)."""
+    rows = []
+    for i in range(pool):
+        r0, r1 = (i * grid) // pool, -(-(i + 1) * grid // pool)
+        for j in range(pool):
+            c0, c1 = (j * grid) // pool, -(-(j + 1) * grid // pool)
+            m = torch.zeros(grid, grid)
+            m[r0:r1, c0:c1] = 1.0 / ((r1 - r0) * (c1 - c0))
+            rows.append(m.flatten())
+    return torch.stack(rows)
+
+
 class FrozenViT(nn.Module):
     """uint8 grayscale frames ``[B, H, W]`` -> tokens ``[B, 1 + pool^2, D]`` from block ``block``'s output."""
 
@@ -159,8 +172,7 @@ class FrozenViT(nn.Module):
         _, grid = self._run(frames)
         tokens = self._tokens  # [B, 1 (+ registers) + grid^2, D]
         cls_token, patches = tokens[:, :1], tokens[:, -grid * grid:]
-        patches = patches.transpose(1, 2).reshape(len(frames), self.dim, grid, grid)
-        pooled = F.adaptive_avg_pool2d(patches, self.pool).flatten(2).transpose(1, 2)  # [B, pool^2, D]
+        pooled = _pool_matrix(grid, self.pool).to(patches.dtype) @ patches  # [B, pool^2, D]
         return torch.cat([cls_token, pooled], dim=1)
 
     @torch.no_grad()

@@ -1,0 +1,5 @@
+description: Upper bound for report 000 - SAC on softac/Racing-v0 from the privileged car state alone (no pixels)
+extends: racing-asymmetric
+algo:
+  actor_keys: [state]
+  critic_keys: [state]

@@ -1,0 +1,108 @@
+"""Deployment: the actor alone with its encoder, as ONNX, checked against PyTorch with onnxruntime.
+
+What is exported is what drives the car: the actor's own observation leaves in, the
+deterministic action out (``tanh(mu)``, and the same action in the env's units). No critic and no
+privileged leaf is in the graph. An actor that reads frozen ViT features gets the backbone inside
+the graph, so the exported actor still takes camera frames (``image``), not features.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from softac.config import ConfigError
+from softac.envs import make_env
+
+
+class DeployedActor(nn.Module):
+    """The actor's leaves -> ``(action in env units, action in [-1, 1])``; ViT features computed inside."""
+
+    def __init__(self, actor: nn.Module, keys: tuple[str, ...], low: np.ndarray, high: np.ndarray, vit=None,
+                 vit_image_key: str = "image"):
+        super().__init__()
+        self.actor, self.keys, self.vit, self.vit_image_key = actor, keys, vit, vit_image_key
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32))
+
+    @property
+    def input_keys(self) -> tuple[str, ...]:
+        """The graph's inputs: the actor's leaves, with ``features`` replaced by the frames it is computed from."""
+        keys = [self.vit_image_key if (k == "features" and self.vit is not None) else k for k in self.keys]
+        return tuple(dict.fromkeys(keys))
+
+    def forward(self, *inputs: torch.Tensor):
+        obs = dict(zip(self.input_keys, inputs))
+        if self.vit is not None and "features" in self.keys:
+            frames = obs[self.vit_image_key]  # [B, S, H, W] uint8
+            b, s = frames.shape[:2]
+            obs["features"] = self.vit(frames.reshape(b * s, *frames.shape[2:])).reshape(b, s, self.vit.n_tokens, -1)
+        mean, _ = self.actor({k: obs[k] for k in self.keys})
+        a = torch.tanh(mean)
+        return self.low + (a + 1) * (self.high - self.low) / 2, a
+
+
+def deployed_actor(run: str | Path):
+    """``(DeployedActor, example inputs, cfg)`` from a run directory or checkpoint."""
+    from softac.policy import load_learner
+
+    cfg, algo, _ = load_learner(run)
+    env = make_env(cfg.env)
+    try:
+        obs, _ = env.reset(seed=0)
+        core = env.unwrapped.action_space
+    finally:
+        env.close()
+    actor = copy.deepcopy(algo.actor).eval()
+    if hasattr(actor, "use_fused"):
+        actor.use_fused(None)  # the plain modules (same weights) trace to standard ONNX ops
+    keys = tuple(getattr(actor.encoder, "keys", ()))
+    if not keys:
+        raise ConfigError(f"{run}: the actor's encoder does not say which leaves it reads")
+    vit = None
+    if "features" in keys:
+        kw = cfg.env.kwargs
+        if kw.get("features") != "vit":
+            raise ConfigError(f"{run}: the actor reads 'features' but env.kwargs.features is not 'vit'")
+        from softac.nets.vit import FrozenViT
+
+        vit = FrozenViT.build(kw.get("vit_path"), kw.get("vit_arch", "dino-vits16"), kw.get("vit_block", -1),
+                              kw.get("vit_pool", 2), kw.get("vit_size"), quiet=True).eval()
+    low, high = np.asarray(core.low, np.float32), np.asarray(core.high, np.float32)
+    model = DeployedActor(actor, keys, low, high, vit).eval()
+    example = tuple(torch.as_tensor(np.asarray(obs[k]))[None] for k in model.input_keys)
+    return model, example, cfg
+
+
+def export_onnx(run: str | Path, out: str | Path | None = None, atol: float = 1e-4) -> dict:
+    """Write ``actor.onnx`` beside the run (or to ``out``) and check it with onnxruntime; returns a summary."""
+    import onnxruntime as ort
+
+    model, example, cfg = deployed_actor(run)
+    run = Path(run)
+    out = Path(out) if out else (run if run.is_dir() else run.parent) / "actor.onnx"
+    names = list(model.input_keys)
+    with torch.no_grad():
+        torch.onnx.export(model, example, str(out), input_names=names, output_names=["action", "action_normalized"],
+                          dynamic_axes={n: {0: "batch"} for n in names + ["action", "action_normalized"]},
+                          opset_version=17, dynamo=False)
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    # Check on the example and on a batch of random inputs of the same kinds.
+    g = torch.Generator().manual_seed(0)
+    batch = tuple(torch.randint(0, 256, (3, *x.shape[1:]), generator=g, dtype=x.dtype) if x.dtype == torch.uint8
+                  else torch.randn((3, *x.shape[1:]), generator=g).to(x.dtype) for x in example)
+    worst = 0.0
+    for inputs in (example, batch):
+        with torch.no_grad():
+            want = model(*inputs)[0].numpy()
+        got = session.run(["action"], {n: x.numpy() for n, x in zip(names, inputs)})[0]
+        worst = max(worst, float(np.abs(got - want).max()))
+    if worst > atol:
+        raise RuntimeError(f"exported actor differs from PyTorch by {worst:.2e} (> {atol:.0e})")
+    params = sum(p.numel() for p in model.parameters())
+    return {"path": str(out), "inputs": names, "max_abs_diff": worst, "parameters": params,
+            "bytes": out.stat().st_size, "env": cfg.env.id}

@@ -1,0 +1,115 @@
+"""Pictures of what the agent sees (report 000's future work): CNN feature maps and ViT attention maps.
+
+``softac inspect RUN --frames N`` drives the run's deterministic policy for N steps and, for each
+step, writes one PNG: the frame stack the actor saw, then for a CNN actor the strongest channels of
+each convolution, and for an actor on frozen ViT features the CLS-to-patch attention of the
+backbone's last block over the newest frame (DINO's attention maps).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softac.algos.common import obs_to_tensor
+from softac.config import ConfigError
+from softac.envs import make_env
+
+CHANNELS = 6  # channels shown per convolution: the most active ones on that frame
+
+
+def _leaf_cnns(actor) -> dict:
+    from softac.nets.cnn import NatureCNN
+
+    out = {}
+    for key, m in getattr(actor.encoder, "leaf", {}).items():
+        m = getattr(m, "module", m)  # a shared encoder read through Detached
+        if isinstance(m, NatureCNN):
+            out[key] = m
+    return out
+
+
+def _vit_for(cfg):
+    kw = cfg.env.kwargs
+    if kw.get("features") != "vit":
+        return None
+    from softac.nets.vit import FrozenViT
+
+    return FrozenViT.build(kw.get("vit_path"), kw.get("vit_arch", "dino-vits16"), kw.get("vit_block", -1),
+                           kw.get("vit_pool", 2), kw.get("vit_size"), quiet=True).eval()
+
+
+def _picture(path: Path, stack: np.ndarray, cnn_maps: list[np.ndarray], attention: np.ndarray | None, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = 1 + len(cnn_maps) + (attention is not None)
+    cols = max(stack.shape[0], CHANNELS, 2)
+    fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.7 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for i, frame in enumerate(stack):
+        axes[0, i].imshow(frame, cmap="gray", vmin=0, vmax=255)
+        axes[0, i].set_title(f"frame t-{len(stack) - 1 - i}" if i < len(stack) - 1 else "frame t", fontsize=7)
+    for r, maps in enumerate(cnn_maps, start=1):
+        strongest = np.argsort(maps.reshape(len(maps), -1).mean(1))[::-1][:CHANNELS]
+        for c, ch in enumerate(strongest):
+            axes[r, c].imshow(maps[ch], cmap="viridis")
+            axes[r, c].set_title(f"conv{r} ch{ch}", fontsize=7)
+    if attention is not None:
+        newest = stack[-1]
+        axes[-1, 0].imshow(newest, cmap="gray", vmin=0, vmax=255)
+        axes[-1, 0].set_title("frame t", fontsize=7)
+        axes[-1, 1].imshow(newest, cmap="gray", vmin=0, vmax=255)
+        h, w = newest.shape
+        axes[-1, 1].imshow(attention, cmap="inferno", alpha=0.6, extent=(0, w, h, 0), interpolation="nearest")
+        axes[-1, 1].set_title("ViT CLS attention", fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None, seed: int = 0,
+                image_key: str = "image") -> list[Path]:
+    """Write one PNG per step for ``frames`` steps of the deterministic policy; returns the paths."""
+    from softac.policy import load_learner
+
+    if frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {frames}")
+    cfg, algo, state = load_learner(run)
+    cnns, vit = _leaf_cnns(algo.actor), _vit_for(cfg)
+    if not cnns and vit is None:
+        raise ConfigError(f"{run}: the actor reads no image through a CNN or a ViT (its leaves: "
+                          f"{', '.join(getattr(algo.actor.encoder, 'keys', ()))}); nothing to picture")
+    run = Path(run)
+    out = Path(out) if out else (run if run.is_dir() else run.parent) / "inspect"
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(cfg.env)
+    paths = []
+    try:
+        obs, _ = env.reset(seed=seed)
+        if image_key not in obs:
+            raise ConfigError(f"{run}: the env has no {image_key!r} leaf to picture; leaves: {', '.join(obs)}")
+        for t in range(frames):
+            stack = np.asarray(obs[image_key])
+            batch = obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, torch.device("cpu"))
+            maps = []
+            for key, cnn in cnns.items():
+                maps += [m[0].numpy() for m in cnn.feature_maps(batch[key])]
+            attention = vit.attention(torch.as_tensor(stack[-1])[None])[0].numpy() if vit is not None else None
+            path = out / f"step{t:04d}.png"
+            _picture(path, stack, maps, attention, f"{cfg.env.id} at {state['step']} training steps: step {t}")
+            paths.append(path)
+            with torch.inference_mode():
+                action = algo.actor.act(batch, True)[0].numpy()
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                obs, _ = env.reset()
+    finally:
+        env.close()
+    return paths
