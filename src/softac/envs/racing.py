@@ -283,5 +283,9 @@ def make_racing(features: str | None = None, vit_path: str | None = None, vit_ar
 
 
 def register() -> None:
+    """softac/Racing-v0, and softac/Trackmania-v0 (the same leaves and actions on the game, through tmrl)."""
+    from softac.envs import trackmania
+
     if ENV_ID not in gym.registry:
         gym.register(ENV_ID, entry_point=make_racing, disable_env_checker=True, order_enforce=False)
+    trackmania.register()
