@@ -126,3 +126,28 @@ def test_parking_runs_in_parallel_async_envs():
         assert trunc.all() and "final_obs" in info
     finally:
         envs.close()
+
+
+def test_training_videos_record_every_n_episodes_and_compile_labelled(tmp_path):
+    import imageio.v2 as imageio
+
+    from softac.envs.parking import POINT_GOAL_ID
+    from softac.train.loop import train
+
+    # no updates (learning_starts past the end): 30-step episodes, 12 of them in 360 steps
+    cfg = load_config("pendulum", [f"env.id={POINT_GOAL_ID}", "algo.learning_starts=1000", "run.total_steps=360",
+                                   "run.video_every=5", "run.eval_every=1000", "run.eval_episodes=1",
+                                   "run.progress=false", "run.threads=1"])
+    res = train(cfg, run_dir=tmp_path / "run")
+    videos = res.run_dir / "videos"
+    episodes = sum(1 for _ in open(res.run_dir / "episodes.csv")) - 1
+    clips = sorted(videos.glob("episode_*.mp4"))
+    assert [int(p.stem.split("_")[1]) for p in clips] == list(range(5, episodes + 1, 5)) and len(clips) >= 2
+    compiled = imageio.mimread(videos / "training.mp4", memtest=False)
+    per_clip = [imageio.mimread(p, memtest=False) for p in clips]
+    assert len(compiled) == sum(len(c) for c in per_clip)
+    # the label differs between clips (episode 5 vs episode 10) and is absent from the raw clip frames
+    first, second = compiled[0].astype(int), compiled[len(per_clip[0])].astype(int)
+    corner = (slice(0, 14), slice(0, 70))
+    assert np.abs(first[corner] - second[corner]).mean() > 5
+    assert np.abs(first[corner] - per_clip[0][0].astype(int)[corner]).mean() > 20

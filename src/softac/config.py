@@ -165,6 +165,9 @@ class RunConfig:
     """Torch intra-op threads; 0 keeps torch's default."""
     progress: bool = True
     """Show the progress bar."""
+    video_every: int = bounded(0, 0)
+    """Record one episode of the current policy every N training episodes (report 002 VII), and at the end one
+    compilation of those clips labelled with the episode number (RUN/videos/); 0 records none."""
 
 
 ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig}

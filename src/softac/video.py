@@ -23,21 +23,99 @@ def record(actor, env_cfg: EnvConfig, path: Path, episodes: int = 1, seed: int =
     frames, returns = [], []
     try:
         for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            frames.append(env.render())
-            done, total = False, 0.0
-            while not done and len(frames) < max_frames:
-                with torch.inference_mode():
-                    a = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, "cpu"), True)
-                obs, r, term, trunc, _ = env.step(a[0].numpy())
-                total += float(r)
-                done = term or trunc
-                frames.append(env.render())
+            total = episode_frames(actor, env, seed + ep, frames, max_frames)
             returns.append(total)
     finally:
         env.close()
+    write(path, frames, fps)
+    return {"frames": len(frames), "returns": returns, "path": str(path)}
+
+
+def episode_frames(actor, env, seed: int, frames: list, max_frames: int) -> float:
+    """Play one deterministic episode on a render env, appending its frames; returns the episode's return."""
+    obs, _ = env.reset(seed=seed)
+    frames.append(env.render())
+    done, total = False, 0.0
+    while not done and len(frames) < max_frames:
+        with torch.inference_mode():
+            a = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, "cpu"), True)
+        obs, r, term, trunc, _ = env.step(a[0].cpu().numpy())
+        total += float(r)
+        done = term or trunc
+        frames.append(env.render())
+    return total
+
+
+def write(path: Path, frames: list, fps: int) -> None:
     if path.suffix == ".gif":
         imageio.mimsave(path, frames[::2], duration=2 / fps, loop=0)
     else:
         imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
-    return {"frames": len(frames), "returns": returns, "path": str(path)}
+
+
+def label(frame: np.ndarray, text: str) -> np.ndarray:
+    """``frame`` with ``text`` written in its top-left corner (white on a dark box, readable on any scene)."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(np.ascontiguousarray(frame))
+    draw = ImageDraw.Draw(img)
+    box = draw.textbbox((4, 4), text)
+    draw.rectangle((box[0] - 3, box[1] - 3, box[2] + 3, box[3] + 3), fill=(0, 0, 0))
+    draw.text((4, 4), text, fill=(255, 255, 255))
+    return np.asarray(img)
+
+
+class TrainingVideos:
+    """Report 002 VII: a clip of the current policy every ``every`` training episodes, then one compilation.
+
+    Clips are ``videos/episode_<N>.mp4`` (N = training episodes finished when it was recorded); ``finish``
+    writes ``videos/training.mp4``: all clips in order, each frame labelled ``episode N``. Clips use their
+    own render env and seeds, so recording never changes the training episodes.
+    """
+
+    CLIP_SEED = 2_000_000  # clip episodes never share seeds with training or evaluation episodes
+
+    def __init__(self, env_cfg: EnvConfig, every: int, run_dir: Path, fps: int = 15, max_frames: int = 1000):
+        self.env_cfg, self.every, self.fps, self.max_frames = env_cfg, every, fps, max_frames
+        self.dir = Path(run_dir) / "videos"
+        self.episodes = 0  # training episodes finished so far
+
+    def clips(self) -> list[tuple[int, Path]]:
+        found = [(int(p.stem.split("_")[1]), p) for p in self.dir.glob("episode_*.mp4")]
+        return sorted(found)
+
+    def episode_done(self, actor) -> None:
+        """A training episode finished: every ``every``-th one, record a clip of the current policy."""
+        self.episodes += 1
+        if self.episodes % self.every == 0:
+            self.record_clip(actor, self.episodes)
+
+    def record_clip(self, actor, episode: int) -> Path:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        env = make_env(self.env_cfg, render_mode="rgb_array")
+        frames: list = []
+        try:
+            episode_frames(actor, env, self.CLIP_SEED + episode, frames, self.max_frames)
+        finally:
+            env.close()
+        path = self.dir / f"episode_{episode:07d}.mp4"
+        write(path, frames, self.fps)
+        return path
+
+    def finish(self) -> Path | None:
+        """Write the labelled compilation of every clip so far; None when there is none."""
+        clips = self.clips()
+        if not clips:
+            return None
+        frames = []
+        for episode, path in clips:
+            frames += [label(f, f"episode {episode}") for f in imageio.mimread(path, memtest=False)]
+        out = self.dir / "training.mp4"
+        write(out, frames, self.fps)
+        return out
+
+    def state_dict(self) -> dict:
+        return {"episodes": self.episodes}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.episodes = state["episodes"]

@@ -152,11 +152,11 @@ class PointGoalEnv(gym.Env):
         return GoalSpec(lambda a, d: near(a, d).float() - 1.0, near, terminate_on_success=True)
 
     def render(self):
-        size = 64
+        size = 128
         img = np.full((size, size, 3), 255, np.uint8)
         for p, color in ((self.goal, (0, 160, 0)), (self.pos, (200, 0, 0))):
             x, y = ((np.asarray(p) + 1) / 2 * (size - 1)).astype(int)
-            img[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3] = color
+            img[max(y - 4, 0):y + 5, max(x - 4, 0):x + 5] = color
         return img
 
 

@@ -29,6 +29,7 @@ from softac.log import Progress, RunLogger
 from softac.train.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint
 from softac.train.collector import Collector
 from softac.train.evaluate import evaluate, format_eval
+from softac.video import TrainingVideos
 
 # Keys a resumed run may change: how long it runs and how it reports, not what it learns.
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
@@ -114,6 +115,8 @@ class Trainer:
         if hasattr(self.algo, "summary"):
             print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
+        # Report 002 VII: a clip every video_every training episodes, compiled at the end.
+        self.videos = TrainingVideos(cfg.env, cfg.run.video_every, run_dir) if cfg.run.video_every else None
         self.step, self.updates, self.elapsed = 0, 0, 0.0
         self.evals: list[tuple[int, float]] = []
         self.loss_sum = torch.zeros((), device=self.device)  # non-finite once any loss was; checked without syncs
@@ -124,6 +127,7 @@ class Trainer:
                 "evals": [list(e) for e in self.evals], "algo": self.algo.state_dict(),
                 "collector": self.collector.state_dict(),
                 "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
+                "videos": self.videos.state_dict() if self.videos else None,
                 "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}}
 
     def load_state_dict(self, state: dict) -> None:
@@ -135,6 +139,8 @@ class Trainer:
         self.collector.load_state_dict(state["collector"])
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
+        if self.videos and state.get("videos"):
+            self.videos.load_state_dict(state["videos"])
 
     def checkpoint(self) -> None:
         self._check_finite()
@@ -171,6 +177,8 @@ class Trainer:
                     action = algo.act(obs_to_tensor(self.collector.obs, self.device)).cpu().numpy()
                 for ep in self.collector.step(action):
                     recent.append(ep)
+                    if self.videos:
+                        self.videos.episode_done(algo.actor)
                     log.log("episodes", self.step + n, {"return": ep.ret, "length": ep.length,
                                                         **({"success": float(ep.success)} if ep.success is not None else {})})
                 prev, self.step = self.step, self.step + n
@@ -212,6 +220,8 @@ class Trainer:
         finally:
             progress.close()
         final = self.evaluate()
+        if self.videos:
+            self.videos.finish()
         return Results(self.run_dir, self.step, self.elapsed, final, list(self.evals))
 
     def close(self) -> None:
