@@ -48,6 +48,9 @@ CURB_WHITE, CURB_RED = 255, int(round(float(_LUMA @ [255, 0, 0])))
 CAR, WHEEL = int(round(float(_LUMA @ [204, 0, 0]))), 0
 
 
+_GRASS_MAPS: dict = {}  # background + grass patches per map geometry
+
+
 class RacingEnv(CarRacing):
     """CarRacing-v3's physics and track generation with a fast agent's-eye renderer and named leaves."""
 
@@ -85,6 +88,7 @@ class RacingEnv(CarRacing):
         self._margin = PLAYFIELD + view
         self._map_px = int(math.ceil(2 * self._margin * self.map_resolution))
         self._grid = {s: self._view_grid(s) for s in {size, render_size}}
+        self._grid_px = {s: (r * self.map_resolution, f * self.map_resolution) for s, (r, f) in self._grid.items()}
         self._car_px = {s: self._car_pixels(s) for s in {size, render_size}}
         self._stack = np.zeros((frame_stack, size, size), np.uint8)
         self._map: np.ndarray | None = None
@@ -122,12 +126,17 @@ class RacingEnv(CarRacing):
 
     def _draw_map(self) -> np.ndarray:
         """The episode's track, once: background, grass patches, road tiles and curbs, as a gray map."""
-        img = Image.new("L", (self._map_px, self._map_px), BACKGROUND)
+        key = (self._map_px, self.map_resolution, self._margin)
+        if key not in _GRASS_MAPS:  # the same for every track: drawn once per process
+            img = Image.new("L", (self._map_px, self._map_px), BACKGROUND)
+            draw = ImageDraw.Draw(img)
+            g = PLAYFIELD / 20.0  # CarRacing's GRASS_DIM
+            for i in range(-20, 20, 2):
+                for j in range(-20, 20, 2):
+                    draw.rectangle([*self._world_px(g * i, g * j), *self._world_px(g * (i + 1), g * (j + 1))], fill=GRASS)
+            _GRASS_MAPS[key] = img
+        img = _GRASS_MAPS[key].copy()
         draw = ImageDraw.Draw(img)
-        g = PLAYFIELD / 20.0  # CarRacing's GRASS_DIM
-        for i in range(-20, 20, 2):
-            for j in range(-20, 20, 2):
-                draw.rectangle([*self._world_px(g * i, g * j), *self._world_px(g * (i + 1), g * (j + 1))], fill=GRASS)
         for poly, color in self.road_poly:
             # Road tiles carry numpy colours (CarRacing's road colour); curbs are red/white tuples.
             gray = ROAD if isinstance(color, np.ndarray) else int(round(float(_LUMA @ np.asarray(color))))
@@ -136,18 +145,18 @@ class RacingEnv(CarRacing):
 
     def _frame(self, n: int) -> np.ndarray:
         """The agent's view, ``[n, n]`` uint8: one gather from the map along the car's rotated grid."""
-        right, forward = self._grid[n]
+        right, forward = self._grid_px[n]
         x, y = self.car.hull.position
         a = self.car.hull.angle
         ca, sa = math.cos(a), math.sin(a)
-        # Car frame -> world: forward is the hull's +y axis (-sin a, cos a), right is (cos a, sin a).
-        wx = x + right * ca - forward * sa
-        wy = y + right * sa + forward * ca
-        cols = ((wx + self._margin) * self.map_resolution).astype(np.intp)
-        rows = ((wy + self._margin) * self.map_resolution).astype(np.intp)
-        np.clip(cols, 0, self._map_px - 1, out=cols)
-        np.clip(rows, 0, self._map_px - 1, out=rows)
-        frame = self._map[rows, cols]
+        # Car frame -> world -> map pixels: forward is the hull's +y axis (-sin a, cos a), right is (cos a, sin a).
+        cols = (right * ca - forward * sa + (x + self._margin) * self.map_resolution).astype(np.intp)
+        rows = (right * sa + forward * ca + (y + self._margin) * self.map_resolution).astype(np.intp)
+        rows *= self._map_px
+        rows += cols
+        # In the playfield every lookup is on the map (its margin is a view wide); "clip" only guards
+        # the last frame of a car that has just left the playfield.
+        frame = np.take(self._map_flat, rows, mode="clip")
         idx, val = self._car_px[n]
         frame[idx] = val
         return frame.reshape(n, n)
@@ -158,29 +167,34 @@ class RacingEnv(CarRacing):
         return np.repeat(self._frame(self.render_size)[:, :, None], 3, axis=2)
 
     # ------------------------------------------------------------------ state
-    def _nearest_tile(self) -> int:
-        """Index of the nearest centre-line point, searched near the last one (the car moves < 1 tile/frame)."""
-        x, y = self.car.hull.position
-        n = len(self._centre)
-        win = (self._tile + np.arange(-12, 13)) % n
-        d = np.square(self._centre[win] - (x, y)).sum(1)
-        self._tile = int(win[int(np.argmin(d))])
-        if d.min() > (3 * TRACK_WIDTH) ** 2:  # far off (or a jump): search the whole track
-            self._tile = int(np.argmin(np.square(self._centre - (x, y)).sum(1)))
-        return self._tile
+    def _nearest_tile(self, x: float, y: float) -> int:
+        """Index of the nearest centre-line point, searched next to the last one (the car moves < 1 tile a frame)."""
+        n, centre, i = len(self._centre_list), self._centre_list, self._tile
+        best, best_d = i, math.inf
+        for j in range(i - 2, i + 4):
+            cx, cy = centre[j % n]
+            d = (cx - x) ** 2 + (cy - y) ** 2
+            if d < best_d:
+                best, best_d = j % n, d
+        if best_d > (2 * TRACK_WIDTH) ** 2:  # off the road or skipped ahead: search the whole track
+            best = int(np.argmin(np.square(self._centre - (x, y)).sum(1)))
+        self._tile = best
+        return best
 
     def _state(self) -> np.ndarray:
         hull = self.car.hull
-        i = self._nearest_tile()
-        beta = self._beta[i]
-        heading_error = (hull.angle - beta + math.pi) % (2 * math.pi) - math.pi
         x, y = hull.position
-        cx, cy = self._centre[i]
-        lateral = ((x - cx) * math.cos(beta) + (y - cy) * math.sin(beta)) / TRACK_WIDTH
-        vx, vy = hull.linearVelocity
         a = hull.angle
-        forward_speed = -vx * math.sin(a) + vy * math.cos(a)
-        side_speed = vx * math.cos(a) + vy * math.sin(a)
+        i = self._nearest_tile(x, y)
+        beta = self._beta_list[i]
+        heading_error = (a - beta + math.pi) % (2 * math.pi) - math.pi
+        cx, cy = self._centre_list[i]
+        cb, sb = math.cos(beta), math.sin(beta)
+        lateral = ((x - cx) * cb + (y - cy) * sb) / TRACK_WIDTH
+        vx, vy = hull.linearVelocity
+        ca, sa = math.cos(a), math.sin(a)
+        forward_speed = -vx * sa + vy * ca
+        side_speed = vx * ca + vy * sa
         return np.array([forward_speed / 100.0, side_speed / 100.0, heading_error, lateral,
                          self.tile_visited_count / len(self.track), hull.angularVelocity / 5.0,
                          self.car.wheels[0].joint.angle], np.float32)
@@ -195,8 +209,10 @@ class RacingEnv(CarRacing):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)  # track, car, contact listener; its step(None) is ours
         self._map = self._draw_map()
+        self._map_flat = self._map.ravel()
         track = np.asarray(self.track, dtype=np.float64)
         self._beta, self._centre, self._tile = track[:, 1], track[:, 2:4].copy(), 0
+        self._beta_list, self._centre_list = self._beta.tolist(), self._centre.tolist()
         self._frames = 0
         self._offroad = self._no_progress = 0
         self._score = 0.0
