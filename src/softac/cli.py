@@ -106,6 +106,17 @@ def cmd_inspect(args) -> None:
     print(f"wrote {len(paths)} PNGs to {paths[0].parent}")
 
 
+def cmd_compare(args) -> None:
+    from softac.compare import compare
+
+    out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds)
+    print(f"wrote {out['md']}, {out['csv']}, {out['png']}")
+    print(out["md"].read_text())
+    if failed:
+        raise SystemExit(f"error: {len(failed)} runs failed (their logs are in {out['md'].parent / 'jobs'}); "
+                         f"run the same command again to retry them")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -138,6 +149,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="curves.png")
     pl.add_argument("--title")
     pl.set_defaults(fn=cmd_plot)
+
+    cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table and one PNG")
+    cp.add_argument("experiment", help="experiment YAML with a 'compare:' section, e.g. experiments/report001-bipedal.yaml")
+    cp.add_argument("overrides", nargs="*", help="key=value applied to every run, e.g. run.total_steps=50000")
+    cp.add_argument("--jobs", type=int, help="runs at a time, each on one thread (default: the number of cores)")
+    cp.add_argument("--out-dir", help="where the runs and the table go (default: the experiment's out_dir)")
+    cp.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the experiment's")
+    cp.set_defaults(fn=cmd_compare)
 
     pr = sub.add_parser("presets", help="list the presets, one line each")
     pr.set_defaults(fn=cmd_presets)

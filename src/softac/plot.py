@@ -58,13 +58,14 @@ def curves(dirs: list[Path], x: str) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return grid, ys.mean(0), ys.std(0)
 
 
-def plot_runs(run_dirs, out: Path, title: str | None = None) -> Path:
+def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, list] | None = None) -> Path:
+    """One curve per group of seeds; ``groups`` (label -> run dirs) overrides the grouping by config."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = group_runs(run_dirs)
+    groups = {k: [Path(d) for d in v] for k, v in groups.items()} if groups else group_runs(run_dirs)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for label, dirs in groups.items():
         for ax, x, xlabel in ((axes[0], "step", "env steps"), (axes[1], "time", "wall-clock time (s)")):

@@ -1,0 +1,294 @@
+"""``softac compare``: learners x settings x seeds as parallel single-thread processes, then one table and one plot.
+
+An experiment file names the runs; every run is an ordinary ``softac train`` run directory under
+``out_dir/<learner>[__<setting>]/seed<k>``, so an interrupted comparison resumes: finished runs are
+skipped, runs with a checkpoint are resumed, the rest start afresh. The table (Markdown and CSV)
+gives per learner the final eval return mean ± std over seeds, env steps to reach the threshold,
+wall time and steps/s; the PNG has every learning curve against env steps and against wall time.
+
+    description: ...
+    compare:
+      seeds: [0, 1, 2]
+      threshold: 200            # optional: eval return that counts as solved
+      out_dir: runs/report001
+      overrides: {run.total_steps: 300000}      # applied to every run
+      learners:                                 # name -> preset (or YAML file) + its overrides
+        td3: {preset: report001-td3}
+        sac-mean: {preset: report001-sac-fixed, overrides: {algo.aggregation: mean}}
+      settings:                                 # optional, crossed with every learner
+        short-horizon: {algo.gamma: 0.95}
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from softac import config as C
+from softac.log import read_csv
+
+COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings"}
+LEARNER_KEYS = {"preset", "overrides"}
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+@dataclass
+class Job:
+    label: str          # learner, or learner__setting
+    seed: int
+    cfg: C.Config
+    run_dir: Path
+
+
+@dataclass
+class Experiment:
+    path: Path
+    description: str
+    out_dir: Path
+    seeds: list[int]
+    threshold: float | None
+    jobs: list[Job] = field(default_factory=list)
+
+    @property
+    def labels(self) -> list[str]:
+        return list(dict.fromkeys(j.label for j in self.jobs))
+
+
+def _pairs(over, where: str) -> list:
+    """Overrides as a list of ``key=value`` strings or a mapping ``{dotted.key: value}``."""
+    if over is None:
+        return []
+    if isinstance(over, dict):
+        return list(over.items())
+    if isinstance(over, list) and all(isinstance(o, str) for o in over):
+        return list(over)
+    raise C.ConfigError(f"{where}: expected a mapping {{key: value}} or a list of 'key=value', got {over!r}")
+
+
+def _check_keys(data: dict, valid: set, where: str) -> None:
+    for k in data:
+        if k not in valid:
+            raise C.ConfigError(f"{where}: unknown key {k!r}; valid keys: {', '.join(sorted(valid))}")
+
+
+def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None, seeds=None) -> Experiment:
+    """Read and check an experiment file, building every run's config before anything starts."""
+    path = Path(name_or_path)
+    if not path.exists():
+        presets = C.preset_paths()
+        if name_or_path not in presets:
+            raise C.ConfigError(f"no experiment {name_or_path!r}: give a YAML file with a 'compare:' section "
+                                f"(e.g. experiments/report001-bipedal.yaml)")
+        path = presets[name_or_path]
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise C.ConfigError(f"{path}: not valid YAML: {getattr(e, 'problem', e)}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("compare"), dict):
+        raise C.ConfigError(f"{path}: not an experiment (no 'compare:' section); `softac train` runs single presets")
+    spec = data["compare"]
+    _check_keys(spec, COMPARE_KEYS, f"{path}: compare")
+    learners = spec.get("learners")
+    if not isinstance(learners, dict) or not learners:
+        raise C.ConfigError(f"{path}: compare.learners must map names to {{preset: ..., overrides: ...}}")
+    settings = spec.get("settings") or {"": None}
+    if not isinstance(settings, dict):
+        raise C.ConfigError(f"{path}: compare.settings must map names to overrides")
+    seeds = list(seeds) if seeds is not None else spec.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise C.ConfigError(f"{path}: compare.seeds must be a non-empty list of integers, got {seeds!r}")
+    threshold = spec.get("threshold")
+    if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))):
+        raise C.ConfigError(f"{path}: compare.threshold must be a number (eval return), got {threshold!r}")
+    root = Path(out_dir or spec.get("out_dir") or f"runs/{path.stem}")
+    common = _pairs(spec.get("overrides"), f"{path}: compare.overrides")
+    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold)
+    for name, learner in learners.items():
+        where = f"{path}: compare.learners.{name}"
+        if not isinstance(learner, dict) or "preset" not in learner:
+            raise C.ConfigError(f"{where}: expected {{preset: <name or file>, overrides: ...}}, got {learner!r}")
+        _check_keys(learner, LEARNER_KEYS, where)
+        for setting, s_over in settings.items():
+            label = f"{name}__{setting}" if setting else str(name)
+            for seed in seeds:
+                over = [*common, *_pairs(learner.get("overrides"), where),
+                        *_pairs(s_over, f"{path}: compare.settings.{setting}"), *overrides,
+                        ("run.seed", seed), ("run.progress", False), ("run.threads", 1)]
+                try:
+                    cfg = C.load_config(str(learner["preset"]), over)
+                except C.ConfigError as e:
+                    raise C.ConfigError(f"{where}: {e}") from None
+                exp.jobs.append(Job(label, seed, cfg, root / label / f"seed{seed}"))
+    return exp
+
+
+# --------------------------------------------------------------------------- running
+def _last_step(run_dir: Path) -> int:
+    rows = read_csv(run_dir / "eval.csv") if (run_dir / "eval.csv").exists() else []
+    return int(rows[-1]["step"]) if rows else 0
+
+
+def is_finished(job: Job) -> bool:
+    """``final_eval.txt`` is written when a run completes; a longer total_steps makes it unfinished again."""
+    return (job.run_dir / "final_eval.txt").exists() and _last_step(job.run_dir) >= job.cfg.run.total_steps
+
+
+def _command(job: Job, config_path: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "softac.cli", "train", str(config_path), "--run-dir", str(job.run_dir)]
+    return cmd + (["--resume"] if (job.run_dir / "checkpoint.pt").exists() else ["--force"])
+
+
+def run_jobs(exp: Experiment, jobs: int, log=print) -> list[Job]:
+    """Run the unfinished jobs, at most ``jobs`` at a time, each a ``softac train`` process on one thread.
+    Returns the jobs that failed (their logs say why)."""
+    pending = [j for j in exp.jobs if not is_finished(j)]
+    skipped = len(exp.jobs) - len(pending)
+    if skipped:
+        log(f"{skipped} of {len(exp.jobs)} runs already finished, skipped")
+    spool = exp.out_dir / "jobs"
+    spool.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, **THREAD_ENV}
+    running: list[tuple[Job, subprocess.Popen, float, object]] = []
+    failed: list[Job] = []
+    total, done = len(pending), 0
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                job = pending.pop(0)
+                stem = f"{job.label}__seed{job.seed}"
+                config_path = spool / f"{stem}.yaml"
+                C.save_yaml(job.cfg, config_path)
+                out = open(spool / f"{stem}.log", "a")
+                cmd = _command(job, config_path)
+                log(f"start {stem} ({'resume' if '--resume' in cmd else 'new'})")
+                running.append((job, subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env),
+                                time.perf_counter(), out))
+            time.sleep(0.5)
+            for item in list(running):
+                job, proc, t0, out = item
+                if proc.poll() is None:
+                    continue
+                running.remove(item)
+                out.close()
+                done += 1
+                stem = f"{job.label}__seed{job.seed}"
+                if proc.returncode == 0:
+                    log(f"[{done}/{total}] done {stem} in {time.perf_counter() - t0:.0f}s")
+                else:
+                    failed.append(job)
+                    log(f"[{done}/{total}] FAILED {stem} (exit {proc.returncode}); see {spool / (stem + '.log')}")
+    except KeyboardInterrupt:
+        for _, proc, _, _ in running:
+            proc.terminate()  # each keeps its last checkpoint: the next `softac compare` resumes it
+        for _, proc, _, _ in running:
+            proc.wait()
+        raise
+    return failed
+
+
+# --------------------------------------------------------------------------- table and plot
+def _steps_to(rows: list[dict], threshold: float) -> float:
+    for r in rows:
+        if r["return_mean"] >= threshold:
+            return r["step"]
+    return math.nan
+
+
+def summarize(exp: Experiment) -> list[dict]:
+    """One row per learner (x setting): figures over the seeds that have at least one evaluation."""
+    table = []
+    for label in exp.labels:
+        finals, reach, times, rates, steps, seeds = [], [], [], [], [], []
+        for job in (j for j in exp.jobs if j.label == label):
+            if not (job.run_dir / "eval.csv").exists():
+                continue
+            evals = read_csv(job.run_dir / "eval.csv")
+            train_rows = read_csv(job.run_dir / "train.csv") if (job.run_dir / "train.csv").exists() else []
+            if not evals:
+                continue
+            seeds.append(job.seed)
+            finals.append(evals[-1]["return_mean"])
+            steps.append(int(evals[-1]["step"]))
+            if exp.threshold is not None:
+                reach.append(_steps_to(evals, exp.threshold))
+            last = train_rows[-1] if train_rows else evals[-1]
+            times.append(last["time"])
+            rates.append(last["step"] / max(last["time"], 1e-9))
+        if not seeds:
+            continue
+        first = next(j for j in exp.jobs if j.label == label)
+        row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
+               "env_steps": min(steps), "planned_steps": first.cfg.run.total_steps,
+               "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals)),
+               "wall_time_s": float(np.mean(times)), "steps_per_s": float(np.mean(rates))}
+        if exp.threshold is not None:
+            hit = [s for s in reach if not math.isnan(s)]
+            row["steps_to_threshold"] = float(np.mean(hit)) if hit else math.nan
+            row["reached"] = f"{len(hit)}/{len(reach)}"
+        table.append(row)
+    return table
+
+
+def _markdown(exp: Experiment, table: list[dict]) -> str:
+    thr = exp.threshold is not None
+    head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)"]
+    head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
+    head += ["wall time per run", "steps/s"]
+    lines = [f"# {exp.description or exp.path.stem}", "",
+             f"`softac compare {exp.path}` — {exp.jobs[0].cfg.env.id}, seeds {exp.seeds}; the final eval is the "
+             f"deterministic policy's mean return over {exp.jobs[0].cfg.run.eval_episodes} episodes at the last "
+             f"evaluation.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in table:
+        partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
+        cells = [r["learner"], r["algo"], str(r["seeds"]), f"{r['env_steps']}{partial}",
+                 f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}"]
+        if thr:
+            s = r["steps_to_threshold"]
+            cells.append(("—" if math.isnan(s) else f"{s:,.0f}") + f" ({r['reached']})")
+        cells += [f"{r['wall_time_s']:.0f} s", f"{r['steps_per_s']:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(exp: Experiment) -> dict[str, Path]:
+    """comparison.md, comparison.csv and comparison.png in ``out_dir``; returns their paths."""
+    from softac.plot import plot_runs
+
+    table = summarize(exp)
+    if not table:
+        raise C.ConfigError(f"no run of {exp.path} has an evaluation yet (looked in {exp.out_dir})")
+    out = {"md": exp.out_dir / "comparison.md", "csv": exp.out_dir / "comparison.csv",
+           "png": exp.out_dir / "comparison.png"}
+    out["md"].write_text(_markdown(exp, table))
+    with open(out["csv"], "w", newline="") as f:
+        w = csv.DictWriter(f, list(dict.fromkeys(k for r in table for k in r)))
+        w.writeheader()
+        w.writerows(table)
+    groups = {}
+    for label in exp.labels:
+        dirs = [j.run_dir for j in exp.jobs if j.label == label and (j.run_dir / "eval.csv").exists()
+                and read_csv(j.run_dir / "eval.csv")]
+        if dirs:
+            groups[label] = dirs
+    plot_runs([d for ds in groups.values() for d in ds], out["png"], exp.description or exp.path.stem, groups=groups)
+    return out
+
+
+def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: str | None = None, seeds=None,
+            log=print) -> tuple[dict[str, Path], list[Job]]:
+    """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs)."""
+    exp = load_experiment(name_or_path, overrides, out_dir, seeds)
+    n = jobs or os.cpu_count() or 1
+    log(f"{exp.path}: {len(exp.labels)} learners x {len(exp.seeds)} seeds = {len(exp.jobs)} runs, "
+        f"{n} at a time, in {exp.out_dir}")
+    failed = run_jobs(exp, n, log)
+    return write_report(exp), failed

@@ -1,0 +1,81 @@
+"""softac compare: parallel runs, the table and plot, resume skipping finished runs, and one-line errors."""
+
+import csv
+
+import pytest
+import yaml
+
+from softac import cli
+from softac.compare import compare, load_experiment
+from softac.config import ConfigError
+
+TINY = {"run.eval_every": 150, "run.eval_episodes": 1, "run.checkpoint_every": 150, "run.log_every": 150,
+        "buffer.capacity": 5000}
+
+
+def _experiment(tmp_path, **extra):
+    spec = {"seeds": [0, 1], "threshold": -1e9, "out_dir": str(tmp_path / "out"), "overrides": TINY,
+            "learners": {"sarsa": {"preset": "mountaincar-sarsa", "overrides": {"env.id": "Pendulum-v1"}},
+                         "td3": {"preset": "pendulum-td3", "overrides": ["algo.hidden_sizes=[16,16]",
+                                                                         "algo.learning_starts=100",
+                                                                         "algo.batch_size=16"]}}}
+    spec.update(extra)
+    path = tmp_path / "exp.yaml"
+    path.write_text(yaml.safe_dump({"description": "tiny comparison", "compare": spec}))
+    return path
+
+
+def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
+    path = _experiment(tmp_path)
+    lines = []
+    out, failed = compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
+    assert not failed, lines
+    # Two processes at a time: the second run starts before the first one is done.
+    assert lines[1].startswith("start") and lines[2].startswith("start")
+    rows = list(csv.DictReader(open(out["csv"])))
+    assert [r["learner"] for r in rows] == ["sarsa", "td3"]
+    assert all(r["seeds"] == "2" and r["env_steps"] == "300" and float(r["steps_per_s"]) > 0 for r in rows)
+    assert all(r["reached"] == "2/2" and float(r["steps_to_threshold"]) == 150 for r in rows)
+    md = out["md"].read_text()
+    assert "| sarsa | sarsa | 2 | 300 |" in md and "±" in md
+    assert out["png"].stat().st_size > 10_000
+    for job in load_experiment(str(path), ["run.total_steps=300"]).jobs:
+        config = yaml.safe_load(open(job.run_dir / "config.yaml"))
+        assert config["run"]["threads"] == 1 and config["run"]["seed"] == job.seed
+
+    # Nothing left to do: every run is skipped.
+    lines.clear()
+    compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
+    assert lines[1] == "4 of 4 runs already finished, skipped" and not any(m.startswith("start") for m in lines)
+
+    # A longer comparison continues each run from its checkpoint instead of starting over.
+    lines.clear()
+    out, failed = compare(str(path), ["run.total_steps=450"], jobs=2, seeds=[0], log=lines.append)
+    assert not failed and sum("(resume)" in m for m in lines) == 2
+    assert all(r["env_steps"] == "450" and r["seeds"] == "1" for r in csv.DictReader(open(out["csv"])))
+
+
+def test_bad_experiments_are_refused_in_one_line(tmp_path, capsys):
+    with pytest.raises(ConfigError, match="unknown key 'seed'; valid keys"):
+        load_experiment(str(_experiment(tmp_path, seed=[0])))
+    bad = _experiment(tmp_path, learners={"x": {"preset": "no-such-preset"}})
+    with pytest.raises(ConfigError, match="compare.learners.x: unknown preset or file 'no-such-preset'"):
+        load_experiment(str(bad))
+    with pytest.raises(ConfigError, match="not an experiment"):
+        load_experiment("experiments/pendulum.yaml")
+    assert cli.main(["compare", str(_experiment(tmp_path, seeds="zero"))]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "compare.seeds must be a non-empty list of integers" in err and "\n" not in err
+
+
+def test_the_report001_grid_builds():
+    exp = load_experiment("experiments/report001-bipedal.yaml")
+    assert exp.labels == ["ddpg", "td3", "sac-fixed-min", "sac-fixed-mean", "sac-fixed-median", "sac-learned"]
+    assert len(exp.jobs) == 18 and {j.cfg.run.total_steps for j in exp.jobs} == {300_000}
+    by = {j.label: j.cfg.algo for j in exp.jobs if j.seed == 0}
+    assert (by["ddpg"].n_critics, by["ddpg"].policy_delay, by["ddpg"].target_noise) == (1, 1, 0.0)
+    assert (by["td3"].n_critics, by["td3"].policy_delay, by["td3"].target_noise) == (2, 2, 0.2)
+    assert [by[f"sac-fixed-{a}"].aggregation for a in ("min", "mean", "median")] == ["min", "mean", "median"]
+    assert not by["sac-fixed-min"].learn_alpha and by["sac-learned"].learn_alpha
+    assert {(a.hidden_sizes, a.batch_size, a.lr_actor, a.lr_critic, a.tau) for a in by.values()} == {
+        ((512, 512), 64, 1e-3, 2e-3, 0.005)}
