@@ -17,14 +17,49 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+def _fused_adam_state(opt: torch.optim.Optimizer):
+    """The tensors of a fused Adam's one param group when its step can be one direct kernel call, else None."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return None
+    group = opt.param_groups[0]
+    if (not group.get("fused") or group["amsgrad"] or group["maximize"] or group["capturable"]
+            or group["differentiable"] or group.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
+            or opt._optimizer_step_post_hooks or isinstance(group["lr"], torch.Tensor)):
+        return None
+    params = [p for p in group["params"] if p.grad is not None]
+    states = [opt.state.get(p) for p in params]
+    if not params or any(not s for s in states):
+        return None  # first step: let torch.optim initialise the state
+    return group, params, states
+
+
+def optimizer_step(opt: torch.optim.Optimizer) -> None:
+    """``opt.step()``; a fused Adam goes straight to its kernel (the same ``torch._fused_adam_`` call that
+    ``Adam.step`` makes, so the result is identical), skipping ~0.1 ms of Python bookkeeping per step."""
+    found = _fused_adam_state(opt)
+    if found is None:
+        opt.step()
+        return
+    group, params, states = found
+    steps = [s["step"] for s in states]
+    beta1, beta2 = group["betas"]
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
+                       [s["exp_avg_sq"] for s in states], [], steps, amsgrad=False, lr=group["lr"],
+                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
+                       maximize=False, grad_scale=None, found_inf=None)
+
+
 def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, max_grad_norm: float | None = None) -> torch.Tensor | None:
     """Backward and step; with ``max_grad_norm``, gradients are first clipped to that global norm (returned)."""
-    opt.zero_grad(set_to_none=True)
+    for group in opt.param_groups:  # zero_grad(set_to_none=True) without its per-call overhead
+        for p in group["params"]:
+            p.grad = None
     loss.backward()
     norm = None
     if max_grad_norm is not None:
         norm = nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], max_grad_norm)
-    opt.step()
+    optimizer_step(opt)
     return norm
 
 

@@ -8,10 +8,13 @@ import math
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, autocast, frozen, gradient_step
+from softac.algos.common import adam, frozen, gradient_step
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+
+# The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
+FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
 
 
 class SAC:
@@ -29,6 +32,8 @@ class SAC:
                                            cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
+        self.actor.use_fused(FUSED_DTYPE[cfg.precision])
+        self.critic.use_fused(FUSED_DTYPE[cfg.precision])
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)
@@ -50,22 +55,22 @@ class SAC:
         """One gradient step on critics, actor and alpha, then the Polyak step. No host syncs."""
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
-        with autocast(self.device, cfg.precision):
-            # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
-            with torch.no_grad():
-                next_action, next_log_prob = self.actor.sample(batch.next_obs)
-                next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
-                y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
-            q = self.critic(batch.obs, batch.action)
-            loss_q = critic_loss(q, y)
+        # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,
+        # fp32 outputs, so every loss below is computed in fp32.)
+        # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(batch.next_obs)
+            next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
+            y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+        q = self.critic(batch.obs, batch.action)
+        loss_q = critic_loss(q, y)
         gradient_step(self.critic_opt, loss_q)
 
-        with autocast(self.device, cfg.precision):
-            # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
-            action, log_prob = self.actor.sample(batch.obs)
-            with frozen(self.critic):
-                q_pi = aggregate(self.critic(batch.obs, action), cfg.aggregation)
-            loss_pi = actor_loss(log_prob, q_pi, alpha)
+        # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
+        action, log_prob = self.actor.sample(batch.obs)
+        with frozen(self.critic):
+            q_pi = aggregate(self.critic(batch.obs, action), cfg.aggregation)
+        loss_pi = actor_loss(log_prob, q_pi, alpha)
         gradient_step(self.actor_opt, loss_pi)
 
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,

@@ -9,6 +9,7 @@ from torch import nn
 
 from softac.losses.sac import squashed_gaussian_log_prob
 from softac.nets.encoders import ACTIVATIONS, mlp
+from softac.nets.fused import FusedMLP
 
 
 class SquashedGaussianActor(nn.Module):
@@ -21,9 +22,23 @@ class SquashedGaussianActor(nn.Module):
         self.trunk = mlp([encoder.out_dim, *hidden], activation, out_activation=True)
         self.head = nn.Linear(hidden[-1] if hidden else encoder.out_dim, 2 * action_dim)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
+        self.activation = activation
+        self.fused: FusedMLP | None = None
 
-    def forward(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        mean, log_std = self.head(self.trunk(self.encoder(obs))).float().chunk(2, dim=-1)
+    def use_fused(self, dtype: torch.dtype | None) -> "SquashedGaussianActor":
+        """Run trunk and head as one fused node with matmuls in ``dtype`` (None: the plain modules)."""
+        linears = [m for m in self.trunk if isinstance(m, nn.Linear)] + [self.head]
+        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
+                                                         self.activation, dtype)
+        return self
+
+    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.encoder(obs)
+        if fused and self.fused is not None:
+            out = self.fused(x)
+        else:
+            out = self.head(self.trunk(x)).float()
+        mean, log_std = out.chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
     def sample(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
@@ -33,8 +48,12 @@ class SquashedGaussianActor(nn.Module):
         return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
 
     def act(self, obs, deterministic: bool = False) -> torch.Tensor:
-        """The deployed policy: tanh(mu) when deterministic, else a sample."""
-        mean, log_std = self(obs)
+        """The deployed policy: tanh(mu) when deterministic, else a sample.
+
+        Always the plain fp32 layers: for the one observation of an env step they cost ~4 us a layer
+        here, a bf16 kernel ~60 us (its fixed cost), and the deployed actor needs no bf16 weights.
+        """
+        mean, log_std = self(obs, fused=False)
         if deterministic:
             return torch.tanh(mean)
         return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
@@ -91,7 +110,18 @@ class QEnsemble(nn.Module):
                 layers.append(ACTIVATIONS[activation]())
         self.net = nn.Sequential(*layers)
         self.n_critics = n_critics
+        self.activation = activation
+        self.fused: FusedMLP | None = None
+
+    def use_fused(self, dtype: torch.dtype | None) -> "QEnsemble":
+        """Run the N member MLPs as one fused node with matmuls in ``dtype`` (None: the plain modules)."""
+        linears = [m for m in self.net if isinstance(m, EnsembleLinear)]
+        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
+                                                         self.activation, dtype)
+        return self
 
     def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([self.encoder(obs), action], dim=-1)
+        if self.fused is not None:
+            return self.fused(x).squeeze(-1)
         return self.net(x).squeeze(-1).float()

@@ -1,0 +1,169 @@
+"""A whole MLP (or ensemble of MLPs) as one autograd node with a hand-written backward.
+
+Why: on a CPU the SAC update of 256x256 nets is dominated by per-op overhead (autograd nodes,
+per-forward dtype casts, separate bias/activation kernels), not by the matmuls. ``FusedMLP``
+runs the layers of an MLP forward and backward as explicit matmuls, in a compute dtype
+(bfloat16 uses the AMX / AVX-512-BF16 units), from low-precision weight copies that are
+refreshed only when the fp32 master weights change (once per optimizer step), and it returns
+fp32 outputs and fp32 gradients for the master weights. Weight gradients are skipped when the
+weights do not require grad (the actor step's frozen critics).
+
+Layer ``l``:  z_l = h_{l-1} W_l + b_l,   h_l = act(z_l) for hidden layers, the output is z_L.
+Backward:     g_{z_l} = act'(z_l) * g_{h_l},  dW_l = h_{l-1}^T g_{z_l},  db_l = sum_B g_{z_l},
+              g_{h_{l-1}} = g_{z_l} W_l^T.
+
+Weights come in two layouts: ``nn.Linear``'s ``[out, in]`` (one MLP, input ``[B, in]``) and
+``EnsembleLinear``'s ``[N, in, out]`` (N MLPs, input ``[B, in]`` shared by all members or
+``[N, B, in]``; output ``[N, B, out]``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+aten = torch.ops.aten
+
+# act(z) and d act / dz applied to g; relu, tanh and elu derive from the output h, silu and gelu need z.
+_FORWARD = {"relu": torch.relu_, "tanh": torch.tanh_, "elu": lambda z: F.elu(z, inplace=True),
+            "silu": F.silu, "gelu": F.gelu}
+_BACKWARD = {"relu": lambda g, z, h: aten.threshold_backward(g, h, 0),
+             "tanh": lambda g, z, h: aten.tanh_backward(g, h),
+             "elu": lambda g, z, h: aten.elu_backward(g, 1.0, 1.0, 1.0, True, h),
+             "silu": lambda g, z, h: aten.silu_backward(g, z),
+             "gelu": lambda g, z, h: aten.gelu_backward(g, z)}
+_NEEDS_PRE = {"silu", "gelu"}
+ACTIVATIONS = tuple(_FORWARD)
+
+
+def _mkldnn_linear_relu_available() -> bool:
+    """oneDNN's fused linear + bias + ReLU (one kernel instead of addmm then relu_, ~1.5x faster in bf16 here)."""
+    try:
+        x = torch.ones(2, 3, dtype=torch.bfloat16)
+        y = torch.ops.mkldnn._linear_pointwise(x, torch.ones(4, 3, dtype=torch.bfloat16),
+                                               torch.full((4,), -4.0, dtype=torch.bfloat16), "relu", [], "")
+        return bool((y == 0).all()) and y.shape == (2, 4)
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return False
+
+
+_MKLDNN_LINEAR_RELU = _mkldnn_linear_relu_available()
+
+
+def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | None) -> torch.Tensor:
+    """act(h W + b) (``activation`` None: no activation); in place where that saves a kernel."""
+    if w.dim() == 2:  # nn.Linear layout [out, in]
+        if (activation == "relu" and _MKLDNN_LINEAR_RELU and h.device.type == "cpu" and w.dtype == torch.bfloat16
+                and h.is_contiguous()):
+            return torch.ops.mkldnn._linear_pointwise(h, w, b, "relu", [], "")
+        z = torch.addmm(b, h, w.t())
+    else:
+        if h.dim() == 2:  # one input shared by the N members
+            h = h.expand(w.shape[0], *h.shape)
+        z = torch.baddbmm(b, h, w)
+    return z if activation is None else _FORWARD[activation](z)
+
+
+class _FusedMLPFunction(torch.autograd.Function):
+    """Inputs: activation name, x, then L compute weights, L compute biases, L master weights, L master biases.
+
+    The master tensors are only there so that autograd routes their gradients: the forward reads
+    the compute copies (which equal the masters, in the compute dtype).
+    """
+
+    @staticmethod
+    def forward(ctx, activation: str, x: torch.Tensor, *tensors: torch.Tensor) -> torch.Tensor:
+        n = len(tensors) // 4
+        ws, bs = tensors[:n], tensors[n:2 * n]
+        keep_pre = activation in _NEEDS_PRE
+        h = x.to(ws[0].dtype)
+        saved = [h]
+        for i, (w, b) in enumerate(zip(ws, bs)):
+            if i == n - 1:
+                h = _layer(h, w, b, None)
+            elif keep_pre:
+                z = _layer(h, w, b, None)
+                h = _FORWARD[activation](z)
+                saved += [z, h]
+            else:
+                h = _layer(h, w, b, activation)
+                saved.append(h)
+        ctx.activation, ctx.n, ctx.keep_pre, ctx.x_dtype = activation, n, keep_pre, x.dtype
+        ctx.save_for_backward(*saved, *ws)
+        return h.float()
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        n, keep_pre = ctx.n, ctx.keep_pre
+        saved = ctx.saved_tensors
+        acts, ws = saved[:-n], saved[-n:]
+        stride = 2 if keep_pre else 1
+        # hs[i] is the input of layer i; zs[i] its pre-activation (only kept where the derivative needs it)
+        hs = [acts[0]] + [acts[stride * j + stride] for j in range(n - 1)]
+        zs = [None] + [acts[stride * j + 1] for j in range(n - 1)] if keep_pre else [None] * n
+        act_backward = _BACKWARD[ctx.activation]
+        need = ctx.needs_input_grad
+        need_x = need[1]
+        need_w = need[2 + 2 * n: 2 + 3 * n]
+        need_b = need[2 + 3 * n: 2 + 4 * n]
+        dws, dbs = [None] * n, [None] * n
+        g = grad_out.to(ws[0].dtype)
+        for i in range(n - 1, -1, -1):
+            if i < n - 1:
+                g = act_backward(g, zs[i + 1], hs[i + 1])
+            w, h = ws[i], hs[i]
+            if need_w[i]:
+                if w.dim() == 2:
+                    dws[i] = torch.mm(g.t(), h).float()
+                elif h.dim() == 2:
+                    dws[i] = torch.matmul(h.t(), g).float()
+                else:
+                    dws[i] = torch.bmm(h.transpose(1, 2), g).float()
+            if need_b[i]:
+                # (summing in the compute dtype, fp32-accumulated inside the kernel, is ~2x faster than dtype=float32)
+                dbs[i] = (g.sum(0) if w.dim() == 2 else g.sum(1, keepdim=True)).float()
+            if i > 0 or need_x:
+                if w.dim() == 2:
+                    g = torch.mm(g, w)
+                else:
+                    g = torch.bmm(g, w.transpose(1, 2))
+                    if h.dim() == 2:
+                        g = g.sum(0)
+        dx = g.to(ctx.x_dtype) if need_x else None
+        return (None, dx, *([None] * 2 * n), *dws, *dbs)
+
+
+class FusedMLP:
+    """Runs the layers ``(weights[i], biases[i])`` with activation between them as one fused node.
+
+    ``dtype`` is the matmul dtype: for float32 the master tensors are used directly; otherwise
+    copies in ``dtype`` are kept and refreshed whenever a master tensor changed (its storage or
+    its in-place version counter: optimizer steps, Polyak updates, ``load_state_dict``, ``.to``).
+    Outputs are float32.
+    """
+
+    def __init__(self, weights: list[torch.Tensor], biases: list[torch.Tensor], activation: str,
+                 dtype: torch.dtype = torch.bfloat16):
+        if activation not in _FORWARD:
+            raise ValueError(f"fused MLP: unknown activation {activation!r}; valid: {', '.join(ACTIVATIONS)}")
+        self.weights, self.biases, self.activation, self.dtype = list(weights), list(biases), activation, dtype
+        self._masters = self.weights + self.biases
+        self._key: tuple | None = None
+        self._copies: list[torch.Tensor] = []
+
+    def _compute_tensors(self) -> list[torch.Tensor]:
+        if self.dtype == torch.float32:
+            return self._masters
+        key = tuple((p.data_ptr(), p._version) for p in self._masters)
+        if key != self._key:
+            # Outside inference mode, so the copies can be saved for a later backward.
+            with torch.inference_mode(False), torch.no_grad():
+                if len(self._copies) != len(self._masters) or any(
+                        c.shape != p.shape or c.device != p.device for c, p in zip(self._copies, self._masters)):
+                    self._copies = [torch.empty_like(p, dtype=self.dtype) for p in self._masters]
+                torch._foreach_copy_(self._copies, [p.detach() for p in self._masters])
+            self._key = tuple((p.data_ptr(), p._version) for p in self._masters)
+        return self._copies
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return _FusedMLPFunction.apply(self.activation, x, *self._compute_tensors(), *self._masters)
