@@ -80,7 +80,7 @@ def cmd_presets(args) -> None:
 
 
 def cmd_keys(args) -> None:
-    sections = {"env": C.EnvConfig, "buffer": C.BufferConfig, "run": C.RunConfig,
+    sections = {"env": C.EnvConfig, "env.parking": C.ParkingConfig, "buffer": C.BufferConfig, "run": C.RunConfig,
                 **{f"algo ({name})": cls for name, cls in C.ALGO_CONFIGS.items()}}
     for title, cls in sections.items():
         prefix = title.split()[0]
