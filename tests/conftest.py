@@ -19,3 +19,20 @@ def tiny_cfg():
                                         "run.checkpoint_every=300", "run.log_every=100", "run.progress=false",
                                         "buffer.capacity=10000", *overrides])
     return make
+
+
+@pytest.fixture
+def straight_and_resumed(tmp_path):
+    """Train ``make(...)`` straight to ``total`` steps, and to ``half`` then resumed to ``total``.
+
+    Returns ``((results, algo, state) of the straight run, (results, algo, state) of the resumed one)``.
+    """
+    from softac.policy import load_learner
+    from softac.train import train
+
+    def run(make, total: int = 600, half: int = 300):
+        straight = train(make(f"run.total_steps={total}"), run_dir=tmp_path / "straight")
+        train(make(f"run.total_steps={half}"), run_dir=tmp_path / "resumed")
+        resumed = train(make(f"run.total_steps={total}"), resume=True, run_dir=tmp_path / "resumed")
+        return ((straight, *load_learner(tmp_path / "straight")[1:]), (resumed, *load_learner(tmp_path / "resumed")[1:]))
+    return run

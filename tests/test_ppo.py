@@ -100,13 +100,9 @@ def test_normalisation_statistics_are_saved_and_used_by_the_deployed_actor(tmp_p
     assert not torch.allclose(algo.actor.act(obs, True), mean.clamp(-1, 1))
 
 
-def test_resume_mid_rollout_reproduces_the_uninterrupted_run(tmp_path):
+def test_resume_mid_rollout_reproduces_the_uninterrupted_run(straight_and_resumed):
     # 300 steps is 2 rollouts of 128 and 44 steps into the third: the partial rollout is in the checkpoint.
-    full = train(_tiny(), run_dir=tmp_path / "full")
-    train(_tiny("run.total_steps=300"), run_dir=tmp_path / "half")
-    resumed = train(_tiny(), resume=True, run_dir=tmp_path / "half")
-    _, a, sa = load_learner(tmp_path / "full")
-    _, b, sb = load_learner(tmp_path / "half")
+    (full, a, sa), (resumed, b, sb) = straight_and_resumed(_tiny)
     assert sa["updates"] == sb["updates"] == 4 * 2 * 2  # 4 rollouts x 2 epochs x 2 minibatches
     for k, v in sa["algo"]["actor"].items():
         assert torch.equal(v, sb["algo"]["actor"][k]), k

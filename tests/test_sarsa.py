@@ -8,7 +8,6 @@ import torch
 from softac import cli
 from softac.algos.sarsa import SARSA, sarsa_td_error
 from softac.config import ConfigError, load_config
-from softac.policy import load_learner
 from softac.train import train
 from softac.train.collector import Transition
 
@@ -78,12 +77,8 @@ def _tiny(*extra):
                                     "run.threads=1", *extra])
 
 
-def test_resume_reproduces_the_uninterrupted_run(tmp_path):
-    train(_tiny(), run_dir=tmp_path / "full")
-    train(_tiny("run.total_steps=300"), run_dir=tmp_path / "half")
-    train(_tiny(), resume=True, run_dir=tmp_path / "half")
-    _, a, sa = load_learner(tmp_path / "full")
-    _, b, sb = load_learner(tmp_path / "half")
+def test_resume_reproduces_the_uninterrupted_run(straight_and_resumed):
+    (_, a, sa), (_, b, sb) = straight_and_resumed(_tiny)
     assert sa["algo"]["steps"] == sb["algo"]["steps"] == 600
     assert torch.equal(a.actor.weight, b.actor.weight) and a.actor.weight.abs().sum() > 0
 

@@ -11,7 +11,6 @@ from softac.config import load_config
 from softac.envs import make_env
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
 from softac.noise import GaussianNoise, OrnsteinUhlenbeckNoise
-from softac.policy import load_learner
 from softac.train import train
 
 DDPG = ["algo.n_critics=1", "algo.policy_delay=1", "algo.target_noise=0.0"]
@@ -110,12 +109,8 @@ def _tiny(*extra):
                                     "buffer.capacity=10000", "buffer.save_with_checkpoint=true", *extra])
 
 
-def test_td3_with_ou_noise_resumes_exactly(tmp_path):
-    train(_tiny(), run_dir=tmp_path / "full")
-    train(_tiny("run.total_steps=300"), run_dir=tmp_path / "half")
-    train(_tiny(), resume=True, run_dir=tmp_path / "half")
-    _, a, sa = load_learner(tmp_path / "full")
-    _, b, sb = load_learner(tmp_path / "half")
+def test_td3_with_ou_noise_resumes_exactly(straight_and_resumed):
+    (_, a, sa), (_, b, sb) = straight_and_resumed(_tiny)
     assert sa["updates"] == sb["updates"] > 300
     for m in ("actor", "critic", "actor_target", "critic_target"):
         assert torch.equal(_flat(getattr(a, m)), _flat(getattr(b, m))), m
