@@ -21,6 +21,8 @@ def cmd_train(args) -> None:
         run_dir = target
         cfg = C.from_dict(C.apply_overrides(C.to_dict(load_run_config(run_dir)), args.overrides))
     else:
+        if "compare" in C.load_raw(args.target):
+            raise C.ConfigError(f"{args.target} is a comparison of several runs: `softac compare {args.target}`")
         cfg = C.load_config(args.target, args.overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None
         if args.resume and run_dir is None:
