@@ -36,6 +36,9 @@ ARCHS = {
 }
 
 
+_WARNED: set = set()
+
+
 class ViTWeightsError(ValueError):
     """Missing or mismatched backbone weights, worded as one line that says what to put where."""
 
@@ -46,10 +49,10 @@ def _classes(kind: str):
     return (ViTConfig, ViTModel) if kind == "vit" else (Dinov2Config, Dinov2Model)
 
 
-def _where(arch: str) -> str:
+def _where(arch: str, fallback: bool = True) -> str:
     hub = HUB_NAMES.get(arch, "facebook/dino-vits16")
-    return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory and give it as "
-            f"env.kwargs.vit_path, or set vit_path: null for a random-init backbone")
+    return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory and set "
+            f"env.kwargs.vit_path to it" + (", or set vit_path: null for a random-init backbone" if fallback else ""))
 
 
 def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = False) -> tuple[nn.Module, str, bool]:
@@ -59,9 +62,10 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
     kind, shape = ARCHS[arch]
     if path is None:
         Config, Model = _classes(kind)
-        if not quiet:
+        if not quiet and arch not in _WARNED:
+            _WARNED.add(arch)  # once per process, not once per env
             print(f"softac: no vit_path given, using a RANDOMLY INITIALISED {arch} backbone "
-                  f"(no DINO features; {_where(arch)})", file=sys.stderr)
+                  f"(its features carry no DINO semantics; to use DINO, {_where(arch, False)})", file=sys.stderr)
         return Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape)), kind, False
     p = Path(path).expanduser()
     if p.is_dir():
