@@ -35,10 +35,16 @@ def _fused_adam_state(opt: torch.optim.Optimizer):
 
 def optimizer_step(opt: torch.optim.Optimizer) -> None:
     """``opt.step()``; a fused Adam goes straight to its kernel (the same ``torch._fused_adam_`` call that
-    ``Adam.step`` makes, so the result is identical), skipping ~0.1 ms of Python bookkeeping per step."""
+    ``Adam.step`` makes, so the result is identical), skipping ~0.1 ms of Python bookkeeping per step.
+
+    Either way the parameters' version counters are bumped afterwards: torch's fused Adam writes the
+    weights without doing so, and the fused MLP kernels (``softac.nets.fused``) rely on the counters
+    to know when their low-precision weight copies are stale.
+    """
     found = _fused_adam_state(opt)
     if found is None:
         opt.step()
+        torch.autograd.graph.increment_version([p for g in opt.param_groups for p in g["params"]])
         return
     group, params, states = found
     steps = [s["step"] for s in states]
@@ -48,6 +54,7 @@ def optimizer_step(opt: torch.optim.Optimizer) -> None:
                        [s["exp_avg_sq"] for s in states], [], steps, amsgrad=False, lr=group["lr"],
                        beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
                        maximize=False, grad_scale=None, found_inf=None)
+    torch.autograd.graph.increment_version(params)
 
 
 def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, max_grad_norm: float | None = None) -> torch.Tensor | None:

@@ -138,7 +138,9 @@ class FusedMLP:
 
     ``dtype`` is the matmul dtype: for float32 the master tensors are used directly; otherwise
     copies in ``dtype`` are kept and refreshed whenever a master tensor changed (its storage or
-    its in-place version counter: optimizer steps, Polyak updates, ``load_state_dict``, ``.to``).
+    its in-place version counter: Polyak updates, ``load_state_dict``, ``.to``, and optimizer steps
+    taken through ``softac.algos.common.optimizer_step`` / ``gradient_step``). torch's fused Adam
+    alone does not bump the counters: after a bare ``opt.step()`` call ``invalidate()``.
     Outputs are float32.
     """
 
@@ -164,6 +166,10 @@ class FusedMLP:
                 torch._foreach_copy_(self._copies, [p.detach() for p in self._masters])
             self._key = tuple((p.data_ptr(), p._version) for p in self._masters)
         return self._copies
+
+    def invalidate(self) -> None:
+        """Force a refresh of the low-precision copies at the next call."""
+        self._key = None
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         return _FusedMLPFunction.apply(self.activation, x, *self._compute_tensors(), *self._masters)
