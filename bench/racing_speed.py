@@ -5,7 +5,7 @@ episode ends; the figure is env steps per second including resets and rendering.
 cost of encoders per frame: the CNN and a frozen ViT-S/16 (random init: the speed does not depend
 on the weights).
 
-    .venv/bin/python bench/racing_speed.py --steps 3000 --encoders
+    .venv/bin/python bench/racing_speed.py --steps 3000 --encoders --memory
 """
 
 from __future__ import annotations
@@ -58,12 +58,27 @@ def encoder_ms(size: int, repeats: int = 20) -> dict:
     return out
 
 
+def replay_memory(size: int, capacity: int = 1_000_000) -> dict:
+    """Bytes per transition of the frame replay at ``capacity`` (allocated, never touched) vs naive stacks."""
+    from softac.buffers.frames import FrameReplayBuffer
+
+    env = gym.make("softac/Racing-v0", size=size)
+    space = env.observation_space
+    buf = FrameReplayBuffer(capacity, space, 3, 0.99, 1, frame_keys=("image",))
+    naive = 2 * (int(np.prod(space["image"].shape)) + 4 * space["state"].shape[0]) + 4 * 3 + 4 + 4
+    out = {"frames_per_transition": buf.frames_per_transition, "bytes_per_transition": buf.bytes_per_transition(),
+           "naive_bytes_per_transition": naive}
+    del buf
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=3000, help="env steps per env (CarRacing-v3 gets a tenth)")
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--encoders", action="store_true", help="also time the CNN and ViT-S/16 per frame")
+    p.add_argument("--memory", action="store_true", help="also the replay's bytes per transition at 1e6")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -75,6 +90,11 @@ def main() -> None:
     print(f"CarRacing-v3 (96x96 RGB, pygame):         {peer_sps:8.0f} steps/s")
     print(f"softac/Racing-v0 ({args.size}x{args.size} gray, 4 frames): {ours_sps:8.0f} steps/s"
           f"  ({ours_sps / peer_sps:.1f}x CarRacing-v3; goal >= 1330 steps/s: {'met' if ours_sps >= 1330 else 'NOT met'})")
+    if args.memory:
+        m = replay_memory(args.size)
+        print(f"frame replay, 1e6 transitions: {m['frames_per_transition']:.4f} frames and "
+              f"{m['bytes_per_transition']:.0f} bytes per transition (obs + next_obs stacks stored naively: "
+              f"{m['naive_bytes_per_transition']} bytes, 8 frames)")
     if args.encoders:
         for name, ms in encoder_ms(args.size).items():
             print(f"  encoder {name:<34} {ms:7.2f} ms/frame  (env + encoder: {1000 / (1000 / ours_sps + ms):6.0f} steps/s)")

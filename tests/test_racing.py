@@ -11,27 +11,15 @@ import softac  # noqa: F401  (registers softac/Racing-v0)
 from softac.envs.racing import ROAD, STATE_NAMES, RacingEnv
 
 
-def _road_mask(env: RacingEnv, n: int) -> np.ndarray:
-    """Which pixels of the agent's view lie on a road tile, by point-in-polygon in world coordinates."""
+def _on_polygons(env: RacingEnv, n: int, road: bool) -> np.ndarray:
+    """Which pixels of the agent's view lie on road tiles (or on curbs), by point-in-polygon in world coordinates."""
     right, forward = env._grid[n]
     x, y = env.car.hull.position
     a = env.car.hull.angle
     pts = np.stack([x + right * math.cos(a) - forward * math.sin(a), y + right * math.sin(a) + forward * math.cos(a)], 1)
     on = np.zeros(len(pts), bool)
     for poly, color in env.road_poly:
-        if isinstance(color, np.ndarray):  # road tiles (curbs are tuples)
-            on |= Polygon(poly).contains_points(pts)
-    return on.reshape(n, n)
-
-
-def _curb_mask(env: RacingEnv, n: int) -> np.ndarray:
-    right, forward = env._grid[n]
-    x, y = env.car.hull.position
-    a = env.car.hull.angle
-    pts = np.stack([x + right * math.cos(a) - forward * math.sin(a), y + right * math.sin(a) + forward * math.cos(a)], 1)
-    on = np.zeros(len(pts), bool)
-    for poly, color in env.road_poly:
-        if not isinstance(color, np.ndarray):
+        if isinstance(color, np.ndarray) == road:  # road tiles carry numpy colours, curbs tuples
             on |= Polygon(poly).contains_points(pts)
     return on.reshape(n, n)
 
@@ -70,7 +58,7 @@ def test_frame_shows_road_exactly_where_the_track_is_while_driving():
             frame = obs["image"][-1]
             car = np.zeros(48 * 48, bool)
             car[env._car_px[48][0]] = True
-            road, curb = _road_mask(env, 48), _curb_mask(env, 48)
+            road, curb = _on_polygons(env, 48, True), _on_polygons(env, 48, False)
             keep = ~car.reshape(48, 48) & ~curb
             # Nearest-neighbour sampling can put an edge pixel on either side: allow a thin boundary.
             agree = ((frame == ROAD) == road)[keep].mean()

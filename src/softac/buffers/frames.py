@@ -180,13 +180,11 @@ class FrameReplayBuffer:
     # ------------------------------------------------------------------ sampling
     def sample(self, batch_size: int | None = None) -> Batch:
         """Uniform sample with replacement; stacks rebuilt by following ``prev`` from the newest frames."""
-        if batch_size is not None and batch_size != self.batch_size:
-            out, idx = self._alloc(batch_size), torch.empty(batch_size, dtype=torch.long, device=self.device)
-        else:
-            out, idx = self._out, self._idx
-        torch.randint(0, self.size, idx.shape, generator=self.generator, out=idx, device=self.device)
-        idx.add_(self.start).remainder_(self.capacity)
-        return self.gather(idx, out)
+        n = self.batch_size if batch_size is None else batch_size
+        # Offsets from the oldest valid transition, drawn into the preallocated index when the size is the usual one.
+        idx = torch.randint(0, self.size, (n,), generator=self.generator, device=self.device,
+                            out=self._idx if n == self.batch_size else None)
+        return self.gather(idx.add_(self.start).remainder_(self.capacity), self._out if n == self.batch_size else None)
 
     def index(self, i) -> torch.Tensor:
         """Storage indices of the i-th oldest stored transitions (0 = oldest)."""
