@@ -1,0 +1,176 @@
+"""Speed: softac SAC against Stable-Baselines3 SAC at equal settings, side by side on this machine.
+
+    .venv/bin/pip install -e '.[bench]'          # Stable-Baselines3 is a benchmark-only extra
+    .venv/bin/python bench/speed.py              # 3 pairs, 10k timed steps after a 1k warm-up, 2 threads
+
+Both learners train on BipedalWalker-v3 with the same hyper-parameters (256x256 nets, batch 256,
+gamma 0.99, tau 0.005, learned alpha, lr 3e-4, one gradient step per env step, buffer 1e6) for the
+same number of steps; the runs alternate (SB3, softac, softac, SB3, ...) in one process so that
+machine noise hits both alike, and the ratio is of the medians. softac runs its real training
+loop (``softac.train.train`` with a ``Config``), SB3 its ``learn``. Only the steps after the
+warm-up (random actions, no updates) are timed.
+
+It then times softac's update alone (``SAC.update`` on replayed batches) against the floor: the
+same networks' forward + backward + Adam steps of one update with the SAC arithmetic (sampling,
+log-probs, losses, temperature, Polyak) left out. The load average is printed with every run: on
+a shared machine identical runs differ by up to 2x, so read the ratio, not the absolute rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softac.algos.common import frozen, gradient_step
+from softac.algos.sac import SAC
+from softac.buffers import ReplayBuffer
+from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig
+from softac.log import read_csv
+from softac.train import train
+
+HYPER = dict(gamma=0.99, tau=0.005, lr=3e-4, batch_size=256, hidden=(256, 256), buffer=1_000_000)
+
+
+def load() -> str:
+    return "load %.1f/%.1f/%.1f" % os.getloadavg()
+
+
+def softac_config(args, precision: str, run_dir: Path) -> Config:
+    h = HYPER
+    return Config(
+        env=EnvConfig(id=args.env),
+        algo=SACConfig(gamma=h["gamma"], tau=h["tau"], lr_actor=h["lr"], lr_critic=h["lr"], lr_alpha=h["lr"],
+                       batch_size=h["batch_size"], hidden_sizes=h["hidden"], learn_alpha=True, alpha=1.0,
+                       learning_starts=args.warmup, precision=precision),
+        buffer=BufferConfig(capacity=h["buffer"]),
+        run=RunConfig(total_steps=args.warmup + args.steps, seed=args.seed, eval_every=10 ** 9, eval_episodes=1,
+                      checkpoint_every=10 ** 9, log_every=args.warmup, out_dir=str(run_dir.parent),
+                      name=run_dir.name, threads=args.threads, progress=False),
+        description="bench/speed.py")
+
+
+def run_softac(args, precision: str) -> float:
+    """Env steps per second of the real training loop after the warm-up (read from its train.csv)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        train(softac_config(args, precision, run_dir), force=True, run_dir=run_dir)
+        rows = read_csv(run_dir / "train.csv")
+    at = {int(r["step"]): r["time"] for r in rows}
+    end = args.warmup + args.steps
+    return args.steps / (at[end] - at[args.warmup])
+
+
+def run_sb3(args) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import SAC as SB3SAC
+
+    h = HYPER
+    env = gym.make(args.env)
+    model = SB3SAC("MlpPolicy", env, learning_rate=h["lr"], buffer_size=h["buffer"], learning_starts=args.warmup,
+                   batch_size=h["batch_size"], tau=h["tau"], gamma=h["gamma"], train_freq=1, gradient_steps=1,
+                   ent_coef="auto", policy_kwargs=dict(net_arch=list(h["hidden"])), device="cpu", seed=args.seed,
+                   verbose=0)
+    model.learn(args.warmup)
+    t = time.perf_counter()
+    model.learn(args.steps, reset_num_timesteps=False)
+    rate = args.steps / (time.perf_counter() - t)
+    env.close()
+    return rate
+
+
+def _filled_buffer(algo_cfg: SACConfig, n: int = 5000, obs_dim: int = 24, action_dim: int = 4):
+    import gymnasium as gym
+
+    space = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)})
+    buf = ReplayBuffer(n, space, action_dim, algo_cfg.gamma, algo_cfg.batch_size, seed=0)
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((n, obs_dim)).astype(np.float32)
+    buf.add({"obs": obs}, rng.uniform(-1, 1, (n, action_dim)), rng.standard_normal(n), {"obs": np.roll(obs, -1, 0)},
+            np.zeros(n))
+    return space, buf
+
+
+def floor_step(algo: SAC, batch) -> None:
+    """The networks' work in one SAC update, nothing else: the target's actor and critic forwards, the
+    critic's forward + backward + Adam, the actor's forward + backward through the frozen critics + Adam."""
+    with torch.no_grad():
+        next_mean, _ = algo.actor(batch.next_obs)
+        algo.critic_target(batch.next_obs, next_mean)
+    gradient_step(algo.critic_opt, algo.critic(batch.obs, batch.action).sum())
+    mean, _ = algo.actor(batch.obs)
+    with frozen(algo.critic):
+        q = algo.critic(batch.obs, mean)
+    gradient_step(algo.actor_opt, q.sum())
+
+
+def time_updates(args, precision: str, repeats: int = 7, n: int = 50) -> tuple[float, float]:
+    """(updates/s of SAC.update, updates/s of the floor), medians of interleaved blocks."""
+    cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision)
+    space, buf = _filled_buffer(cfg)
+    algo = SAC(cfg, space, 4)
+    upd, flo = [], []
+    for _ in range(5):
+        algo.update(buf.sample())
+        floor_step(algo, buf.sample())
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            algo.update(buf.sample())
+        upd.append(n / (time.perf_counter() - t))
+        t = time.perf_counter()
+        for _ in range(n):
+            floor_step(algo, buf.sample())
+        flo.append(n / (time.perf_counter() - t))
+    return statistics.median(upd), statistics.median(flo)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=10_000, help="timed env steps per run (after the warm-up)")
+    p.add_argument("--warmup", type=int, default=1000, help="random-action steps before updates start")
+    p.add_argument("--pairs", type=int, default=3, help="SB3/softac pairs, alternating")
+    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads for both")
+    p.add_argument("--env", default="BipedalWalker-v3")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--precision", default=SACConfig().precision, help="softac's SACConfig.precision")
+    p.add_argument("--no-sb3", action="store_true", help="softac only (no ratio)")
+    p.add_argument("--updates-only", action="store_true", help="only the update-vs-floor timing")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
+          f"{args.warmup}-step warm-up, softac precision={args.precision}; {load()}", flush=True)
+
+    if not args.updates_only:
+        sb3, ours = [], []
+        for i in range(args.pairs):
+            order = ("sb3", "softac") if i % 2 == 0 else ("softac", "sb3")
+            for who in order:
+                if who == "sb3" and args.no_sb3:
+                    continue
+                before = load()
+                rate = run_sb3(args) if who == "sb3" else run_softac(args, args.precision)
+                (sb3 if who == "sb3" else ours).append(rate)
+                print(f"pair {i + 1}  {who:7s} {rate:7.1f} env steps/s   ({before} -> {load()})", flush=True)
+        print(f"softac SAC ({args.precision}): median {statistics.median(ours):.1f} env steps/s over {len(ours)} runs")
+        if sb3:
+            ratio = statistics.median(ours) / statistics.median(sb3)
+            print(f"Stable-Baselines3 SAC:  median {statistics.median(sb3):.1f} env steps/s over {len(sb3)} runs")
+            print(f"ratio softac / SB3: {ratio:.2f}x")
+
+    for precision in dict.fromkeys([args.precision, "fp32"]):
+        u, f = time_updates(args, precision)
+        print(f"update alone ({precision}): {u:.0f} updates/s ({1e3 / u:.2f} ms); floor (same networks' fwd+bwd+Adam): "
+              f"{f:.0f}/s ({1e3 / f:.2f} ms); update at {100 * u / f:.0f}% of the floor rate   ({load()})", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
