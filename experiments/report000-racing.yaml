@@ -1,4 +1,5 @@
-description: Report 000 figure 10 - symmetric, asymmetric and DINO-asymmetric SAC on softac/Racing-v0 x 3 seeds (run with bench/report000_racing.py; not a single-run preset)
+description: Report 000 figure 10 - symmetric, asymmetric and DINO-asymmetric SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py runs them all; softac train runs the asymmetric agent)
+extends: racing-asymmetric
 experiment:
   # agent name -> preset; every run is the preset with run.seed set (and the overrides below)
   agents:
