@@ -1,7 +1,10 @@
 """Report 000's experiment: each agent x each seed trained with ``softac.train``, then figure 10 and a table.
 
+The experiment file's ``compare:`` section (learners, seeds, overrides, out_dir) is the one
+``softac compare`` reads; this script adds what racing needs beside it: the CarRacing-v3 score.
+
     .venv/bin/python bench/report000_racing.py experiments/report000-racing.yaml [key=value ...]
-        [--agents symmetric asymmetric] [--seeds 0] [--out DIR] [--force]
+        --agents symmetric asymmetric --seeds 0 --out DIR [--force] [--score-episodes 5]
 
 Every run is an ordinary run directory (``softac eval|plot|export|inspect`` work on it). A run that
 already finished is not trained again (``--force`` retrains). After training, each run's final
@@ -36,38 +39,52 @@ def carracing_score(run_dir: Path, episodes: int) -> dict:
     return evaluate(algo.actor, scored.env, episodes, SCORE_SEED)
 
 
+def _pairs(over) -> list:
+    """Overrides given as a mapping ``{dotted.key: value}`` or a list of ``key=value`` strings."""
+    if over is None:
+        return []
+    if isinstance(over, dict):
+        return list(over.items())
+    if isinstance(over, list) and all(isinstance(o, str) for o in over):
+        return list(over)
+    raise ConfigError(f"overrides: expected a mapping {{key: value}} or a list of 'key=value', got {over!r}")
+
+
 def run_all(spec_path: str, overrides: list[str], agents=None, seeds=None, force: bool = False,
-            out_dir: str | None = None) -> Path:
-    raw = load_raw(spec_path)
-    exp = raw.get("experiment")
-    if not isinstance(exp, dict) or "agents" not in exp:
-        raise ConfigError(f"{spec_path}: expected an 'experiment:' section with 'agents' (name: preset) and 'seeds'")
+            out_dir: str | None = None, score_episodes: int = 5) -> Path:
+    exp = load_raw(spec_path).get("compare")
+    if not isinstance(exp, dict) or not isinstance(exp.get("learners"), dict):
+        raise ConfigError(f"{spec_path}: expected a 'compare:' section with 'learners' (name: {{preset: ...}}) and 'seeds'")
+    learners = exp["learners"]
     out = Path(out_dir or exp.get("out_dir", "runs/report000-racing"))
-    chosen = agents or list(exp["agents"])
-    unknown = [a for a in chosen if a not in exp["agents"]]
+    chosen = agents or list(learners)
+    unknown = [a for a in chosen if a not in learners]
     if unknown:
-        raise ConfigError(f"--agents: unknown {unknown}; valid: {', '.join(exp['agents'])}")
+        raise ConfigError(f"--agents: unknown {unknown}; valid: {', '.join(learners)}")
     runs: dict[str, list[Path]] = {}
     for agent in chosen:
+        spec = learners[agent]
+        if not isinstance(spec, dict) or "preset" not in spec:
+            raise ConfigError(f"{spec_path}: compare.learners.{agent}: expected {{preset: ..., overrides: ...}}")
         for seed in seeds if seeds is not None else exp.get("seeds", [0]):
             name = f"{agent}__seed{seed}"
-            cfg = load_config(exp["agents"][agent], [*exp.get("overrides", []), *overrides, f"run.seed={seed}",
-                                                     f"run.out_dir={out}", f"run.name={name}"])
+            every = [*_pairs(exp.get("overrides")), *_pairs(spec.get("overrides")), *overrides]
+            cfg = load_config(spec["preset"], [*every, ("run.seed", seed), ("run.out_dir", str(out)), ("run.name", name)])
             run_dir = out / name
             result = run_dir / "result.json"
             if force or not result.exists():
                 started = datetime.now(timezone.utc).isoformat(timespec="seconds")
                 res = train(cfg, force=True, run_dir=run_dir)
-                score = carracing_score(run_dir, int(exp.get("score_episodes", 5)))
+                score = carracing_score(run_dir, score_episodes)
                 note = ""
                 if cfg.env.kwargs.get("features") == "vit" and cfg.env.kwargs.get("vit_path") is None:
                     note = "random-init ViT backbone (no vit_path given)"
                 result.write_text(json.dumps({
-                    "agent": agent, "seed": seed, "preset": exp["agents"][agent], "started": started,
+                    "agent": agent, "seed": seed, "preset": spec["preset"], "started": started,
                     "steps": res.steps, "wall_time_s": res.wall_time, "steps_per_s": res.steps_per_second,
                     "eval_return": res.final_eval["return_mean"], "carracing_score": score["return_mean"],
                     "carracing_scores": score["returns"], "note": note,
-                    "overrides": [*exp.get("overrides", []), *overrides]}, indent=1))
+                    "overrides": [o if isinstance(o, str) else f"{o[0]}={o[1]}" for o in every]}, indent=1))
             runs.setdefault(agent, []).append(run_dir)
             print(f"{name}: {json.loads(result.read_text())}")
     all_dirs = [d for ds in runs.values() for d in ds]
@@ -94,10 +111,11 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, help="a subset of seeds")
     p.add_argument("--force", action="store_true", help="retrain runs that already finished")
     p.add_argument("--out", help="folder of the runs, the figure and the table (default: the file's out_dir)")
+    p.add_argument("--score-episodes", type=int, default=5, help="CarRacing-v3-rules episodes scoring each final policy")
     args = p.parse_args()
     torch.set_num_threads(1)
     try:
-        run_all(args.spec, args.overrides, args.agents, args.seeds, args.force, args.out)
+        run_all(args.spec, args.overrides, args.agents, args.seeds, args.force, args.out, args.score_episodes)
     except ConfigError as e:
         raise SystemExit(f"error: {e}")
 

@@ -1,14 +1,11 @@
-description: Report 000 figure 10 - symmetric, asymmetric and DINO-asymmetric SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py runs them all; softac train runs the asymmetric agent)
+description: Report 000 figure 10 - symmetric, asymmetric and DINO-asymmetric SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py adds the CarRacing-v3 score)
 extends: racing-asymmetric
-experiment:
-  # agent name -> preset; every run is the preset with run.seed set (and the overrides below)
-  agents:
-    symmetric: racing-symmetric
-    asymmetric: racing-asymmetric
-    dino-asymmetric: racing-dino-asymmetric
+compare:
   seeds: [0, 1, 2]
-  # key=value overrides for every run (the command line adds more), e.g. env.kwargs.vit_path=/models/dino-vits16
-  overrides: [run.total_steps=250000]
-  # after training: the deterministic policy scored by CarRacing-v3's own rules (env.kwargs.rules=carracing)
-  score_episodes: 5
   out_dir: runs/report000-racing
+  overrides: {run.total_steps: 250000}
+  learners:
+    symmetric: {preset: racing-symmetric}
+    asymmetric: {preset: racing-asymmetric}
+    # random-init ViT-S/16 unless the weights are given: overrides: {env.kwargs.vit_path: /models/dino-vits16}
+    dino-asymmetric: {preset: racing-dino-asymmetric}

@@ -322,9 +322,9 @@ class Config:
     """Length, seed, evaluation, checkpoints, logging."""
     description: str = ""
     """One line saying what this experiment is."""
-    experiment: dict = field(default_factory=dict)
-    """A multi-run experiment over this file's setting (agents: name -> preset, seeds, overrides), as in
-    report000-racing; run by bench/report000_racing.py. A single run ignores it."""
+    compare: dict = field(default_factory=dict)
+    """A comparison of several runs (learners: name -> preset, seeds, overrides, out_dir), run by
+    ``softac compare`` or bench/report000_racing.py; a single run ignores it."""
 
 
 # --------------------------------------------------------------------------- building
