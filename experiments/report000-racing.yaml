@@ -1,4 +1,4 @@
-description: Report 000 figure 10 - symmetric, asymmetric and DINO-asymmetric SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py adds the CarRacing-v3 score)
+description: Report 000 figure 10 - symmetric, asymmetric, DINO-asymmetric (and state-only) SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py adds the CarRacing-v3 score)
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
@@ -9,3 +9,5 @@ compare:
     asymmetric: {preset: racing-asymmetric}
     # random-init ViT-S/16 unless the weights are given: overrides: {env.kwargs.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
+    # the upper bound: no pixels at all, the privileged state only
+    state-only: {preset: racing-state}
