@@ -378,6 +378,12 @@ def _coerce(value, tp, key):
             raise bad
         (inner, *_) = typing.get_args(tp)
         return tuple(_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value))
+    if tp in (int, float) and isinstance(value, str):
+        # YAML 1.1 reads 1e-3 (no dot) as a string; users mean a number.
+        try:
+            value = float(value)
+        except ValueError:
+            raise bad from None
     if tp is bool:
         if not isinstance(value, bool):
             raise bad

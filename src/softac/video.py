@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -11,6 +12,9 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import EnvConfig
 from softac.envs import make_env
+
+# Frames are rendered off-screen (rgb_array): no window, so SDL needs no display.
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 
 def record(actor, env_cfg: EnvConfig, path: Path, episodes: int = 1, seed: int = 0, fps: int = 50,

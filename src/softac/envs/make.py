@@ -42,7 +42,9 @@ def make_env(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     if cfg.max_episode_steps is not None:
         kwargs["max_episode_steps"] = cfg.max_episode_steps
     try:
-        env = gym.make(cfg.id, render_mode=render_mode, **kwargs)
+        if render_mode is not None:
+            kwargs["render_mode"] = render_mode
+        env = gym.make(cfg.id, **kwargs)
     except TypeError as e:
         raise ConfigError(f"env.kwargs: {cfg.id} refused them: {e}") from None
     except gym.error.DependencyNotInstalled as e:
