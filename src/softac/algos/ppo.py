@@ -29,14 +29,28 @@ class RunningMeanStd(nn.Module):
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        x = x.double().reshape(-1, *self.mean.shape)
-        b_mean, b_var, b = x.mean(0), x.var(0, unbiased=False), x.shape[0]
-        delta, total = b_mean - self.mean, self.count + b
-        m2 = self.var * self.count + b_var * b + delta.pow(2) * self.count * b / total
-        self.mean += delta * b / total
-        self.var.copy_(m2 / total)
-        self.count.copy_(total)
+    def update(self, x) -> None:
+        """Fold in a batch ``[B, *shape]`` (a tensor or an array)."""
+        if self.mean.device.type == "cpu":
+            # Per env step this runs on a handful of numbers: numpy on views of the buffers costs a few
+            # microseconds, where the same dozen torch ops cost ~0.3 ms.
+            mean, var, count = self.mean.numpy(), self.var.numpy(), self.count.numpy()
+            x = np.asarray(x.cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64)
+        else:
+            mean, var, count = self.mean, self.var, self.count
+            x = torch.as_tensor(x, device=self.mean.device).double()
+        x = x.reshape(-1, *self.mean.shape)
+        b = x.shape[0]
+        if b == 1:  # one env: the batch mean is the sample, its variance zero
+            b_mean, b_var = x[0], 0.0
+        else:
+            b_mean = x.mean(0)
+            b_var = ((x - b_mean) ** 2).mean(0)
+        delta, total = b_mean - mean, count + b
+        m2 = var * count + b_var * b + delta**2 * count * b / total
+        mean += delta * b / total
+        var[...] = m2 / total
+        count[...] = total
 
 
 class ObsNormalizer(nn.Module):
@@ -51,6 +65,19 @@ class ObsNormalizer(nn.Module):
     def update(self, obs: dict[str, torch.Tensor]) -> None:
         for k, rms in self.stats.items():
             rms.update(obs[k])
+
+    @torch.no_grad()
+    def update_and_normalize(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``update`` then ``forward``; on the CPU in numpy (the same float64 arithmetic, a fraction of the cost)."""
+        self.update(obs)
+        out = dict(obs)
+        for k, rms in self.stats.items():
+            if rms.mean.device.type != "cpu":
+                out[k] = self(obs)[k]
+                continue
+            x = (np.asarray(obs[k], np.float64) - rms.mean.numpy()) / np.sqrt(rms.var.numpy() + 1e-8)
+            out[k] = torch.from_numpy(np.clip(x, -self.clip, self.clip).astype(np.float32))
+        return out
 
     def forward(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         out = dict(obs)
@@ -129,9 +156,8 @@ class PPO:
         return self.rollout
 
     def _normalize(self, obs: dict[str, torch.Tensor], update: bool) -> dict[str, torch.Tensor]:
-        if update:
-            self.actor.obs_norm.update(obs)
-        return {k: v.float() for k, v in self.actor.obs_norm(obs).items()}
+        norm = self.actor.obs_norm
+        return {k: v.float() for k, v in (norm.update_and_normalize(obs) if update else norm(obs)).items()}
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -144,28 +170,30 @@ class PPO:
         self._pending = (x, action, diagonal_gaussian_log_prob(mean, log_std, action), self.value(x))
         return action.clamp(-1.0, 1.0)
 
-    def _scale_reward(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+    def _scale_reward(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
         """r / sqrt(Var[R] + eps), R the running discounted return (reset at episode ends), clipped."""
         if not self.cfg.normalize_reward:
             return reward
-        self.discounted_return = self.discounted_return * self.cfg.gamma + reward.double()
-        self.return_rms.update(self.discounted_return)
-        scaled = (reward.double() / torch.sqrt(self.return_rms.var + 1e-8)).clamp(-self.cfg.clip_reward,
-                                                                                     self.cfg.clip_reward)
-        self.discounted_return[done] = 0.0
-        return scaled.float()
+        ret = self.discounted_return.cpu().numpy()
+        ret[:] = ret * self.cfg.gamma + reward
+        self.return_rms.update(ret)
+        scaled = np.clip(reward / np.sqrt(float(self.return_rms.var) + 1e-8), -self.cfg.clip_reward,
+                         self.cfg.clip_reward)
+        ret[done] = 0.0
+        self.discounted_return.copy_(torch.from_numpy(ret))
+        return scaled
 
     @torch.no_grad()
     def observe(self, tr) -> dict | None:
         rollout = self._rollout(len(tr.reward))
         x, action, log_prob, value = self._pending
         dev = self.device
+        reward = self._scale_reward(np.asarray(tr.reward, np.float64), tr.done)
         terminated = torch.as_tensor(tr.terminated, device=dev)
         done = torch.as_tensor(tr.done, device=dev)
-        reward = self._scale_reward(torch.as_tensor(tr.reward, dtype=torch.float32, device=dev), done)
         next_value = torch.zeros_like(value)
         truncated = done & ~terminated
-        if truncated.any():
+        if (tr.done & ~tr.terminated).any():
             # A time limit is not the end of the task: bootstrap from V of the true final observation.
             final = self._normalize(obs_to_tensor(tr.next_obs, dev), update=False)
             next_value = torch.where(truncated, self.value(final), next_value)
