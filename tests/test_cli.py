@@ -1,14 +1,31 @@
 """The command line end to end on a tiny run: train -> eval -> plot -> video, and presets."""
 
-import subprocess
-import sys
+from dataclasses import dataclass
+
+import pytest
+
+from softac.cli import main
 
 
-def softac(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "softac.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+@dataclass
+class Done:
+    returncode: int
+    stdout: str
+    stderr: str
 
 
-def test_train_eval_plot_video(tmp_path):
+@pytest.fixture
+def softac(capsys, monkeypatch):
+    """Runs ``softac ARGS`` in this process (the subprocess path is covered in test_config)."""
+    def run(*args, cwd):
+        monkeypatch.chdir(cwd)
+        code = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return Done(code, out.out, out.err)
+    return run
+
+
+def test_train_eval_plot_video(tmp_path, softac):
     tiny = ["algo.hidden_sizes=[16,16]", "algo.batch_size=16", "algo.learning_starts=100", "run.total_steps=400",
             "run.eval_every=200", "run.eval_episodes=1", "run.progress=false", "buffer.capacity=1000"]
     for seed in (0, 1):
@@ -36,7 +53,7 @@ def test_train_eval_plot_video(tmp_path):
     assert p.returncode == 2 and "no checkpoint" in p.stderr
 
 
-def test_presets_lists_one_line_each(tmp_path):
+def test_presets_lists_one_line_each(tmp_path, softac):
     p = softac("presets", cwd=tmp_path)
     assert p.returncode == 0
     lines = p.stdout.strip().splitlines()
