@@ -223,3 +223,29 @@ def test_a_goal_env_with_only_compute_reward_gets_a_spec():
     a, d = torch.tensor([[0.0, 0.0], [3.0, 4.0]]), torch.zeros(2, 2)
     torch.testing.assert_close(spec.compute_reward(a, d), torch.tensor([0.0, -5.0]))
     assert not spec.terminate_on_success
+
+
+def test_trainer_with_parallel_envs_gets_a_per_env_hindsight_buffer(tmp_path):
+    from softac.train.loop import Trainer
+
+    cfg = load_config("pendulum", [f"env.id={POINT_GOAL_ID}", "env.n_envs=2", "buffer.her_strategy=final",
+                                   "buffer.capacity=1000", "algo.hidden_sizes=[32]", "algo.learning_starts=100",
+                                   "algo.batch_size=32", "run.total_steps=160", "run.eval_every=1000",
+                                   "run.checkpoint_every=1000", "run.progress=false", "run.threads=1"])
+    from softac.log import RunLogger
+
+    trainer = Trainer(cfg, tmp_path)
+    try:
+        log = RunLogger(tmp_path, tensorboard=False)
+        trainer.run(log)
+        log.close()
+        buf = trainer.buffer
+        assert isinstance(buf, HindsightReplayBuffer) and buf.n_envs == 2 and buf.t == 80
+        # every finished episode of each env is a run of consecutive steps of that env only
+        done = buf.ep_end[:buf.size] >= 0
+        slots = done.nonzero().squeeze(1)
+        env, t = slots % 2, buf.step_of[slots]
+        assert bool(((buf.ep_start[slots] <= t) & (t <= buf.ep_end[slots])).all())
+        assert bool((torch.as_tensor(buf.cur_start) <= buf.t).all()) and int(env.min()) == 0 and int(env.max()) == 1
+    finally:
+        trainer.close()

@@ -56,6 +56,9 @@ def parking_goal_spec(cfg: ParkingConfig) -> GoalSpec:
 class ParkingTask(gym.Wrapper):
     """float32 goal leaves, ``info["crashed"]`` and ``info["is_success"]`` as plain bools, and the goal spec."""
 
+    # No frame-stack leaves; declared so that asking for them never fails inside an async worker.
+    frame_stacks: tuple[str, ...] = ()
+
     def __init__(self, env: gym.Env, cfg: ParkingConfig):
         super().__init__(env)
         self.cfg = cfg
@@ -125,6 +128,7 @@ class PointGoalEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    frame_stacks: tuple[str, ...] = ()  # no frame-stack leaves (see ParkingTask)
 
     def __init__(self, radius: float = 0.1, step_size: float = 0.1, render_mode: str | None = None):
         self.radius, self.step_size, self.render_mode = radius, step_size, render_mode
