@@ -1,17 +1,14 @@
-"""Report 000's experiment: each agent x each seed trained with ``softac.train``, then figure 10 and a table.
-
-The experiment file's ``compare:`` section (learners, seeds, overrides, out_dir) is the one
-``softac compare`` reads; this script adds what racing needs beside it: the CarRacing-v3 score.
+"""Report 000's experiment: ``softac compare`` over its agents x seeds, plus the CarRacing-v3 score of each run.
 
     .venv/bin/python bench/report000_racing.py experiments/report000-racing.yaml [key=value ...]
-        --agents symmetric asymmetric --seeds 0 --out DIR [--force] [--score-episodes 5]
+        [--seeds 0 1 2] [--jobs 2] [--out DIR] [--score-only] [--score-episodes 5]
 
-Every run is an ordinary run directory (``softac eval|plot|export|inspect`` work on it). A run that
-already finished is not trained again (``--force`` retrains). After training, each run's final
-deterministic policy is also scored with CarRacing-v3's own rules (``env.kwargs.rules=carracing``:
-its reward and its endings), so the table compares with published CarRacing-v3 scores. Writes
-``OUT/figure10.png`` (eval return against env steps and against training wall time, mean ± std over
-seeds, as report 000's figure 10) and ``OUT/table.md``.
+The runs, ``comparison.md`` and ``comparison.png`` (eval return against env steps and against
+training wall time, mean ± std over seeds: report 000's figure 10) are ``softac compare``'s. Then
+every run with a checkpoint (finished or not: a partial run is scored where it stands) has its
+deterministic policy scored with CarRacing-v3's own rules (``env.kwargs.rules=carracing``: its
+reward and its endings) on tracks no run trained or evaluated on, so results compare with
+published CarRacing-v3 scores; ``carracing.md`` is that table.
 """
 
 from __future__ import annotations
@@ -24,82 +21,48 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softac.config import ConfigError, load_config, load_raw, replace
-from softac.plot import plot_runs
+from softac.compare import compare, load_experiment
+from softac.config import ConfigError, replace
+from softac.log import read_csv
 from softac.policy import load_learner
 from softac.train.evaluate import evaluate
-from softac.train.loop import train
 
 SCORE_SEED = 20_000_000  # CarRacing-v3 scoring tracks never overlap training or evaluation seeds
 
 
 def carracing_score(run_dir: Path, episodes: int) -> dict:
-    cfg, algo, _ = load_learner(run_dir)
+    """The run's deterministic policy under CarRacing-v3's rules; also the env steps it had trained for."""
+    cfg, algo, state = load_learner(run_dir)
     scored = replace(cfg, **{"env.kwargs": {**cfg.env.kwargs, "rules": "carracing"}})
-    return evaluate(algo.actor, scored.env, episodes, SCORE_SEED)
+    return {**evaluate(algo.actor, scored.env, episodes, SCORE_SEED), "step": int(state["step"])}
 
 
-def _pairs(over) -> list:
-    """Overrides given as a mapping ``{dotted.key: value}`` or a list of ``key=value`` strings."""
-    if over is None:
-        return []
-    if isinstance(over, dict):
-        return list(over.items())
-    if isinstance(over, list) and all(isinstance(o, str) for o in over):
-        return list(over)
-    raise ConfigError(f"overrides: expected a mapping {{key: value}} or a list of 'key=value', got {over!r}")
-
-
-def run_all(spec_path: str, overrides: list[str], agents=None, seeds=None, force: bool = False,
-            out_dir: str | None = None, score_episodes: int = 5) -> Path:
-    exp = load_raw(spec_path).get("compare")
-    if not isinstance(exp, dict) or not isinstance(exp.get("learners"), dict):
-        raise ConfigError(f"{spec_path}: expected a 'compare:' section with 'learners' (name: {{preset: ...}}) and 'seeds'")
-    learners = exp["learners"]
-    out = Path(out_dir or exp.get("out_dir", "runs/report000-racing"))
-    chosen = agents or list(learners)
-    unknown = [a for a in chosen if a not in learners]
-    if unknown:
-        raise ConfigError(f"--agents: unknown {unknown}; valid: {', '.join(learners)}")
-    runs: dict[str, list[Path]] = {}
-    for agent in chosen:
-        spec = learners[agent]
-        if not isinstance(spec, dict) or "preset" not in spec:
-            raise ConfigError(f"{spec_path}: compare.learners.{agent}: expected {{preset: ..., overrides: ...}}")
-        for seed in seeds if seeds is not None else exp.get("seeds", [0]):
-            name = f"{agent}__seed{seed}"
-            every = [*_pairs(exp.get("overrides")), *_pairs(spec.get("overrides")), *overrides]
-            cfg = load_config(spec["preset"], [*every, ("run.seed", seed), ("run.out_dir", str(out)), ("run.name", name)])
-            run_dir = out / name
-            result = run_dir / "result.json"
-            if force or not result.exists():
-                started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-                res = train(cfg, force=True, run_dir=run_dir)
-                score = carracing_score(run_dir, score_episodes)
-                note = ""
-                if cfg.env.kwargs.get("features") == "vit" and cfg.env.kwargs.get("vit_path") is None:
-                    note = "random-init ViT backbone (no vit_path given)"
-                result.write_text(json.dumps({
-                    "agent": agent, "seed": seed, "preset": spec["preset"], "started": started,
-                    "steps": res.steps, "wall_time_s": res.wall_time, "steps_per_s": res.steps_per_second,
-                    "eval_return": res.final_eval["return_mean"], "carracing_score": score["return_mean"],
-                    "carracing_scores": score["returns"], "note": note,
-                    "overrides": [o if isinstance(o, str) else f"{o[0]}={o[1]}" for o in every]}, indent=1))
-            runs.setdefault(agent, []).append(run_dir)
-            print(f"{name}: {json.loads(result.read_text())}")
-    all_dirs = [d for ds in runs.values() for d in ds]
-    fig = plot_runs(all_dirs, out / "figure10.png", "Report 000 fig. 10: eval return against env steps and wall time")
-    lines = ["| agent | seeds | env steps | wall time (s) | steps/s | eval return | CarRacing-v3 score | note |",
-             "|---|---|---|---|---|---|---|---|"]
-    for agent, dirs in runs.items():
-        rs = [json.loads((d / "result.json").read_text()) for d in dirs]
-        ret, score = np.array([r["eval_return"] for r in rs]), np.array([r["carracing_score"] for r in rs])
-        lines.append(f"| {agent} | {', '.join(str(r['seed']) for r in rs)} | {rs[0]['steps']} | "
-                     f"{np.mean([r['wall_time_s'] for r in rs]):.0f} | {np.mean([r['steps_per_s'] for r in rs]):.1f} | "
-                     f"{ret.mean():.1f} ± {ret.std():.1f} | {score.mean():.1f} ± {score.std():.1f} | {rs[0]['note']} |")
-    (out / "table.md").write_text("\n".join(lines) + "\n")
+def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, episodes: int) -> Path:
+    exp = load_experiment(spec, overrides, out_dir, seeds)
+    lines = [f"# CarRacing-v3 score: {exp.description}", "",
+             f"Each run's deterministic policy at its last checkpoint, {episodes} tracks under CarRacing-v3's rules "
+             f"(scored {datetime.now(timezone.utc).isoformat(timespec='minutes')}).", "",
+             "| agent | seeds | env steps (of planned) | CarRacing-v3 score (mean ± std over seeds) | "
+             "last eval return | wall time per run | note |", "|---|---|---|---|---|---|---|"]
+    for label in exp.labels:
+        jobs = [j for j in exp.jobs if j.label == label and (j.run_dir / "checkpoint.pt").exists()]
+        if not jobs:
+            continue
+        scores = [carracing_score(j.run_dir, episodes) for j in jobs]
+        for j, s in zip(jobs, scores):
+            (j.run_dir / "carracing_score.json").write_text(json.dumps(
+                {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
+        evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
+        kw = jobs[0].cfg.env.kwargs
+        note = "random-init ViT backbone (no vit_path given)" if kw.get("features") == "vit" and kw.get("vit_path") is None else ""
+        value = np.array([s["return_mean"] for s in scores])
+        lines.append(f"| {label} | {', '.join(str(j.seed) for j in jobs)} | {min(s['step'] for s in scores)} "
+                     f"(of {jobs[0].cfg.run.total_steps}) | {value.mean():.1f} ± {value.std():.1f} | "
+                     f"{np.mean([e['return_mean'] for e in evals]):.1f} | "
+                     f"{np.mean([e['time'] for e in evals]):.0f} s | {note} |")
+    out = exp.out_dir / "carracing.md"
+    out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    print(f"wrote {fig} and {out / 'table.md'}")
     return out
 
 
@@ -107,15 +70,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("spec", help="experiment file, e.g. experiments/report000-racing.yaml")
     p.add_argument("overrides", nargs="*", help="key=value for every run, e.g. run.total_steps=20000")
-    p.add_argument("--agents", nargs="+", help="a subset of the experiment's agents")
     p.add_argument("--seeds", nargs="+", type=int, help="a subset of seeds")
-    p.add_argument("--force", action="store_true", help="retrain runs that already finished")
-    p.add_argument("--out", help="folder of the runs, the figure and the table (default: the file's out_dir)")
-    p.add_argument("--score-episodes", type=int, default=5, help="CarRacing-v3-rules episodes scoring each final policy")
+    p.add_argument("--jobs", type=int, help="runs at a time (default: one per CPU core)")
+    p.add_argument("--out", help="folder of the runs and tables (default: the file's out_dir)")
+    p.add_argument("--score-only", action="store_true", help="only score the runs that exist (no training)")
+    p.add_argument("--score-episodes", type=int, default=5, help="CarRacing-v3-rules tracks per run")
     args = p.parse_args()
     torch.set_num_threads(1)
     try:
-        run_all(args.spec, args.overrides, args.agents, args.seeds, args.force, args.out, args.score_episodes)
+        if not args.score_only:
+            outputs, failed = compare(args.spec, args.overrides, args.jobs, args.out, args.seeds)
+            print(f"wrote {', '.join(str(v) for v in outputs.values())}" + (f"; {len(failed)} runs failed" if failed else ""))
+        print(f"wrote {score_runs(args.spec, args.overrides, args.out, args.seeds, args.score_episodes)}")
     except ConfigError as e:
         raise SystemExit(f"error: {e}")
 

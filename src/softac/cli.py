@@ -21,7 +21,10 @@ def cmd_train(args) -> None:
         run_dir = target
         cfg = C.from_dict(C.apply_overrides(C.to_dict(load_run_config(run_dir)), args.overrides))
     else:
-        if "compare" in C.load_raw(args.target):
+        raw = C.load_raw(args.target)
+        # Only a comparison, no run of its own (a saved run config carries an empty one; report000-racing
+        # is a run and a comparison): training it would silently train the defaults.
+        if raw.get("compare") and not any(k in raw for k in ("env", "algo")):
             raise C.ConfigError(f"{args.target} is a comparison of several runs: `softac compare {args.target}`")
         cfg = C.load_config(args.target, args.overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None

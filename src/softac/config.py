@@ -223,8 +223,9 @@ class TD3Config:
     """Observation leaves the actor reads; null means all leaves."""
     critic_keys: Optional[tuple[str, ...]] = None
     """Observation leaves the critics read; null means all leaves."""
-    precision: Literal["fp32", "bf16"] = "fp32"
-    """Matmul precision of the update: bf16 autocast with fp32 master weights and losses, or plain fp32."""
+    precision: Literal["bf16", "fp32-fused", "fp32"] = "bf16"
+    """Matmuls of the update as SAC's: fused MLP kernels in bf16 (fp32 masters, outputs and losses), fused in fp32,
+    or plain fp32 autograd (the reference). Env-step actions always use the plain fp32 layers."""
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,8 @@ import copy
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, autocast, frozen, gradient_step
+from softac.algos.common import adam, frozen, gradient_step
+from softac.algos.sac import FUSED_DTYPE
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
@@ -27,6 +28,8 @@ class TD3:
                                         cfg.activation).to(self.device)
         self.critic = QEnsemble(make_encoder(obs_space, cfg.critic_keys), action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
+        self.actor.use_fused(FUSED_DTYPE[cfg.precision])
+        self.critic.use_fused(FUSED_DTYPE[cfg.precision])
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = adam(self.actor.parameters(), cfg.lr_actor)
@@ -54,26 +57,25 @@ class TD3:
     def update(self, batch) -> dict[str, torch.Tensor]:
         """One critic step; every ``policy_delay`` critic steps also an actor step and the Polyak step."""
         cfg = self.cfg
-        with autocast(self.device, cfg.precision):
-            # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
-            with torch.no_grad():
-                next_action = self.actor_target(batch.next_obs)
-                if cfg.target_noise > 0:
-                    noise = cfg.target_noise * torch.randn_like(next_action)
-                    next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
-                next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
-                y = clipped_double_q_target(batch.reward, batch.discount, next_q)
-            q = self.critic(batch.obs, batch.action)
-            loss_q = critic_loss(q, y)
+        # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
+        # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
+        with torch.no_grad():
+            next_action = self.actor_target(batch.next_obs)
+            if cfg.target_noise > 0:
+                noise = cfg.target_noise * torch.randn_like(next_action)
+                next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
+            next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
+            y = clipped_double_q_target(batch.reward, batch.discount, next_q)
+        q = self.critic(batch.obs, batch.action)
+        loss_q = critic_loss(q, y)
         gradient_step(self.critic_opt, loss_q)
         self.critic_updates += 1
 
         if self.critic_updates % cfg.policy_delay == 0:
-            with autocast(self.device, cfg.precision):
-                # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
-                with frozen(self.critic):
-                    q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
-                loss_pi = deterministic_policy_loss(q_pi)
+            # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
+            with frozen(self.critic):
+                q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
+            loss_pi = deterministic_policy_loss(q_pi)
             gradient_step(self.actor_opt, loss_pi)
             self._loss_pi = loss_pi.detach()
             self.actor_updates += 1

@@ -66,13 +66,24 @@ class DeterministicActor(nn.Module):
         super().__init__()
         self.encoder = encoder
         self.net = mlp([encoder.out_dim, *hidden, action_dim], activation)
+        self.activation = activation
+        self.fused: FusedMLP | None = None
 
-    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.tanh(self.net(self.encoder(obs)).float())
+    def use_fused(self, dtype: torch.dtype | None) -> "DeterministicActor":
+        """Run the MLP as one fused node with matmuls in ``dtype`` (None: the plain modules)."""
+        linears = [m for m in self.net if isinstance(m, nn.Linear)]
+        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
+                                                         self.activation, dtype)
+        return self
+
+    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True) -> torch.Tensor:
+        x = self.encoder(obs)
+        return torch.tanh(self.fused(x) if fused and self.fused is not None else self.net(x).float())
 
     def act(self, obs, deterministic: bool = True) -> torch.Tensor:
-        """The deployed policy is mu(s) itself; exploration noise belongs to training, not to the actor."""
-        return self(obs)
+        """The deployed policy is mu(s) itself (exploration noise belongs to training); plain fp32 layers,
+        the cheaper path for the one observation of an env step."""
+        return self(obs, fused=False)
 
 
 class EnsembleLinear(nn.Module):
