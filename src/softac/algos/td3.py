@@ -44,7 +44,7 @@ class TD3:
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
         """Training actions: clip(mu(s) + noise, -1, 1); ``deterministic`` gives mu(s)."""
-        action = self.actor(obs)
+        action = self.actor.act(obs)
         if deterministic:
             return action
         return (action + self.noise.sample(action.shape[0])).clamp(-1.0, 1.0)
