@@ -64,6 +64,18 @@ def test_exported_dino_actor_takes_frames_and_holds_the_backbone(dino_run):
     session = ort.InferenceSession(info["path"], providers=["CPUExecutionProvider"])
     image = np.random.default_rng(1).integers(0, 256, (2, 4, 32, 32), dtype=np.uint8)
     assert session.run(["action"], {"image": image})[0].shape == (2, 3)
+    # On the env's frames the exported graph acts as the trained actor does on the features the env stored.
+    from softac.envs import make_env
+    from softac.policy import load_learner
+
+    cfg, algo, _ = load_learner(dino_run)
+    env = make_env(cfg.env)
+    obs, _ = env.reset(seed=5)
+    env.close()
+    with torch.no_grad():
+        mean, _ = algo.actor({"features": torch.as_tensor(obs["features"])[None]})
+    normalized = session.run(["action_normalized"], {"image": obs["image"][None]})[0]
+    assert np.allclose(normalized, torch.tanh(mean).numpy(), atol=2e-3)
 
 
 def test_inspect_writes_feature_and_attention_pictures(cnn_run, dino_run, capsys):

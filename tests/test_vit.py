@@ -32,6 +32,17 @@ def test_tokens_are_the_hooked_blocks_cls_and_pooled_patches(tiny):
     assert tiny.attention(frames).shape == (3, 4, 4)
 
 
+def test_random_init_backbone_is_the_same_everywhere_and_leaves_the_rng_alone():
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    a = FrozenViT.build(None, "tiny", quiet=True)
+    assert torch.equal(torch.get_rng_state(), before)
+    torch.rand(7)
+    b = FrozenViT.build(None, "tiny", quiet=True)
+    frames = torch.randint(0, 256, (2, 64, 64), dtype=torch.uint8)
+    assert torch.equal(a(frames), b(frames))
+
+
 def test_loads_from_a_local_directory_and_reports_missing_or_mismatched_weights(tiny, tmp_path):
     model_dir = tmp_path / "dino"
     tiny.backbone.save_pretrained(model_dir)

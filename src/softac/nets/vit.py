@@ -37,6 +37,7 @@ ARCHS = {
 
 
 _WARNED: set = set()
+RANDOM_INIT_SEED = 0
 
 
 class ViTWeightsError(ValueError):
@@ -66,7 +67,12 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
             _WARNED.add(arch)  # once per process, not once per env
             print(f"softac: no vit_path given, using a RANDOMLY INITIALISED {arch} backbone "
                   f"(its features carry no DINO semantics; to use DINO, {_where(arch, False)})", file=sys.stderr)
-        return Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape)), kind, False
+        # One fixed random backbone: the training envs (in any process), evaluation, export and inspect
+        # must all see the same features, and none of them may move the caller's random streams.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(RANDOM_INIT_SEED)
+            model = Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape))
+        return model, kind, False
     p = Path(path).expanduser()
     if p.is_dir():
         cfg_file = p / "config.json"
