@@ -57,16 +57,23 @@ def optimizer_step(opt: torch.optim.Optimizer) -> None:
     torch.autograd.graph.increment_version(params)
 
 
-def gradient_step(opt: torch.optim.Optimizer, loss: torch.Tensor, max_grad_norm: float | None = None) -> torch.Tensor | None:
-    """Backward and step; with ``max_grad_norm``, gradients are first clipped to that global norm (returned)."""
-    for group in opt.param_groups:  # zero_grad(set_to_none=True) without its per-call overhead
-        for p in group["params"]:
-            p.grad = None
+def gradient_step(opt, loss: torch.Tensor, max_grad_norm: float | None = None) -> torch.Tensor | None:
+    """Backward and step; with ``max_grad_norm``, gradients are first clipped to that global norm (returned).
+
+    ``opt`` may be a list of optimizers over disjoint parameters whose losses were summed into ``loss``:
+    one backward pass then serves them all (each still takes its own step).
+    """
+    opts = list(opt) if isinstance(opt, (list, tuple)) else [opt]
+    for o in opts:
+        for group in o.param_groups:  # zero_grad(set_to_none=True) without its per-call overhead
+            for p in group["params"]:
+                p.grad = None
     loss.backward()
     norm = None
     if max_grad_norm is not None:
-        norm = nn.utils.clip_grad_norm_([p for g in opt.param_groups for p in g["params"]], max_grad_norm)
-    optimizer_step(opt)
+        norm = nn.utils.clip_grad_norm_([p for o in opts for g in o.param_groups for p in g["params"]], max_grad_norm)
+    for o in opts:
+        optimizer_step(o)
     return norm
 
 

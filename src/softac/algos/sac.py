@@ -71,14 +71,15 @@ class SAC:
         with frozen(self.critic):
             q_pi = aggregate(self.critic(batch.obs, action), cfg.aggregation)
         loss_pi = actor_loss(log_prob, q_pi, alpha)
-        gradient_step(self.actor_opt, loss_pi)
-
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
-        if self.alpha_opt is not None:
-            # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)].
+        if self.alpha_opt is None:
+            gradient_step(self.actor_opt, loss_pi)
+        else:
+            # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)]. J_pi reads alpha detached and
+            # J(alpha) reads log pi detached, so one backward of their sum gives each its own gradients.
             loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
-            gradient_step(self.alpha_opt, loss_alpha)
+            gradient_step([self.actor_opt, self.alpha_opt], loss_pi + loss_alpha)
             metrics["loss_alpha"] = loss_alpha.detach()
 
         polyak_(self._target, self._online, cfg.tau)
