@@ -57,22 +57,26 @@ def softac_config(args, precision: str, run_dir: Path) -> Config:
         description="bench/speed.py")
 
 
-def run_softac(args, precision: str) -> float:
-    """Env steps per second of the real training loop after the warm-up (read from its train.csv)."""
+def run_softac(args, precision: str) -> tuple[float, float]:
+    """(env steps per wall second after the warm-up, read from the run's train.csv;
+    env steps per CPU second of this process over the whole run, warm-up included)."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
+        cpu = time.process_time()
         train(softac_config(args, precision, run_dir), force=True, run_dir=run_dir)
+        cpu = time.process_time() - cpu
         rows = read_csv(run_dir / "train.csv")
     at = {int(r["step"]): r["time"] for r in rows}
     end = args.warmup + args.steps
-    return args.steps / (at[end] - at[args.warmup])
+    return args.steps / (at[end] - at[args.warmup]), end / cpu
 
 
-def run_sb3(args) -> float:
+def run_sb3(args) -> tuple[float, float]:
     import gymnasium as gym
     from stable_baselines3 import SAC as SB3SAC
 
     h = HYPER
+    cpu = time.process_time()
     env = gym.make(args.env)
     model = SB3SAC("MlpPolicy", env, learning_rate=h["lr"], buffer_size=h["buffer"], learning_starts=args.warmup,
                    batch_size=h["batch_size"], tau=h["tau"], gamma=h["gamma"], train_freq=1, gradient_steps=1,
@@ -83,7 +87,7 @@ def run_sb3(args) -> float:
     model.learn(args.steps, reset_num_timesteps=False)
     rate = args.steps / (time.perf_counter() - t)
     env.close()
-    return rate
+    return rate, (args.warmup + args.steps) / (time.process_time() - cpu)
 
 
 def _filled_buffer(algo_cfg: SACConfig, n: int = 5000, obs_dim: int = 24, action_dim: int = 4):
@@ -149,21 +153,28 @@ def main(argv=None) -> int:
           f"{args.warmup}-step warm-up, softac precision={args.precision}; {load()}", flush=True)
 
     if not args.updates_only:
-        sb3, ours = [], []
+        # Wall-clock rate is what a user sees; the CPU-time rate (steps per CPU second of this process)
+        # is far less sensitive to other processes on a shared machine.
+        rates: dict[str, list[tuple[float, float]]] = {"sb3": [], "softac": []}
         for i in range(args.pairs):
             order = ("sb3", "softac") if i % 2 == 0 else ("softac", "sb3")
             for who in order:
                 if who == "sb3" and args.no_sb3:
                     continue
                 before = load()
-                rate = run_sb3(args) if who == "sb3" else run_softac(args, args.precision)
-                (sb3 if who == "sb3" else ours).append(rate)
-                print(f"pair {i + 1}  {who:7s} {rate:7.1f} env steps/s   ({before} -> {load()})", flush=True)
-        print(f"softac SAC ({args.precision}): median {statistics.median(ours):.1f} env steps/s over {len(ours)} runs")
-        if sb3:
-            ratio = statistics.median(ours) / statistics.median(sb3)
-            print(f"Stable-Baselines3 SAC:  median {statistics.median(sb3):.1f} env steps/s over {len(sb3)} runs")
-            print(f"ratio softac / SB3: {ratio:.2f}x")
+                wall, cpu = run_sb3(args) if who == "sb3" else run_softac(args, args.precision)
+                rates[who].append((wall, cpu))
+                print(f"pair {i + 1}  {who:7s} {wall:7.1f} env steps/s wall, {cpu:7.1f} per CPU-second   "
+                      f"({before} -> {load()})", flush=True)
+        med = {who: (statistics.median(r[0] for r in v), statistics.median(r[1] for r in v))
+               for who, v in rates.items() if v}
+        print(f"softac SAC ({args.precision}): median {med['softac'][0]:.1f} env steps/s wall, "
+              f"{med['softac'][1]:.1f} per CPU-second, over {len(rates['softac'])} runs")
+        if "sb3" in med:
+            print(f"Stable-Baselines3 SAC:  median {med['sb3'][0]:.1f} env steps/s wall, "
+                  f"{med['sb3'][1]:.1f} per CPU-second, over {len(rates['sb3'])} runs")
+            print(f"ratio softac / SB3: {med['softac'][0] / med['sb3'][0]:.2f}x wall, "
+                  f"{med['softac'][1] / med['sb3'][1]:.2f}x CPU time")
 
     for precision in dict.fromkeys([args.precision, "fp32"]):
         u, f = time_updates(args, precision)
