@@ -225,10 +225,13 @@ def test_a_goal_env_with_only_compute_reward_gets_a_spec():
     assert not spec.terminate_on_success
 
 
-def test_trainer_with_parallel_envs_gets_a_per_env_hindsight_buffer(tmp_path):
+@pytest.mark.parametrize("learner", ["sac", "td3"])
+def test_trainer_with_parallel_envs_gets_a_per_env_hindsight_buffer(tmp_path, learner):
+    """Any off-policy learner trains on the hindsight buffer unchanged (TD3, and DDPG as its setting)."""
     from softac.train.loop import Trainer
 
-    cfg = load_config("pendulum", [f"env.id={POINT_GOAL_ID}", "env.n_envs=2", "buffer.her_strategy=final",
+    cfg = load_config("pendulum", [f"algo={learner}", f"env.id={POINT_GOAL_ID}", "env.n_envs=2",
+                                   "buffer.her_strategy=final",
                                    "buffer.capacity=1000", "algo.hidden_sizes=[32]", "algo.learning_starts=100",
                                    "algo.batch_size=32", "run.total_steps=160", "run.eval_every=1000",
                                    "run.checkpoint_every=1000", "run.progress=false", "run.threads=1"])
@@ -241,6 +244,7 @@ def test_trainer_with_parallel_envs_gets_a_per_env_hindsight_buffer(tmp_path):
         log.close()
         buf = trainer.buffer
         assert isinstance(buf, HindsightReplayBuffer) and buf.n_envs == 2 and buf.t == 80
+        assert trainer.updates > 0 and bool(torch.isfinite(trainer.loss_sum))
         # every finished episode of each env is a run of consecutive steps of that env only
         done = buf.ep_end[:buf.size] >= 0
         slots = done.nonzero().squeeze(1)
