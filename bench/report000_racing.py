@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softac.compare import compare, load_experiment
+from softac.compare import compare, load_experiment, write_report
 from softac.config import ConfigError, replace
 from softac.log import read_csv
 from softac.policy import load_learner
@@ -73,14 +73,16 @@ def main() -> None:
     p.add_argument("--seeds", nargs="+", type=int, help="a subset of seeds")
     p.add_argument("--jobs", type=int, help="runs at a time (default: one per CPU core)")
     p.add_argument("--out", help="folder of the runs and tables (default: the file's out_dir)")
-    p.add_argument("--score-only", action="store_true", help="only score the runs that exist (no training)")
+    p.add_argument("--score-only", action="store_true", help="no training: the figure, table and scores of the runs as they are")
     p.add_argument("--score-episodes", type=int, default=5, help="CarRacing-v3-rules tracks per run")
     args = p.parse_args()
     torch.set_num_threads(1)
     try:
-        if not args.score_only:
+        if args.score_only:  # the figure and table of the runs as they stand (partial runs are marked so)
+            outputs, failed = write_report(load_experiment(args.spec, args.overrides, args.out, args.seeds)), []
+        else:
             outputs, failed = compare(args.spec, args.overrides, args.jobs, args.out, args.seeds)
-            print(f"wrote {', '.join(str(v) for v in outputs.values())}" + (f"; {len(failed)} runs failed" if failed else ""))
+        print(f"wrote {', '.join(str(v) for v in outputs.values())}" + (f"; {len(failed)} runs failed" if failed else ""))
         print(f"wrote {score_runs(args.spec, args.overrides, args.out, args.seeds, args.score_episodes)}")
     except ConfigError as e:
         raise SystemExit(f"error: {e}")
