@@ -69,3 +69,14 @@ def test_missing_tmrl_is_one_line():
     with pytest.raises(ConfigError) as e:
         make_env(EnvConfig(id="softac/Trackmania-v0"))
     assert "pip install tmrl" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_trackmania_preset_is_the_asymmetric_agent_on_the_game():
+    from softac.config import load_config
+
+    cfg = load_config("racing-trackmania")
+    assert cfg.env.id == "softac/Trackmania-v0" and cfg.env.kwargs == {}
+    assert cfg.algo.actor_keys == ("image",) and cfg.algo.critic_keys == ("image", "state")
+    with pytest.raises(ValueError, match="takes no env.kwargs"):
+        from softac.envs.trackmania import make_trackmania
+        make_trackmania(size=64)

@@ -10,7 +10,9 @@ and action meaning as ``softac/Racing-v0``, so the same presets run on the game:
   rpm / 10000, previous actions...]`` (the critic's privileged leaf in asymmetric SAC).
 * actions ``(steer, gas, brake)`` with steer in [-1, 1] and gas, brake in [0, 1] (CarRacing's order).
 
-The game runs in real time (rtgym keeps the step period), so training is only as fast as the game.
+The game runs in real time (rtgym keeps the step period), so training is only as fast as the game,
+and there is one game: softac's evaluation opens a second env, so keep ``run.eval_every`` large
+(the final evaluation still needs tmrl to hand out the env again; untested here without the game).
 """
 
 from __future__ import annotations
@@ -84,12 +86,15 @@ class TrackmaniaAdapter(gym.Env):
 
 def make_trackmania(**kwargs) -> gym.Env:
     """tmrl's environment (as tmrl's own config.json sets it up), adapted; one line when tmrl or the game is missing."""
+    if kwargs:
+        raise ValueError(f"{ENV_ID} takes no env.kwargs (tmrl's own config.json sets up the game, its frames and "
+                         f"action buffer); got {', '.join(kwargs)}: set env.kwargs={{}}")
     try:
         from tmrl import get_environment
     except ImportError:
         raise gym.error.DependencyNotInstalled(INSTALL) from None
     try:
-        env = get_environment(**kwargs)
+        env = get_environment()
     except Exception as e:  # noqa: BLE001 - tmrl fails in many ways without the game; all get the same line
         raise gym.error.DependencyNotInstalled(f"{INSTALL} (tmrl said: {str(e).splitlines()[0][:120] if str(e) else type(e).__name__})") from None
     return TrackmaniaAdapter(env)
