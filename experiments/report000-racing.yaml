@@ -1,4 +1,4 @@
-description: Report 000 figure 10 - symmetric, asymmetric, DINO-asymmetric (and state-only) SAC on softac/Racing-v0 x 3 seeds (bench/report000_racing.py adds the CarRacing-v3 score)
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric and state-only SAC on softac/Racing-v0, 3 seeds
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
