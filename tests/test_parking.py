@@ -151,3 +151,17 @@ def test_training_videos_record_every_n_episodes_and_compile_labelled(tmp_path):
     corner = (slice(0, 14), slice(0, 70))
     assert np.abs(first[corner] - second[corner]).mean() > 5
     assert np.abs(first[corner] - per_clip[0][0].astype(int)[corner]).mean() > 20
+
+
+def test_render_draws_the_lot_without_a_display():
+    import softac.video  # noqa: F401  (sets SDL's dummy video driver, under which highway-env stops drawing)
+
+    env = make_env(EnvConfig(id="parking-v0", parking=ParkingConfig(walls=False)), render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(3):
+        env.step(np.array([1.0, 0.5], np.float32))
+    later = env.render()
+    env.close()
+    assert first.shape == (300, 600, 3) and first.std() > 20  # lot lines and cars, not a blank frame
+    assert np.abs(later.astype(int) - first.astype(int)).mean() > 0.5  # the car moved

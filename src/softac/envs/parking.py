@@ -81,6 +81,16 @@ class ParkingTask(gym.Wrapper):
     def goal_spec(self) -> GoalSpec:
         return parking_goal_spec(self.cfg)
 
+    def render(self):
+        # highway-env stops drawing when SDL_VIDEODRIVER is "dummy" (how softac renders without a display);
+        # its frames are drawn on an off-screen surface, so the viewer is switched back on.
+        frame = self.env.render()
+        viewer = getattr(self.env.unwrapped, "viewer", None)
+        if viewer is not None and not viewer.enabled:
+            viewer.enabled = True
+            frame = self.env.render()
+        return frame
+
 
 def highway_config(cfg: ParkingConfig) -> dict:
     """The highway-env ``config`` dict of a :class:`ParkingConfig`."""
@@ -110,7 +120,8 @@ def make_parking(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     if "config" in cfg.kwargs:
         raise ConfigError("env.kwargs.config: parking options are env.parking.* keys (softac keys lists them)")
     try:
-        env = gym.make(cfg.id, render_mode=render_mode, config=highway_config(cfg.parking), **cfg.kwargs)
+        config = {**highway_config(cfg.parking), "offscreen_rendering": render_mode is not None}
+        env = gym.make(cfg.id, render_mode=render_mode, config=config, **cfg.kwargs)
     except TypeError as e:
         raise ConfigError(f"env.kwargs: {cfg.id} refused them: {e}") from None
     env = gym.wrappers.TimeLimit(env, cfg.parking.episode_steps)
