@@ -33,7 +33,7 @@ from softac.algos.common import frozen, gradient_step
 from softac.algos.sac import SAC
 from softac.buffers import ReplayBuffer
 from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig
-from softac.log import read_csv
+from softac.log import RunLogger, read_csv
 from softac.train import train
 
 HYPER = dict(gamma=0.99, tau=0.005, lr=3e-4, batch_size=256, hidden=(256, 256), buffer=1_000_000)
@@ -58,17 +58,28 @@ def softac_config(args, precision: str, run_dir: Path) -> Config:
 
 
 def run_softac(args, precision: str) -> tuple[float, float]:
-    """(env steps per wall second after the warm-up, read from the run's train.csv;
-    env steps per CPU second of this process over the whole run, warm-up included)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        run_dir = Path(tmp) / "run"
-        cpu = time.process_time()
-        train(softac_config(args, precision, run_dir), force=True, run_dir=run_dir)
-        cpu = time.process_time() - cpu
-        rows = read_csv(run_dir / "train.csv")
+    """(env steps per wall second, env steps per CPU second of this process), both over the steps after
+    the warm-up: the loop's train.csv has the wall clock at each logged step, and the process's CPU clock
+    is read whenever the loop writes a train row (a wrapper around ``RunLogger.log``, this process only)."""
+    cpu_at: dict[int, float] = {}
+    write = RunLogger.log
+
+    def log_with_cpu_clock(self, kind, step, values):
+        if kind == "train":
+            cpu_at[int(step)] = time.process_time()
+        return write(self, kind, step, values)
+
+    RunLogger.log = log_with_cpu_clock
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            run_dir = Path(tmp) / "run"
+            train(softac_config(args, precision, run_dir), force=True, run_dir=run_dir)
+            rows = read_csv(run_dir / "train.csv")
+    finally:
+        RunLogger.log = write
     at = {int(r["step"]): r["time"] for r in rows}
-    end = args.warmup + args.steps
-    return args.steps / (at[end] - at[args.warmup]), end / cpu
+    start, end = args.warmup, args.warmup + args.steps
+    return args.steps / (at[end] - at[start]), args.steps / (cpu_at[end] - cpu_at[start])
 
 
 def run_sb3(args) -> tuple[float, float]:
@@ -76,18 +87,17 @@ def run_sb3(args) -> tuple[float, float]:
     from stable_baselines3 import SAC as SB3SAC
 
     h = HYPER
-    cpu = time.process_time()
     env = gym.make(args.env)
     model = SB3SAC("MlpPolicy", env, learning_rate=h["lr"], buffer_size=h["buffer"], learning_starts=args.warmup,
                    batch_size=h["batch_size"], tau=h["tau"], gamma=h["gamma"], train_freq=1, gradient_steps=1,
                    ent_coef="auto", policy_kwargs=dict(net_arch=list(h["hidden"])), device="cpu", seed=args.seed,
                    verbose=0)
     model.learn(args.warmup)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     model.learn(args.steps, reset_num_timesteps=False)
-    rate = args.steps / (time.perf_counter() - t)
+    rate, cpu_rate = args.steps / (time.perf_counter() - t), args.steps / (time.process_time() - cpu)
     env.close()
-    return rate, (args.warmup + args.steps) / (time.process_time() - cpu)
+    return rate, cpu_rate
 
 
 def _filled_buffer(algo_cfg: SACConfig, n: int = 5000, obs_dim: int = 24, action_dim: int = 4):
@@ -147,6 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("--precision", default=SACConfig().precision, help="softac's SACConfig.precision")
     p.add_argument("--no-sb3", action="store_true", help="softac only (no ratio)")
     p.add_argument("--updates-only", action="store_true", help="only the update-vs-floor timing")
+    p.add_argument("--no-floor", action="store_true", help="skip the update-vs-floor timing")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
@@ -176,7 +187,7 @@ def main(argv=None) -> int:
             print(f"ratio softac / SB3: {med['softac'][0] / med['sb3'][0]:.2f}x wall, "
                   f"{med['softac'][1] / med['sb3'][1]:.2f}x CPU time")
 
-    for precision in dict.fromkeys([args.precision, "fp32"]):
+    for precision in [] if args.no_floor else dict.fromkeys([args.precision, "fp32"]):
         u, f = time_updates(args, precision)
         print(f"update alone ({precision}): {u:.0f} updates/s ({1e3 / u:.2f} ms); floor (same networks' fwd+bwd+Adam): "
               f"{f:.0f}/s ({1e3 / f:.2f} ms); update at {100 * u / f:.0f}% of the floor rate   ({load()})", flush=True)
