@@ -276,6 +276,9 @@ class PPOConfig:
     """Observation leaves the policy reads; null means all leaves."""
     critic_keys: Optional[tuple[str, ...]] = None
     """Observation leaves the value function reads; null means all leaves."""
+    precision: Literal["fp32-fused", "bf16", "fp32"] = "fp32-fused"
+    """Matmuls of the minibatch updates: fused MLP kernels in fp32 or bf16, or plain fp32 autograd; rollouts
+    always use the plain fp32 layers (so the stored log-probs and the update's agree to rounding in fp32)."""
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,9 @@ from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                generalized_advantage_estimate, normalize_advantage, value_loss)
+from softac.algos.sac import FUSED_DTYPE
 from softac.nets import make_encoder, mlp
+from softac.nets.fused import FusedMLP
 
 
 class RunningMeanStd(nn.Module):
@@ -87,19 +89,34 @@ class ObsNormalizer(nn.Module):
         return out
 
 
-class GaussianPolicy(nn.Module):
+class _Fusable(nn.Module):
+    """An MLP ``self.net`` that the update can run as one fused node (``use_fused``), env steps as plain layers."""
+
+    fused: FusedMLP | None = None
+
+    def use_fused(self, dtype: torch.dtype | None):
+        linears = [m for m in self.net if isinstance(m, nn.Linear)]
+        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
+                                                         self.activation, dtype)
+        return self
+
+    def _net(self, x: torch.Tensor, fused: bool) -> torch.Tensor:
+        return self.fused(x) if fused and self.fused is not None else self.net(x)
+
+
+class GaussianPolicy(_Fusable):
     """pi(a|s) = N(mu(s), diag(sigma^2)) with a state-independent log sigma; mu optionally tanh-squashed."""
 
     def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], activation: str,
                  log_std_init: float, tanh_mean: bool):
         super().__init__()
-        self.encoder = encoder
-        self.mean = mlp([encoder.out_dim, *hidden, action_dim], activation)
+        self.encoder, self.activation = encoder, activation
+        self.net = mlp([encoder.out_dim, *hidden, action_dim], activation)
         self.log_std = nn.Parameter(torch.full((action_dim,), float(log_std_init)))
         self.tanh_mean = tanh_mean
 
-    def forward(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
-        mean = self.mean(self.encoder(obs))
+    def forward(self, obs, fused: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = self._net(self.encoder(obs), fused)
         if self.tanh_mean:
             mean = torch.tanh(mean)
         return mean, self.log_std.expand_as(mean)
@@ -118,14 +135,14 @@ class PPOActor(nn.Module):
         return action.clamp(-1.0, 1.0)
 
 
-class ValueFunction(nn.Module):
+class ValueFunction(_Fusable):
     def __init__(self, encoder: nn.Module, hidden: tuple[int, ...], activation: str):
         super().__init__()
-        self.encoder = encoder
+        self.encoder, self.activation = encoder, activation
         self.net = mlp([encoder.out_dim, *hidden, 1], activation)
 
-    def forward(self, obs) -> torch.Tensor:
-        return self.net(self.encoder(obs)).squeeze(-1)
+    def forward(self, obs, fused: bool = False) -> torch.Tensor:
+        return self._net(self.encoder(obs), fused).squeeze(-1)
 
 
 class PPO:
@@ -142,6 +159,8 @@ class PPO:
         self.actor = PPOActor(ObsNormalizer(obs_space, cfg.clip_obs, cfg.normalize_obs), policy).to(self.device)
         self.value = ValueFunction(make_encoder(obs_space, cfg.critic_keys), cfg.hidden_sizes,
                                    cfg.activation).to(self.device)
+        policy.use_fused(FUSED_DTYPE[cfg.precision])
+        self.value.use_fused(FUSED_DTYPE[cfg.precision])
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: torch.Tensor | None = None   # [n_envs]
@@ -218,12 +237,12 @@ class PPO:
         steps = 0
         for _ in range(cfg.n_epochs):
             for mb in rollout.minibatches(cfg.batch_size, advantage, returns):
-                mean, log_std = self.actor.policy(mb.obs)
+                mean, log_std = self.actor.policy(mb.obs, fused=True)
                 log_prob = diagonal_gaussian_log_prob(mean, log_std, mb.action)
                 entropy = diagonal_gaussian_entropy(log_std).mean()
                 adv = normalize_advantage(mb.advantage) if cfg.normalize_advantage else mb.advantage
                 loss_pi = clipped_surrogate_loss(log_prob, mb.old_log_prob, adv, cfg.clip_range)
-                loss_v = value_loss(self.value(mb.obs), mb.returns, mb.old_value, cfg.clip_range_vf)
+                loss_v = value_loss(self.value(mb.obs, fused=True), mb.returns, mb.old_value, cfg.clip_range_vf)
                 gradient_step(self.opt, loss_pi + cfg.vf_coef * loss_v - cfg.ent_coef * entropy, cfg.max_grad_norm)
                 with torch.no_grad():
                     log_ratio = log_prob - mb.old_log_prob
