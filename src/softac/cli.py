@@ -114,7 +114,11 @@ def cmd_inspect(args) -> None:
 def cmd_compare(args) -> None:
     from softac.compare import compare
 
-    out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds)
+    try:
+        out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds)
+    except KeyboardInterrupt:
+        raise SystemExit("interrupted; every run keeps its last checkpoint and the same `softac compare` "
+                         "command resumes them (finished runs are skipped)") from None
     print(f"wrote {out['md']}, {out['csv']}, {out['png']}")
     print(out["md"].read_text())
     if failed:
