@@ -7,13 +7,17 @@ and exclude evaluation.
 
     .venv/bin/python bench/parking_speed.py --steps 1500 --envs 1 4
 
-Each side runs in its own process; besides wall-clock steps/s the table gives the CPU time per env step of
-that process and its env workers, which is what a shared machine can compare fairly.
+Each side runs in its own process; besides wall-clock steps/s over the timed window the table gives the
+CPU time per env step of that process and its env workers over the same window: on a machine whose cores
+are shared, wall time depends on the neighbours, CPU time much less.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,27 +25,55 @@ from pathlib import Path
 import torch
 
 WARMUP = 500  # random-action steps before learning starts, on both sides
+START = WARMUP + 100  # the timed window opens here, once updates are running
 
 
-def softac_steps_per_s(steps: int, n_envs: int, seed: int) -> float:
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process and its direct children (async env workers), from /proc."""
+    me = os.getpid()
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the process ended while we looked
+        pid, ppid = int(stat.parent.name), int(fields[1])
+        if pid == me or ppid == me:
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def softac_window(steps: int, n_envs: int, seed: int) -> tuple[float, float]:
+    """(steps/s, CPU ms per step) of softac over the timed window, read at the loop's train-log rows."""
     from softac.config import load_config
-    from softac.log import read_csv
+    from softac.log import RunLogger
     from softac.train.loop import train
 
+    marks: list[tuple[int, float, float]] = []
+    log = RunLogger.log
+
+    def timed_log(self, kind, step, row):  # the bench's clock: the loop logs every run.log_every steps
+        if kind == "train":
+            marks.append((step, time.perf_counter(), cpu_seconds()))
+        return log(self, kind, step, row)
+
+    RunLogger.log = timed_log
     cfg = load_config("parking-sac-her", [f"env.n_envs={n_envs}", f"algo.learning_starts={WARMUP}",
                                           f"run.total_steps={WARMUP + steps}", "run.eval_every=100000000",
                                           "run.eval_episodes=1", "run.checkpoint_every=100000000",
                                           "run.log_every=100", "run.progress=false", "run.threads=1",
                                           f"run.seed={seed}"])
     with tempfile.TemporaryDirectory() as d:
-        res = train(cfg, run_dir=Path(d) / "run")
-        rows = read_csv(res.run_dir / "train.csv")
-    start = next(r for r in rows if r["step"] >= WARMUP + 100)  # the first row with updates in it
-    end = rows[-1]
-    return (end["step"] - start["step"]) / (end["time"] - start["time"])
+        train(cfg, run_dir=Path(d) / "run")
+    start = next(m for m in marks if m[0] >= START)
+    end = marks[-1]
+    n = end[0] - start[0]
+    return n / (end[1] - start[1]), 1e3 * (end[2] - start[2]) / n
 
 
-def sb3_steps_per_s(steps: int, seed: int) -> float:
+def sb3_window(steps: int, seed: int) -> tuple[float, float]:
+    """(steps/s, CPU ms per step) of Stable-Baselines3's SAC + HerReplayBuffer over the same window."""
     import gymnasium as gym
     import highway_env  # noqa: F401
     from stable_baselines3 import SAC, HerReplayBuffer
@@ -49,8 +81,8 @@ def sb3_steps_per_s(steps: int, seed: int) -> float:
 
     class Clock(BaseCallback):
         def _on_step(self) -> bool:
-            if self.num_timesteps == WARMUP + 100:
-                self.t0 = time.perf_counter()
+            if self.num_timesteps == START:
+                self.t0, self.c0 = time.perf_counter(), cpu_seconds()
             return True
 
     env = gym.wrappers.TimeLimit(gym.make("parking-v0", config={"add_walls": False, "duration": 1e9}), 100)
@@ -60,25 +92,16 @@ def sb3_steps_per_s(steps: int, seed: int) -> float:
                 buffer_size=1_000_000, policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu", verbose=0)
     clock = Clock()
     model.learn(WARMUP + steps, callback=clock)
-    return (steps - 100) / (time.perf_counter() - clock.t0)  # timed from step WARMUP + 100, like softac's side
+    n = WARMUP + steps - START
+    return n / (time.perf_counter() - clock.t0), 1e3 * (cpu_seconds() - clock.c0) / n
 
 
 def _child(side: str, steps: int, n_envs: int, seed: int) -> tuple[float, float]:
-    """Time one side in a fresh process: (steps/s after warm-up, CPU ms per env step over the whole run).
-
-    The CPU time is the child's and its env workers' (RUSAGE_CHILDREN), warm-up steps included, so it
-    counts what a run costs on a machine whose cores are shared, where wall time depends on the neighbours.
-    """
-    import resource
-    import subprocess
-    import sys
-
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    """Time one side in a fresh process (no state shared between the two sides)."""
     out = subprocess.run([sys.executable, __file__, "--one", side, "--steps", str(steps), "--envs", str(n_envs),
                           "--seed", str(seed)], capture_output=True, text=True, check=True).stdout
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    return float(out.strip().splitlines()[-1]), 1e3 * cpu / (WARMUP + steps)
+    rate, cpu = out.strip().splitlines()[-1].split()
+    return float(rate), float(cpu)
 
 
 def main() -> None:
@@ -91,9 +114,9 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     if args.one:
-        rate = sb3_steps_per_s(args.steps, args.seed) if args.one == "sb3" else softac_steps_per_s(
+        rate, cpu = sb3_window(args.steps, args.seed) if args.one == "sb3" else softac_window(
             args.steps, args.envs[0], args.seed)
-        print(rate)
+        print(rate, cpu)
         return
     results = {}
     if not args.no_sb3:
@@ -104,7 +127,7 @@ def main() -> None:
         results[key] = _child("softac", args.steps, n, args.seed)
         print(f"{key}: %.1f steps/s, %.1f CPU ms/step" % results[key], flush=True)
     base = results.get("sb3 SAC+HER (1 env)")
-    print("\n| run | steps/s after warm-up | vs SB3 | CPU ms per env step (all processes) | vs SB3 |\n|---|---|---|---|---|")
+    print("\n| run | steps/s after warm-up | vs SB3 | CPU ms per env step (process + env workers) | vs SB3 |\n|---|---|---|---|---|")
     for key, (rate, cpu) in results.items():
         ratio = f"{rate / base[0]:.2f}x | {cpu:.1f} | {base[1] / cpu:.2f}x" if base else f"- | {cpu:.1f} | -"
         print(f"| {key} | {rate:.1f} | {ratio} |")
