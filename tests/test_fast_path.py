@@ -22,7 +22,7 @@ from softac.algos.sac import SAC
 from softac.buffers import ReplayBuffer
 from softac.config import SACConfig
 from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor
-from softac.nets.fused import ACTIVATIONS, FusedMLP
+from softac.nets.fused import ACTIVATIONS, FusedMLP, native_bf16
 
 OBS, ACT = 6, 2
 SPACE = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (OBS,), np.float32)})
@@ -218,3 +218,14 @@ def test_fused_rejects_unknown_activation():
     lin = nn.Linear(3, 2)
     with pytest.raises(ValueError, match="unknown activation 'swish'.*relu"):
         FusedMLP([lin.weight], [lin.bias], "swish")
+
+
+def test_auto_precision_is_the_fast_path_for_this_device(monkeypatch):
+    algo = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
+    expected = torch.bfloat16 if native_bf16("cpu") else torch.float32
+    assert algo.actor.fused.dtype == expected and algo.critic.fused.dtype == expected
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
+    assert not native_bf16("cpu")
+    assert SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused.dtype == torch.float32
+    assert SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).critic.fused is None

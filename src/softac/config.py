@@ -124,10 +124,11 @@ class SACConfig:
     """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
     encoder_features: int = bounded(256, 1)
     """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
-    precision: Literal["bf16", "fp32-fused", "fp32"] = "bf16"
+    precision: Literal["auto", "bf16", "fp32-fused", "fp32"] = "auto"
     """The update's fast path or the reference: ``bf16`` (fused MLP kernels, bfloat16 matmuls on AMX/AVX-512-BF16,
     fp32 master weights, gradients and losses), ``fp32-fused`` (the same kernels in float32: the fastest choice
-    on CPUs without bfloat16 units), ``fp32`` (plain autograd modules in float32, the reference path)."""
+    on CPUs without bfloat16 units), ``fp32`` (plain autograd modules in float32, the reference path);
+    ``auto`` is bf16 where the device has native bfloat16 matmuls, else fp32-fused."""
 
 
 @dataclass(frozen=True)

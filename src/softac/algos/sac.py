@@ -12,9 +12,17 @@ from softac.algos.common import adam, frozen, gradient_step
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+from softac.nets.fused import native_bf16
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
 FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
+
+
+def fused_dtype(precision: str, device) -> torch.dtype | None:
+    """``FUSED_DTYPE[precision]``, with ``auto`` resolved for ``device`` (bf16 only where it is native)."""
+    if precision == "auto":
+        precision = "bf16" if native_bf16(device) else "fp32-fused"
+    return FUSED_DTYPE[precision]
 
 
 class SAC:
@@ -32,8 +40,8 @@ class SAC:
                                            cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
-        self.actor.use_fused(FUSED_DTYPE[cfg.precision])
-        self.critic.use_fused(FUSED_DTYPE[cfg.precision])
+        self.actor.use_fused(fused_dtype(cfg.precision, self.device))
+        self.critic.use_fused(fused_dtype(cfg.precision, self.device))
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)

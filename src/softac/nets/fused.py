@@ -133,6 +133,18 @@ class _FusedMLPFunction(torch.autograd.Function):
         return (None, dx, *([None] * 2 * n), *dws, *dbs)
 
 
+def native_bf16(device) -> bool:
+    """Whether ``device`` has native bfloat16 matmuls (AMX or AVX-512-BF16 on a CPU, bf16 support on a GPU);
+    elsewhere bf16 is emulated and slower than float32."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type != "cpu" or not torch.backends.mkldnn.is_available():
+        return False
+    return any(getattr(torch.cpu, probe, lambda: False)() for probe in ("_is_amx_tile_supported",
+                                                                          "_is_avx512_bf16_supported"))
+
+
 class FusedMLP:
     """Runs the layers ``(weights[i], biases[i])`` with activation between them as one fused node.
 
