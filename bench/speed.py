@@ -158,6 +158,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-sb3", action="store_true", help="softac only (no ratio)")
     p.add_argument("--updates-only", action="store_true", help="only the update-vs-floor timing")
     p.add_argument("--no-floor", action="store_true", help="skip the update-vs-floor timing")
+    p.add_argument("--compile", action="store_true",
+                   help="also time torch.compile(SAC.update) (compile time, then updates/s) against eager")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
@@ -191,7 +193,36 @@ def main(argv=None) -> int:
         u, f = time_updates(args, precision)
         print(f"update alone ({precision}): {u:.0f} updates/s ({1e3 / u:.2f} ms); floor (same networks' fwd+bwd+Adam): "
               f"{f:.0f}/s ({1e3 / f:.2f} ms); update at {100 * u / f:.0f}% of the floor rate   ({load()})", flush=True)
+    if args.compile:
+        for precision in dict.fromkeys(["fp32", args.precision]):
+            print(time_compiled(precision), flush=True)
     return 0
+
+
+def time_compiled(precision: str, n: int = 50) -> str:
+    """torch.compile of the whole update: its compile time and its rate against eager, interleaved."""
+    cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision)
+    space, buf = _filled_buffer(cfg)
+    algo = SAC(cfg, space, 4)
+    compiled = torch.compile(algo.update)
+    t = time.perf_counter()
+    try:
+        for _ in range(3):
+            compiled(buf.sample())
+    except Exception as e:  # noqa: BLE001 - a failed compile is a result to report, not a crash
+        return f"torch.compile ({precision}): fails after {time.perf_counter() - t:.0f} s: {type(e).__name__}: " \
+               f"{str(e).splitlines()[0][:120]}"
+    compile_s = time.perf_counter() - t
+    rates: dict[str, list[float]] = {"eager": [], "compiled": []}
+    for _ in range(5):
+        for name, f in (("eager", algo.update), ("compiled", compiled)):
+            t = time.perf_counter()
+            for _ in range(n):
+                f(buf.sample())
+            rates[name].append(n / (time.perf_counter() - t))
+    e, c = statistics.median(rates["eager"]), statistics.median(rates["compiled"])
+    return (f"torch.compile ({precision}): compile {compile_s:.0f} s, then {c:.0f} updates/s against eager {e:.0f}/s "
+            f"({c / e:.2f}x)   ({load()})")
 
 
 if __name__ == "__main__":
