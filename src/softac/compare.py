@@ -57,6 +57,7 @@ class Experiment:
     seeds: list[int]
     threshold: float | None
     jobs: list[Job] = field(default_factory=list)
+    overrides: list = field(default_factory=list)  # the command line's, recorded in the table's header
 
     @property
     def labels(self) -> list[str]:
@@ -111,7 +112,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
         raise C.ConfigError(f"{path}: compare.threshold must be a number (eval return), got {threshold!r}")
     root = Path(out_dir or spec.get("out_dir") or f"runs/{path.stem}")
     common = _pairs(spec.get("overrides"), f"{path}: compare.overrides")
-    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold)
+    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold, overrides=list(overrides))
     for name, learner in learners.items():
         where = f"{path}: compare.learners.{name}"
         if not isinstance(learner, dict) or "preset" not in learner:
@@ -243,10 +244,13 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)"]
     head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
     head += ["wall time per run", "steps/s"]
+    command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
+                                                          for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
-             f"`softac compare {exp.path}` — {exp.jobs[0].cfg.env.id}, seeds {exp.seeds}; the final eval is the "
-             f"deterministic policy's mean return over {exp.jobs[0].cfg.run.eval_episodes} episodes at the last "
-             f"evaluation.", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+             f"`{command}` (seeds {exp.seeds}), table written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
+             f"{exp.jobs[0].cfg.env.id}; the final eval is the deterministic policy's mean return over "
+             f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{r['env_steps']}{partial}",
