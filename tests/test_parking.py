@@ -165,3 +165,30 @@ def test_render_draws_the_lot_without_a_display():
     env.close()
     assert first.shape == (300, 600, 3) and first.std() > 20  # lot lines and cars, not a blank frame
     assert np.abs(later.astype(int) - first.astype(int)).mean() > 0.5  # the car moved
+
+
+@pytest.mark.parametrize("walls,parked", [(False, 0), (True, 5)])
+def test_fast_observations_give_highway_envs_own_trajectories(walls, parked):
+    """The pandas-free observe (8x faster steps) returns exactly what highway-env's own returns."""
+    import gymnasium as gym
+
+    fast = _env(walls=walls, parked_vehicles=parked)
+    own = gym.make("parking-v0", config={"add_walls": walls, "vehicles_count": parked, "duration": 1e9})
+    rng = np.random.default_rng(0)
+    fast.reset(seed=3)
+    own.reset(seed=3)
+    ends = 0
+    for i in range(250):
+        action = rng.uniform(-1, 1, 2).astype(np.float32)
+        a, ra, ta, _, ia = fast.step(action)
+        b, rb, tb, _, ib = own.step(action)
+        for key in a:
+            assert np.array_equal(a[key], b[key].astype(np.float32)), key
+        assert (ra, ta, ia["is_success"], ia["crashed"]) == (rb, tb, bool(ib["is_success"]), ib["crashed"])
+        if ta or i % 60 == 59:
+            ends += 1
+            fast.reset(seed=i)
+            own.reset(seed=i)
+    assert ends >= 4
+    fast.close()
+    own.close()

@@ -7,6 +7,7 @@ what hindsight relabelling (``softac.buffers.her``) recomputes on a sampled batc
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable
 
@@ -70,6 +71,7 @@ class ParkingTask(gym.Wrapper):
 
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
+        fast_goal_observations(self.env.unwrapped)  # highway-env rebuilds its observation types on reset
         return self._obs(obs), info
 
     def step(self, action):
@@ -90,6 +92,37 @@ class ParkingTask(gym.Wrapper):
             viewer.enabled = True
             frame = self.env.render()
         return frame
+
+
+def fast_goal_observations(core) -> None:
+    """Give the env's KinematicsGoal observations an ``observe`` that builds its arrays without pandas.
+
+    highway-env's ``KinematicsGoalObservation.observe`` makes two one-row DataFrames per call, and a
+    parking step calls it four times (observation, reward, termination, info): about 90 % of a step.
+    This one picks the same ``to_dict()`` features into numpy arrays, so the values are identical.
+    """
+    from highway_env.envs.common.observation import KinematicsGoalObservation
+
+    for name in ("observation_type", "observation_type_parking"):
+        obs_type = getattr(core, name, None)
+        if type(obs_type) is KinematicsGoalObservation:
+            obs_type.observe = _goal_observe(obs_type)
+
+
+def _goal_observe(obs_type):
+    features, scales = list(obs_type.features), obs_type.scales
+
+    def observe() -> OrderedDict:
+        vehicle = obs_type.observer_vehicle
+        if not vehicle:
+            zeros = np.zeros(len(features))
+            return OrderedDict([(k, zeros.copy()) for k in ("observation", "achieved_goal", "desired_goal")])
+        ego, goal = vehicle.to_dict(), vehicle.goal.to_dict()
+        ego = np.array([ego[f] for f in features], dtype=np.float64) / scales
+        goal = np.array([goal[f] for f in features], dtype=np.float64) / scales
+        return OrderedDict([("observation", ego), ("achieved_goal", ego.copy()), ("desired_goal", goal)])
+
+    return observe
 
 
 def highway_config(cfg: ParkingConfig) -> dict:
