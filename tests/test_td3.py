@@ -119,8 +119,11 @@ def test_td3_with_ou_noise_resumes_exactly(straight_and_resumed):
 
 @pytest.mark.parametrize("variant", ["td3", "ddpg"])
 def test_learns_pendulum(tmp_path, variant):
-    # Untrained (and uniformly random) policies score about -1200 to -1500 on Pendulum-v1.
+    # Untrained (and uniformly random) policies score about -1200 to -1500 on Pendulum-v1. For 64-unit layers
+    # the fused fp32 kernels are the fastest path (bf16, the default, pays off from ~256 units; the delay and
+    # resume tests run it).
     cfg = load_config("pendulum", ["algo=td3", *(DDPG if variant == "ddpg" else []), "algo.hidden_sizes=[64,64]",
+                                   "algo.precision=fp32-fused",
                                    "algo.batch_size=128", "algo.learning_starts=1000", "run.total_steps=6000",
                                    "run.eval_every=100000", "run.eval_episodes=5", "run.progress=false",
                                    "run.threads=1", "run.seed=0"])
