@@ -102,6 +102,27 @@ def test_a_leaf_that_does_not_slide_is_refused():
         frames.add(obs, np.zeros((1, 1)), np.zeros(1), bad, np.zeros(1))
 
 
+def test_async_envs_get_the_frame_buffer_and_plain_async_envs_survive_the_question():
+    from softac.config import Config, replace
+    from softac.envs import make_vector_env
+
+    racing = replace(Config(), **{"env.id": "softac/Racing-v0", "env.n_envs": 2, "env.kwargs": {"size": 16}})
+    envs = make_vector_env(racing.env)
+    try:
+        buf = frame_replay(racing, envs, 3)
+        assert isinstance(buf, FrameReplayBuffer) and buf.frame_keys == ("image",)
+    finally:
+        envs.close()
+    plain = replace(Config(), **{"env.id": "Pendulum-v1", "env.n_envs": 2})
+    envs = make_vector_env(plain.env)
+    try:
+        assert frame_replay(plain, envs, 1) is None
+        envs.reset(seed=0)
+        envs.step(np.zeros((2, 1), np.float32))  # the workers are still alive
+    finally:
+        envs.close()
+
+
 def test_racing_env_gets_the_frame_buffer_and_keeps_the_true_final_frame():
     import softac  # noqa: F401
     from softac.envs import make_vector_env

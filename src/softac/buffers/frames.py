@@ -28,17 +28,28 @@ CHECKED_ADDS = 64   # adds whose stacks are checked to slide by one frame (a wro
 
 
 def frame_stack_keys(envs) -> tuple[str, ...]:
-    """The leaves an env (or vector env) declares as frame stacks via its ``frame_stacks`` attribute."""
+    """The leaves an env (or a sync vector env's first env) declares as frame stacks (``frame_stacks``)."""
+    env = envs.envs[0] if hasattr(envs, "envs") else envs
     try:
-        keys = envs.get_attr("frame_stacks") if hasattr(envs, "num_envs") else [envs.get_wrapper_attr("frame_stacks")]
+        keys = env.get_wrapper_attr("frame_stacks")
     except AttributeError:
         return ()
-    return tuple(keys[0]) if keys and keys[0] else ()
+    return tuple(keys) if keys else ()
 
 
 def frame_replay(cfg, envs, action_dim: int, device="cpu") -> "FrameReplayBuffer | None":
     """The Trainer's replay for an env that declares frame stacks (``cfg`` a :class:`Config`); else None."""
-    keys = frame_stack_keys(envs)
+    if hasattr(envs, "envs"):
+        keys = frame_stack_keys(envs)
+    else:
+        # An async worker exits on an attribute it lacks: ask a local env of the same config instead.
+        from softac.envs import make_env
+
+        probe = make_env(cfg.env)
+        try:
+            keys = frame_stack_keys(probe)
+        finally:
+            probe.close()
     if not keys:
         return None
     return FrameReplayBuffer(cfg.buffer.capacity, envs.single_observation_space, action_dim, cfg.algo.gamma,
