@@ -90,7 +90,7 @@ class Progress:
     def __init__(self, total: int, start: int = 0, enabled: bool = True, label: str = "train"):
         self.total, self.enabled = total, enabled
         self.t0, self.s0 = time.perf_counter(), start
-        self.bar = None
+        self.bar, self._last = None, 0.0
         if enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn, TimeRemainingColumn
 
@@ -101,8 +101,11 @@ class Progress:
             self.task = self.bar.add_task(label, total=total, completed=start, rate=0.0, eval="-")
 
     def update(self, step: int, last_eval: float | None = None) -> None:
-        if self.bar is None:
+        # Called every env step: redraw at most 10 times a second, not on the training loop's hot path.
+        now = time.perf_counter()
+        if self.bar is None or (now - self._last < 0.1 and step < self.total):
             return
+        self._last = now
         rate = (step - self.s0) / max(time.perf_counter() - self.t0, 1e-9)
         fields = {"rate": rate}
         if last_eval is not None:

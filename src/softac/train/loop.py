@@ -55,8 +55,8 @@ class Results:
 
 
 def _loss_total(metrics: dict):
-    """The sum of the ``loss_*`` metrics: non-finite once any of them is."""
-    return sum((v for k, v in metrics.items() if k.startswith("loss_")), torch.zeros(()))
+    """The sum of the ``loss_*`` metrics: non-finite once any of them is (a tensor; no host sync)."""
+    return sum(v for k, v in metrics.items() if k.startswith("loss_"))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -191,7 +191,7 @@ class Trainer:
                 if self.off_policy and self.step >= learning_starts and (self.step // n) % cfg.algo.update_every == 0:
                     for _ in range(updates_per_call):
                         metrics = algo.update(self.buffer.sample())
-                        self.loss_sum += metrics["loss_q"] + metrics["loss_pi"]
+                        self.loss_sum += _loss_total(metrics)
                     self.updates += updates_per_call
                 crossed = lambda every: self.step // every > prev // every or self.step >= cfg.run.total_steps
                 if crossed(cfg.run.log_every):
@@ -209,10 +209,9 @@ class Trainer:
                     self.elapsed = time.perf_counter() - t_start
                     last_eval = res["return_mean"]
                     self.evals.append((self.step, last_eval))
-                    log.log("eval", self.step, {"return_mean": res["return_mean"], "return_std": res["return_std"],
-                                                "length_mean": res["length_mean"], "time": self.elapsed,
-                                                **({"success_rate": res["success_rate"]} if "success_rate" in res else {}),
-                                                **({"crash_rate": res["crash_rate"]} if "crash_rate" in res else {})})
+                    # Every scalar figure the evaluation gives (success and crash rates where the task has them).
+                    log.log("eval", self.step, {**{k: v for k, v in res.items() if isinstance(v, float)},
+                                                "time": self.elapsed})
                 if crossed(cfg.run.checkpoint_every):
                     self.elapsed = time.perf_counter() - t_start
                     self.checkpoint()
