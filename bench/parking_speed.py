@@ -2,7 +2,7 @@
 
 Both sides use the same settings (parking-sac-her: no walls, 100-step episodes, HER future k=4,
 batch 256, two 256-unit layers, gamma 0.95, tau 0.05, lr 1e-3, one gradient step per env step) and
-one torch thread. Steps/s are measured once learning has started (random warm-up steps excluded)
+one torch thread (``--threads`` sets another count for both sides). Steps/s are measured once learning has started (random warm-up steps excluded)
 and exclude evaluation.
 
     .venv/bin/python bench/parking_speed.py --steps 1500 --envs 1 4 --precision fp32 bf16
@@ -44,7 +44,7 @@ def cpu_seconds() -> float:
     return total
 
 
-def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32") -> tuple[float, float]:
+def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", threads: int = 1) -> tuple[float, float]:
     """(steps/s, CPU ms per step) of softac over the timed window, read at the loop's train-log rows."""
     from softac.config import load_config
     from softac.log import RunLogger
@@ -62,7 +62,7 @@ def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32") -
     cfg = load_config("parking-sac-her", [f"env.n_envs={n_envs}", f"algo.learning_starts={WARMUP}",
                                           f"run.total_steps={WARMUP + steps}", "run.eval_every=100000000",
                                           "run.eval_episodes=1", "run.checkpoint_every=100000000",
-                                          "run.log_every=100", "run.progress=false", "run.threads=1",
+                                          "run.log_every=100", "run.progress=false", f"run.threads={threads}",
                                           f"run.seed={seed}", f"algo.precision={precision}"])
     with tempfile.TemporaryDirectory() as d:
         train(cfg, run_dir=Path(d) / "run")
@@ -96,10 +96,12 @@ def sb3_window(steps: int, seed: int) -> tuple[float, float]:
     return n / (time.perf_counter() - clock.t0), 1e3 * (cpu_seconds() - clock.c0) / n
 
 
-def _child(side: str, steps: int, n_envs: int, seed: int, precision: str = "fp32") -> tuple[float, float]:
+def _child(side: str, steps: int, n_envs: int, seed: int, precision: str = "fp32",
+           threads: int = 1) -> tuple[float, float]:
     """Time one side in a fresh process (no state shared between the two sides)."""
     out = subprocess.run([sys.executable, __file__, "--one", side, "--steps", str(steps), "--envs", str(n_envs),
-                          "--seed", str(seed), "--precision", precision], capture_output=True, text=True,
+                          "--seed", str(seed), "--precision", precision, "--threads", str(threads)],
+                         capture_output=True, text=True,
                          check=True).stdout
     rate, cpu = out.strip().splitlines()[-1].split()
     return float(rate), float(cpu)
@@ -112,21 +114,22 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sb3", action="store_true", help="time softac only")
     p.add_argument("--precision", nargs="+", default=["fp32"], help="softac algo.precision values to time")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for both sides")
     p.add_argument("--one", choices=["softac", "sb3"], help=argparse.SUPPRESS)  # internal: time one side here
     args = p.parse_args()
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     if args.one:
         rate, cpu = sb3_window(args.steps, args.seed) if args.one == "sb3" else softac_window(
-            args.steps, args.envs[0], args.seed, args.precision[0])
+            args.steps, args.envs[0], args.seed, args.precision[0], args.threads)
         print(rate, cpu)
         return
     results = {}
     if not args.no_sb3:
-        results["sb3 SAC+HER (1 env)"] = _child("sb3", args.steps, 1, args.seed)
+        results["sb3 SAC+HER (1 env)"] = _child("sb3", args.steps, 1, args.seed, threads=args.threads)
         print("sb3 SAC+HER (1 env): %.1f steps/s, %.1f CPU ms/step" % results["sb3 SAC+HER (1 env)"], flush=True)
     for n, precision in [(n, pr) for n in args.envs for pr in args.precision]:
         key = f"softac SAC+HER ({n} env{'s' if n > 1 else ''}, {precision})"
-        results[key] = _child("softac", args.steps, n, args.seed, precision)
+        results[key] = _child("softac", args.steps, n, args.seed, precision, args.threads)
         print(f"{key}: %.1f steps/s, %.1f CPU ms/step" % results[key], flush=True)
     base = results.get("sb3 SAC+HER (1 env)")
     print("\n| run | steps/s after warm-up | vs SB3 | CPU ms per env step (process + env workers) | vs SB3 |\n|---|---|---|---|---|")

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from softac import cli
-from softac.compare import compare, load_experiment
+from softac.compare import compare, load_experiment, write_report
 from softac.config import ConfigError
 
 TINY = {"run.eval_every": 150, "run.eval_episodes": 1, "run.checkpoint_every": 150, "run.log_every": 150,
@@ -38,7 +38,10 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     assert all(r["reached"] == "2/2" and float(r["steps_to_threshold"]) == 150 for r in rows)
     md = out["md"].read_text()
     assert "| sarsa | sarsa | 2 | 300 |" in md and "±" in md
-    assert out["png"].stat().st_size > 10_000
+    assert out["png"].stat().st_size > 10_000 and out["training_png"].stat().st_size > 10_000
+    # Each learner's own losses, by name: SARSA's TD error, TD3's critic and actor losses.
+    assert rows[0]["final_loss_td"] and not rows[0]["final_loss_q"] and rows[1]["final_loss_q"]
+    assert "loss_td " in md and "loss_q " in md and "loss_pi " in md
     for job in load_experiment(str(path), ["run.total_steps=300"]).jobs:
         config = yaml.safe_load(open(job.run_dir / "config.yaml"))
         assert config["run"]["threads"] == 1 and config["run"]["seed"] == job.seed
@@ -53,6 +56,39 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     out, failed = compare(str(path), ["run.total_steps=450"], jobs=2, seeds=[0], log=lines.append)
     assert not failed and sum("(resume)" in m for m in lines) == 2
     assert all(r["env_steps"] == "450" and r["seeds"] == "1" for r in csv.DictReader(open(out["csv"])))
+
+
+def _write(path, rows):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, list(dict.fromkeys(k for r in rows for k in r)))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_the_table_gives_success_episode_length_and_losses(tmp_path):
+    """Report 002's columns, from hand-written run logs: means over seeds of the last evaluation's success
+    rate and length, and of each loss's last logged value (blank before updates start)."""
+    exp = load_experiment(str(_experiment(tmp_path)), ["run.total_steps=200"])
+    for job in exp.jobs:
+        s = job.seed
+        _write(job.run_dir / "eval.csv", [
+            {"step": 100, "return_mean": -50.0, "return_std": 1.0, "length_mean": 90.0, "time": 1.0,
+             "success_rate": 0.0},
+            {"step": 200, "return_mean": -10.0 - 10 * s, "return_std": 1.0, "length_mean": 20.0 + 10 * s,
+             "time": 2.0, "success_rate": 0.5 + 0.5 * s}])
+        _write(job.run_dir / "train.csv", [
+            {"step": 100, "episode_return": -60.0, "episode_length": 100.0, "time": 1.0, "loss_q": ""},
+            {"step": 200, "episode_return": -20.0, "episode_length": 30.0, "time": 2.0, "loss_q": 0.2 + 0.2 * s}])
+    out = write_report(exp)
+    rows = {r["learner"]: r for r in csv.DictReader(open(out["csv"]))}
+    for r in rows.values():
+        assert float(r["final_return_mean"]) == -15.0 and float(r["final_success_rate"]) == 0.75
+        assert float(r["final_length_mean"]) == 25.0 and abs(float(r["final_loss_q"]) - 0.3) < 1e-12
+    md = out["md"].read_text()
+    assert "success (final eval)" in md and "episode length (final eval)" in md
+    assert "| -15.0 ± 5.0 | 75 % | 25.0 |" in md and "loss_q 0.3" in md
+    assert out["training_png"].read_bytes()[:4] == b"\x89PNG"
 
 
 def test_bad_experiments_are_refused_in_one_line(tmp_path, capsys):

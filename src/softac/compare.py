@@ -3,8 +3,10 @@
 An experiment file names the runs; every run is an ordinary ``softac train`` run directory under
 ``out_dir/<learner>[__<setting>]/seed<k>``, so an interrupted comparison resumes: finished runs are
 skipped, runs with a checkpoint are resumed, the rest start afresh. The table (Markdown and CSV)
-gives per learner the final eval return mean ± std over seeds, env steps to reach the threshold,
-wall time and steps/s; the PNG has every learning curve against env steps and against wall time.
+gives per learner the final eval return mean ± std over seeds, the final success rate, crash rate and
+episode length where the task has them, env steps to reach the threshold, wall time, steps/s and the
+last training losses; ``comparison.png`` has every eval curve against env steps and against wall time,
+``comparison_training.png`` the training episodes' returns and lengths, eval success and each loss.
 
     description: ...
     compare:
@@ -204,11 +206,30 @@ def _steps_to(rows: list[dict], threshold: float) -> float:
     return math.nan
 
 
+def _mean_finite(values) -> float:
+    vals = [v for v in values if not math.isnan(v)]
+    return float(np.mean(vals)) if vals else math.nan
+
+
+def _last(rows: list[dict], key: str) -> float:
+    """The last logged value of ``key`` (losses appear only once updates start)."""
+    for r in reversed(rows):
+        if not math.isnan(r.get(key, math.nan)):
+            return r[key]
+    return math.nan
+
+
 def summarize(exp: Experiment) -> list[dict]:
-    """One row per learner (x setting): figures over the seeds that have at least one evaluation."""
+    """One row per learner (x setting): figures over the seeds that have at least one evaluation.
+
+    Besides the return: the final evaluation's success rate, crash rate and episode length where the task
+    reports them, and each training loss's last logged value (report 002 compares losses, returns and
+    episode lengths)."""
     table = []
     for label in exp.labels:
         finals, reach, times, rates, steps, seeds = [], [], [], [], [], []
+        last_eval: list[dict] = []
+        last_train: list[list[dict]] = []
         for job in (j for j in exp.jobs if j.label == label):
             if not (job.run_dir / "eval.csv").exists():
                 continue
@@ -218,6 +239,8 @@ def summarize(exp: Experiment) -> list[dict]:
                 continue
             seeds.append(job.seed)
             finals.append(evals[-1]["return_mean"])
+            last_eval.append(evals[-1])
+            last_train.append(train_rows)
             steps.append(int(evals[-1]["step"]))
             if exp.threshold is not None:
                 reach.append(_steps_to(evals, exp.threshold))
@@ -229,49 +252,68 @@ def summarize(exp: Experiment) -> list[dict]:
         first = next(j for j in exp.jobs if j.label == label)
         row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
                "env_steps": min(steps), "planned_steps": first.cfg.run.total_steps,
-               "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals)),
-               "wall_time_s": float(np.mean(times)), "steps_per_s": float(np.mean(rates))}
+               "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals))}
+        for key in ("success_rate", "crash_rate", "length_mean"):
+            if any(key in e for e in last_eval):
+                row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
+        row.update(wall_time_s=float(np.mean(times)), steps_per_s=float(np.mean(rates)))
         if exp.threshold is not None:
             hit = [s for s in reach if not math.isnan(s)]
             row["steps_to_threshold"] = float(np.mean(hit)) if hit else math.nan
             row["reached"] = f"{len(hit)}/{len(reach)}"
+        for key in sorted({k for rows in last_train for r in rows for k in r if k.startswith("loss_")}):
+            row[f"final_{key}"] = _mean_finite([_last(rows, key) for rows in last_train])
         table.append(row)
     return table
 
 
 def _markdown(exp: Experiment, table: list[dict]) -> str:
     thr = exp.threshold is not None
+    has = lambda key: any(key in r for r in table)
+    pct = lambda v: "—" if math.isnan(v) else f"{100 * v:.0f} %"
     head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)"]
+    head += ["success (final eval)"] if has("final_success_rate") else []
+    head += ["crashes (final eval)"] if has("final_crash_rate") else []
+    head += ["episode length (final eval)"] if has("final_length_mean") else []
     head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
-    head += ["wall time per run", "steps/s"]
+    head += ["wall time per run", "steps/s", "last training losses"]
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
                                                           for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
              f"`{command}` (seeds {exp.seeds}), table written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
              f"{exp.jobs[0].cfg.env.id}; the final eval is the deterministic policy's mean return over "
-             f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation.", "",
+             f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation; rates and lengths are means "
+             f"over seeds; losses are each run's last logged training value, averaged over seeds.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{r['env_steps']}{partial}",
                  f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}"]
+        for key in ("final_success_rate", "final_crash_rate"):
+            if has(key):
+                cells.append(pct(r.get(key, math.nan)))
+        if has("final_length_mean"):
+            length = r.get("final_length_mean", math.nan)
+            cells.append("—" if math.isnan(length) else f"{length:.1f}")
         if thr:
             s = r["steps_to_threshold"]
             cells.append(("—" if math.isnan(s) else f"{s:,.0f}") + f" ({r['reached']})")
-        cells += [f"{r['wall_time_s']:.0f} s", f"{r['steps_per_s']:.0f}"]
+        losses = ", ".join(f"{k[len('final_'):]} {v:.3g}" for k, v in r.items()
+                           if k.startswith("final_loss_") and not math.isnan(v))
+        cells += [f"{r['wall_time_s']:.0f} s", f"{r['steps_per_s']:.0f}", losses or "—"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def write_report(exp: Experiment) -> dict[str, Path]:
     """comparison.md, comparison.csv and comparison.png in ``out_dir``; returns their paths."""
-    from softac.plot import plot_runs
+    from softac.plot import plot_runs, plot_training
 
     table = summarize(exp)
     if not table:
         raise C.ConfigError(f"no run of {exp.path} has an evaluation yet (looked in {exp.out_dir})")
     out = {"md": exp.out_dir / "comparison.md", "csv": exp.out_dir / "comparison.csv",
-           "png": exp.out_dir / "comparison.png"}
+           "png": exp.out_dir / "comparison.png", "training_png": exp.out_dir / "comparison_training.png"}
     out["md"].write_text(_markdown(exp, table))
     with open(out["csv"], "w", newline="") as f:
         w = csv.DictWriter(f, list(dict.fromkeys(k for r in table for k in r)))
@@ -283,7 +325,9 @@ def write_report(exp: Experiment) -> dict[str, Path]:
                 and read_csv(j.run_dir / "eval.csv")]
         if dirs:
             groups[label] = dirs
-    plot_runs([d for ds in groups.values() for d in ds], out["png"], exp.description or exp.path.stem, groups=groups)
+    title = exp.description or exp.path.stem
+    plot_runs([d for ds in groups.values() for d in ds], out["png"], title, groups=groups)
+    plot_training(groups, out["training_png"], title)
     return out
 
 

@@ -44,12 +44,17 @@ def group_runs(run_dirs) -> dict[str, list[Path]]:
     return labels
 
 
-def curves(dirs: list[Path], x: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and std over runs of eval return, on a common grid of ``x`` ('step' or 'time')."""
+def curves(dirs: list[Path], x: str, y: str = "return_mean", file: str = "eval.csv"
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over runs of column ``y`` of ``file``, on a common grid of ``x`` ('step' or 'time').
+    Rows where ``y`` is missing (losses before the first update) are left out."""
     series = []
     for d in dirs:
-        rows = read_csv(d / "eval.csv")
-        series.append((np.array([r[x] for r in rows]), np.array([r["return_mean"] for r in rows])))
+        rows = [r for r in read_csv(d / file) if not np.isnan(r.get(y, np.nan))] if (d / file).exists() else []
+        if rows:
+            series.append((np.array([r[x] for r in rows]), np.array([r[y] for r in rows])))
+    if not series:
+        return np.array([]), np.array([]), np.array([])
     hi = min(s[0].max() for s in series)
     lo = max(s[0].min() for s in series)
     grid = np.unique(np.concatenate([s[0] for s in series]))
@@ -82,5 +87,58 @@ def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, l
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def _columns(dirs, file: str) -> set[str]:
+    cols = set()
+    for d in dirs:
+        if (Path(d) / file).exists():
+            with open(Path(d) / file) as f:
+                cols.update(f.readline().strip().split(","))
+    return cols
+
+
+def plot_training(groups: dict[str, list], out: Path, title: str | None = None) -> Path:
+    """Report 002's figures: per learner the training episodes' return and length, the eval success rate
+    (where the task has one) and every training loss, against env steps (mean ± std over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = {k: [Path(d) for d in v] for k, v in groups.items()}
+    dirs = [d for ds in groups.values() for d in ds]
+    train_cols = _columns(dirs, "train.csv")
+    panels = [("train.csv", "episode_return", "training episode return"),
+              ("train.csv", "episode_length", "training episode length")]
+    if "success_rate" in _columns(dirs, "eval.csv"):
+        panels.append(("eval.csv", "success_rate", "eval success rate"))
+    panels += [("train.csv", c, c) for c in sorted(train_cols) if c.startswith("loss_")]
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.8 * rows), squeeze=False)
+    for ax, (file, y, name) in zip(axes.flat, panels):
+        for label, ds in groups.items():
+            gx, mean, std = curves(ds, "step", y, file)
+            if not len(gx):
+                continue  # this learner has no such figure (e.g. PPO has no critic loss_q)
+            line, = ax.plot(gx, mean, label=label)
+            ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+        ax.set_title(name, fontsize=10)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        if y.startswith("loss_") and ax.has_data():
+            ax.set_yscale("symlog", linthresh=1e-3)  # losses span decades and PPO's policy loss is signed
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
