@@ -16,7 +16,6 @@ algo:
   learning_starts: 1000
   actor_keys: [observation, desired_goal]
   critic_keys: [observation, desired_goal]
-  precision: fp32  # the measured figures in BENCHMARKS.md used the plain fp32 update
 buffer:
   capacity: 1000000
   her_strategy: future

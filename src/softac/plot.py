@@ -63,6 +63,19 @@ def curves(dirs: list[Path], x: str, y: str = "return_mean", file: str = "eval.c
     return grid, ys.mean(0), ys.std(0)
 
 
+def _save(fig, out, title: str | None) -> Path:
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, list] | None = None) -> Path:
     """One curve per group of seeds; ``groups`` (label -> run dirs) overrides the grouping by config."""
     import matplotlib
@@ -81,14 +94,7 @@ def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, l
             ax.set_ylabel("eval return (deterministic policy)")
             ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out, title)
 
 
 def _columns(dirs, file: str) -> set[str]:
@@ -134,11 +140,4 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out, title)
