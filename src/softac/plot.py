@@ -125,18 +125,23 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.8 * rows), squeeze=False)
+    # One colour per learner in every panel, also where a learner has no such curve.
+    colors = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"] * len(groups)))
     for ax, (file, y, name) in zip(axes.flat, panels):
+        lows = []
         for label, ds in groups.items():
             gx, mean, std = curves(ds, "step", y, file)
             if not len(gx):
                 continue  # this learner has no such figure (e.g. PPO has no critic loss_q)
-            line, = ax.plot(gx, mean, label=label)
-            ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            ax.plot(gx, mean, label=label, color=colors[label])
+            ax.fill_between(gx, mean - std, mean + std, color=colors[label], alpha=0.2)
+            lows.append(float((mean - std).min()))
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
-        if y.startswith("loss_") and ax.has_data():
-            ax.set_yscale("symlog", linthresh=1e-3)  # losses span decades and PPO's policy loss is signed
+        if y.startswith("loss_") and lows:
+            # Losses span decades; actor and temperature losses can be negative.
+            ax.set_yscale("log") if min(lows) > 0 else ax.set_yscale("symlog", linthresh=1.0)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=8)
