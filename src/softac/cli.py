@@ -119,7 +119,7 @@ def cmd_compare(args) -> None:
     except KeyboardInterrupt:
         raise SystemExit("interrupted; every run keeps its last checkpoint and the same `softac compare` "
                          "command resumes them (finished runs are skipped)") from None
-    print(f"wrote {out['md']}, {out['csv']}, {out['png']}")
+    print(f"wrote {', '.join(str(p) for p in out.values())}")
     print(out["md"].read_text())
     if failed:
         raise SystemExit(f"error: {len(failed)} runs failed (their logs are in {out['md'].parent / 'jobs'}); "
