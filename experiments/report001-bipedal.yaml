@@ -8,6 +8,7 @@ compare:
     run.eval_every: 10000
     run.eval_episodes: 10
     run.checkpoint_every: 25000
+    buffer.save_with_checkpoint: true   # exact resume across sessions: the replay goes into the checkpoint
   learners:
     ddpg: {preset: report001-ddpg}
     td3: {preset: report001-td3}
