@@ -227,28 +227,23 @@ def summarize(exp: Experiment) -> list[dict]:
     episode lengths)."""
     table = []
     for label in exp.labels:
-        finals, reach, times, rates, steps, seeds = [], [], [], [], [], []
-        last_eval: list[dict] = []
-        last_train: list[list[dict]] = []
+        runs = []  # (seed, eval rows, train rows) of each seed with at least one evaluation
         for job in (j for j in exp.jobs if j.label == label):
-            if not (job.run_dir / "eval.csv").exists():
-                continue
-            evals = read_csv(job.run_dir / "eval.csv")
-            train_rows = read_csv(job.run_dir / "train.csv") if (job.run_dir / "train.csv").exists() else []
-            if not evals:
-                continue
-            seeds.append(job.seed)
-            finals.append(evals[-1]["return_mean"])
-            last_eval.append(evals[-1])
-            last_train.append(train_rows)
-            steps.append(int(evals[-1]["step"]))
-            if exp.threshold is not None:
-                reach.append(_steps_to(evals, exp.threshold))
-            last = train_rows[-1] if train_rows else evals[-1]
-            times.append(last["time"])
-            rates.append(last["step"] / max(last["time"], 1e-9))
-        if not seeds:
+            evals = read_csv(job.run_dir / "eval.csv") if (job.run_dir / "eval.csv").exists() else []
+            if evals:
+                train_rows = read_csv(job.run_dir / "train.csv") if (job.run_dir / "train.csv").exists() else []
+                runs.append((job.seed, evals, train_rows))
+        if not runs:
             continue
+        last_eval = [evals[-1] for _, evals, _ in runs]
+        last_train = [train_rows for _, _, train_rows in runs]
+        finals = [e["return_mean"] for e in last_eval]
+        ends = [t[-1] if t else e for e, t in zip(last_eval, last_train)]
+        times = [r["time"] for r in ends]
+        rates = [r["step"] / max(r["time"], 1e-9) for r in ends]
+        steps = [int(e["step"]) for e in last_eval]
+        seeds = [seed for seed, _, _ in runs]
+        reach = [_steps_to(evals, exp.threshold) for _, evals, _ in runs] if exp.threshold is not None else []
         first = next(j for j in exp.jobs if j.label == label)
         row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
                "env_steps": min(steps), "planned_steps": first.cfg.run.total_steps,
