@@ -123,12 +123,22 @@ def _updates(algo, buf, n, seed=0):
     return [algo.update(buf.sample()) for _ in range(n)]
 
 
-@pytest.mark.parametrize("aggregation", ["min", "mean"])
-def test_fused_fp32_update_matches_reference(aggregation):
-    ref, fast = _pair("fp32-fused", aggregation=aggregation)
+@pytest.mark.parametrize("hand_written", [True, False], ids=["hand-written", "autograd"])
+@pytest.mark.parametrize("variant", [dict(aggregation="min"), dict(aggregation="mean"),
+                                     dict(aggregation="median", n_critics=3),
+                                     dict(aggregation="median", n_critics=4, reward_scale=2.0),
+                                     dict(aggregation="min", learn_alpha=False, alpha=0.3)],
+                         ids=["min", "mean", "median3", "median4-scaled", "fixed-alpha"])
+def test_fused_fp32_update_matches_reference(variant, hand_written):
+    """Both fused updates (hand-written gradients, and autograd through the fused nodes, which image
+    encoders use) take the reference path's step."""
+    ref, fast = _pair("fp32-fused", **variant)
+    assert fast.hand_written_gradients and not ref.hand_written_gradients
+    fast.hand_written_gradients = hand_written
     buf = _buffer()
     m_ref, m_fast = _updates(ref, buf, 3), _updates(fast, buf, 3)
     for a, b in zip(m_ref, m_fast):
+        assert a.keys() == b.keys()
         for k in a:
             torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
     s_ref, s_fast = ref.state_dict(), fast.state_dict()
@@ -136,6 +146,37 @@ def test_fused_fp32_update_matches_reference(aggregation):
         for k in s_ref[part]:
             torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(s_fast["log_alpha"], s_ref["log_alpha"])
+    for k, v in s_ref["critic_opt"]["state"].items():  # Adam saw the same gradients
+        torch.testing.assert_close(s_fast["critic_opt"]["state"][k]["exp_avg_sq"], v["exp_avg_sq"], rtol=1e-3, atol=1e-9)
+
+
+def test_fused_weight_grad_rows_match_two_passes():
+    """One fused pass over stacked rows, weight gradients from rows :B only, gives the critic step's weight
+    gradients and the frozen actor-step input gradients of two separate autograd passes."""
+    torch.manual_seed(0)
+    q = QEnsemble(FlatEncoder(SPACE, ("obs",)), ACT, (16, 16), n_critics=3)
+    obs, a = _obs(8), torch.rand(8, ACT)
+    a_pi = torch.rand(8, ACT, requires_grad=True)
+    q_ref = q(obs, a)
+    with frozen(q):
+        q_pi_ref = q(obs, a_pi)
+    (q_ref.square().sum() + q_pi_ref.sum()).backward()
+    ref_w, ref_a = [p.grad.clone() for p in q.parameters()], a_pi.grad.clone()
+    q.zero_grad(set_to_none=True)
+    a_pi.grad = None
+    q.use_fused(torch.float32)
+    q_f, q_pi_f = q.q_and_policy_q(obs, a, a_pi)
+    torch.testing.assert_close(q_f, q_ref.detach())
+    (q_f.square().sum() + q_pi_f.sum()).backward()
+    for p, g in zip(q.parameters(), ref_w):
+        torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(a_pi.grad, ref_a, rtol=1e-5, atol=1e-6)
+
+
+def test_hand_written_update_only_for_flat_fused_nets():
+    assert SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).hand_written_gradients == (
+        SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused is not None)
+    assert not SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).hand_written_gradients
 
 
 def test_bf16_update_keeps_fp32_and_tracks_reference():

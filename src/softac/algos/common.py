@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import torch
 from torch import nn
+
+from softac.nets.encoders import frozen  # noqa: F401  (re-exported: every learner freezes its critic)
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
@@ -77,17 +77,27 @@ def gradient_step(opt, loss: torch.Tensor, max_grad_norm: float | None = None) -
     return norm
 
 
-@contextlib.contextmanager
-def frozen(module: nn.Module):
-    """Gradients flow through ``module`` to its inputs, but no weight gradients are computed for it."""
-    params = [p for p in module.parameters() if p.requires_grad]
-    for p in params:
-        p.requires_grad_(False)
-    try:
-        yield
-    finally:
-        for p in params:
-            p.requires_grad_(True)
+def simultaneous_gradient_steps(steps: list[tuple]) -> None:
+    """Each ``(optimizer or list of optimizers, loss)`` takes its step on the gradient of its loss, all
+    gradients taken at the current parameters (before any step), as in one graph of the original SAC code.
+
+    Where the optimizers' parameters are disjoint that is one backward pass of the summed losses; where a
+    parameter is trained by two of them (a shared encoder that the actor's loss also trains), each loss
+    gets its own ``autograd.grad`` first, so neither sees the other's step.
+    """
+    groups = [(list(o) if isinstance(o, (list, tuple)) else [o], loss) for o, loss in steps]
+    params = [[p for o in opts for g in o.param_groups for p in g["params"]] for opts, _ in groups]
+    flat = [id(p) for ps in params for p in ps]
+    if len(flat) == len(set(flat)):
+        gradient_step([o for opts, _ in groups for o in opts], sum(loss for _, loss in groups))
+        return
+    grads = [torch.autograd.grad(loss, ps, retain_graph=True, allow_unused=True)
+             for (_, loss), ps in zip(groups, params)]
+    for (opts, _), ps, gs in zip(groups, params, grads):
+        for p, g in zip(ps, gs):
+            p.grad = g
+        for o in opts:
+            optimizer_step(o)
 
 
 def autocast(device: torch.device, precision: str):

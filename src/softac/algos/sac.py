@@ -8,10 +8,11 @@ import math
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, frozen, gradient_step
+from softac.algos.common import adam, simultaneous_gradient_steps
+from softac.algos.sac_fused import can_fuse, fused_update
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
-from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.fused import native_bf16
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
@@ -23,6 +24,10 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     if precision == "auto":
         precision = "bf16" if native_bf16(device) else "fp32-fused"
     return FUSED_DTYPE[precision]
+
+
+def batch_size(obs: dict[str, torch.Tensor]) -> int:
+    return next(iter(obs.values())).shape[0]
 
 
 class SAC:
@@ -52,46 +57,66 @@ class SAC:
                                if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
+        # One actor pass over s and s' stacked pays off only for the fused MLP on a flat encoder (an image
+        # encoder would run its backward over the 2B rows).
+        self._stack_actor_passes = self.actor.fused is not None and isinstance(actor_encoder, FlatEncoder)
         self._online = list(self.critic.parameters())
         self._target = list(self.critic_target.parameters())
+        # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
+        self.hand_written_gradients = can_fuse(self)
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
         return self.actor.act(obs, deterministic)
 
     def update(self, batch) -> dict[str, torch.Tensor]:
-        """One gradient step on critics, actor and alpha, then the Polyak step. No host syncs."""
+        """One gradient step on critics, actor and alpha, then the Polyak step. No host syncs.
+
+        All three losses are taken at the same parameters and then all three steps are made, as in the
+        original SAC code (one graph per iteration): the actor's J_pi reads the critics from before their
+        step. That lets the critic's Q(s, a) and the actor's Q(s, a~) be one pass of the critic ensemble,
+        and pi(.|s) and pi(.|s') one pass of the actor, on the fused path.
+        """
+        if self.hand_written_gradients:
+            return fused_update(self, batch)
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,
         # fp32 outputs, so every loss below is computed in fp32.)
+        action, log_prob, next_action, next_log_prob = self._sample_current_and_next(batch.obs, batch.next_obs)
         # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
         with torch.no_grad():
-            next_action, next_log_prob = self.actor.sample(batch.next_obs)
             next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
             y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
-        q = self.critic(batch.obs, batch.action)
-        loss_q = critic_loss(q, y)
-        gradient_step(self.critic_opt, loss_q)
-
         # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
-        action, log_prob = self.actor.sample(batch.obs)
-        with frozen(self.critic):
-            q_pi = aggregate(self.critic(batch.obs, action), cfg.aggregation)
-        loss_pi = actor_loss(log_prob, q_pi, alpha)
+        q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
+        loss_q = critic_loss(q, y)
+        loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
-        if self.alpha_opt is None:
-            gradient_step(self.actor_opt, loss_pi)
-        else:
+        steps = [(self.critic_opt, loss_q), (self.actor_opt, loss_pi)]
+        if self.alpha_opt is not None:
             # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)]. J_pi reads alpha detached and
-            # J(alpha) reads log pi detached, so one backward of their sum gives each its own gradients.
+            # J(alpha) reads log pi detached, so each loss reaches only its own parameters.
             loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
-            gradient_step([self.actor_opt, self.alpha_opt], loss_pi + loss_alpha)
+            steps.append((self.alpha_opt, loss_alpha))
             metrics["loss_alpha"] = loss_alpha.detach()
-
+        simultaneous_gradient_steps(steps)
         polyak_(self._target, self._online, cfg.tau)
         return metrics
+
+    def _sample_current_and_next(self, obs, next_obs):
+        """a~ ~ pi(.|s) with gradients, a' ~ pi(.|s') without. Where the actor is fused and its encoder is
+        a plain concatenation, one pass over the stacked 2B rows (only the first B train the weights)."""
+        if not self._stack_actor_passes:
+            action, log_prob = self.actor.sample(obs)
+            with torch.no_grad():
+                next_action, next_log_prob = self.actor.sample(next_obs)
+            return action, log_prob, next_action, next_log_prob
+        b = batch_size(obs)
+        both, both_log_prob = self.actor.sample({k: torch.cat([obs[k], next_obs[k]]) for k in obs},
+                                                weight_grad_rows=b)
+        return both[:b], both_log_prob[:b], both[b:].detach(), both_log_prob[b:].detach()
 
     # -- checkpoints: state dicts of tensors only (loaded with weights_only=True)
     def state_dict(self) -> dict:

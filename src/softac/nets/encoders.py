@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -112,3 +114,16 @@ def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | Non
         return FlatEncoder(space, keys)
     return LeafEncoder(space, keys, getattr(cfg, "cnn_channels", (32, 64, 64)), getattr(cfg, "encoder_features", 256),
                        shared if isinstance(shared, LeafEncoder) else None, detach_shared)
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module):
+    """Gradients flow through ``module`` to its inputs, but no weight gradients are computed for it."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)

@@ -64,73 +64,105 @@ def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | 
     return z if activation is None else _FORWARD[activation](z)
 
 
+def mlp_forward(activation: str, x: torch.Tensor, ws, bs) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """The MLP's fp32 output and what its backward needs: each layer's input (and pre-activation where the
+    derivative needs it), in the compute dtype of ``ws``."""
+    n, keep_pre = len(ws), activation in _NEEDS_PRE
+    h = x.to(ws[0].dtype)
+    saved = [h]
+    for i, (w, b) in enumerate(zip(ws, bs)):
+        if i == n - 1:
+            h = _layer(h, w, b, None)
+        elif keep_pre:
+            z = _layer(h, w, b, None)
+            h = _FORWARD[activation](z)
+            saved += [z, h]
+        else:
+            h = _layer(h, w, b, activation)
+            saved.append(h)
+    return h.float(), saved
+
+
+def mlp_backward(activation: str, saved: list[torch.Tensor], ws, grad_out: torch.Tensor, rows: int | None = None,
+                 need_x: bool = False, need_w=True, need_b=None, x_dtype=torch.float32):
+    """``(dx, dws, dbs)`` of the MLP for ``grad_out`` (fp32 gradients, None where not needed).
+
+    ``rows`` r: only the first r rows of the batch contribute to the weight and bias gradients (the
+    input gradient still covers every row). ``need_w`` / ``need_b``: one flag for all layers or one per layer.
+    """
+    n, keep_pre = len(ws), activation in _NEEDS_PRE
+    need_w = [need_w] * n if isinstance(need_w, bool) else list(need_w)
+    need_b = need_w if need_b is None else ([need_b] * n if isinstance(need_b, bool) else list(need_b))
+    stride = 2 if keep_pre else 1
+    # hs[i] is the input of layer i; zs[i] its pre-activation (only kept where the derivative needs it)
+    hs = [saved[0]] + [saved[stride * j + stride] for j in range(n - 1)]
+    zs = [None] + [saved[stride * j + 1] for j in range(n - 1)] if keep_pre else [None] * n
+    g = grad_out.to(ws[0].dtype)
+    sl = slice(None) if rows is None else slice(0, rows)
+    if rows is not None and not need_x:  # the other rows matter nowhere: drop them up front
+        g, hs = g[..., sl, :], [h[..., sl, :] for h in hs]
+        zs = [z if z is None else z[..., sl, :] for z in zs]
+        sl = slice(None)
+    act_backward = _BACKWARD[activation]
+    dws, dbs = [None] * n, [None] * n
+    for i in range(n - 1, -1, -1):
+        if i < n - 1:
+            g = act_backward(g, zs[i + 1], hs[i + 1])
+        w, h = ws[i], hs[i]
+        gr, hr = g[..., sl, :], h[..., sl, :]  # the rows that train the weights
+        if sl.stop is not None and g.dim() == 3:
+            # (a row slice of [N, R, F] is strided per member; bmm takes a slow path on it, 2x the copy)
+            gr, hr = gr.contiguous(), hr.contiguous()
+        if need_w[i]:
+            if w.dim() == 2:
+                dws[i] = torch.mm(gr.t(), hr).float()
+            elif h.dim() == 2:
+                dws[i] = torch.matmul(hr.t(), gr).float()
+            else:
+                dws[i] = torch.bmm(hr.transpose(1, 2), gr).float()
+        if need_b[i]:
+            # (summing in the compute dtype, fp32-accumulated inside the kernel, is ~2x faster than dtype=float32)
+            dbs[i] = (gr.sum(0) if w.dim() == 2 else gr.sum(1, keepdim=True)).float()
+        if i > 0 or need_x:
+            if w.dim() == 2:
+                g = torch.mm(g, w)
+            else:
+                g = torch.bmm(g, w.transpose(1, 2))
+                if h.dim() == 2:
+                    g = g.sum(0)
+    return (g.to(x_dtype) if need_x else None), dws, dbs
+
+
 class _FusedMLPFunction(torch.autograd.Function):
-    """Inputs: activation name, x, then L compute weights, L compute biases, L master weights, L master biases.
+    """Inputs: activation name, weight-gradient rows, x, then L compute weights, L compute biases, L master
+    weights, L master biases.
+
+    Weight-gradient rows ``r`` (None: all): only the first ``r`` rows of the batch contribute to the weight
+    and bias gradients; the input gradient is computed for every row. That lets one pass over a stacked
+    batch serve a loss that trains the weights (rows ``:r``) and a loss that only differentiates through
+    the net to its input (rows ``r:``), as SAC's critic step and actor step do.
 
     The master tensors are only there so that autograd routes their gradients: the forward reads
     the compute copies (which equal the masters, in the compute dtype).
     """
 
     @staticmethod
-    def forward(ctx, activation: str, x: torch.Tensor, *tensors: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, activation: str, rows: int | None, x: torch.Tensor, *tensors: torch.Tensor) -> torch.Tensor:
         n = len(tensors) // 4
         ws, bs = tensors[:n], tensors[n:2 * n]
-        keep_pre = activation in _NEEDS_PRE
-        h = x.to(ws[0].dtype)
-        saved = [h]
-        for i, (w, b) in enumerate(zip(ws, bs)):
-            if i == n - 1:
-                h = _layer(h, w, b, None)
-            elif keep_pre:
-                z = _layer(h, w, b, None)
-                h = _FORWARD[activation](z)
-                saved += [z, h]
-            else:
-                h = _layer(h, w, b, activation)
-                saved.append(h)
-        ctx.activation, ctx.n, ctx.keep_pre, ctx.x_dtype = activation, n, keep_pre, x.dtype
+        out, saved = mlp_forward(activation, x, ws, bs)
+        ctx.activation, ctx.n, ctx.x_dtype, ctx.rows = activation, n, x.dtype, rows
         ctx.save_for_backward(*saved, *ws)
-        return h.float()
+        return out
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
-        n, keep_pre = ctx.n, ctx.keep_pre
+        n = ctx.n
         saved = ctx.saved_tensors
-        acts, ws = saved[:-n], saved[-n:]
-        stride = 2 if keep_pre else 1
-        # hs[i] is the input of layer i; zs[i] its pre-activation (only kept where the derivative needs it)
-        hs = [acts[0]] + [acts[stride * j + stride] for j in range(n - 1)]
-        zs = [None] + [acts[stride * j + 1] for j in range(n - 1)] if keep_pre else [None] * n
-        act_backward = _BACKWARD[ctx.activation]
         need = ctx.needs_input_grad
-        need_x = need[1]
-        need_w = need[2 + 2 * n: 2 + 3 * n]
-        need_b = need[2 + 3 * n: 2 + 4 * n]
-        dws, dbs = [None] * n, [None] * n
-        g = grad_out.to(ws[0].dtype)
-        for i in range(n - 1, -1, -1):
-            if i < n - 1:
-                g = act_backward(g, zs[i + 1], hs[i + 1])
-            w, h = ws[i], hs[i]
-            if need_w[i]:
-                if w.dim() == 2:
-                    dws[i] = torch.mm(g.t(), h).float()
-                elif h.dim() == 2:
-                    dws[i] = torch.matmul(h.t(), g).float()
-                else:
-                    dws[i] = torch.bmm(h.transpose(1, 2), g).float()
-            if need_b[i]:
-                # (summing in the compute dtype, fp32-accumulated inside the kernel, is ~2x faster than dtype=float32)
-                dbs[i] = (g.sum(0) if w.dim() == 2 else g.sum(1, keepdim=True)).float()
-            if i > 0 or need_x:
-                if w.dim() == 2:
-                    g = torch.mm(g, w)
-                else:
-                    g = torch.bmm(g, w.transpose(1, 2))
-                    if h.dim() == 2:
-                        g = g.sum(0)
-        dx = g.to(ctx.x_dtype) if need_x else None
-        return (None, dx, *([None] * 2 * n), *dws, *dbs)
+        dx, dws, dbs = mlp_backward(ctx.activation, list(saved[:-n]), saved[-n:], grad_out, ctx.rows, need[2],
+                                    need[3 + 2 * n: 3 + 3 * n], need[3 + 3 * n: 3 + 4 * n], ctx.x_dtype)
+        return (None, None, dx, *([None] * 2 * n), *dws, *dbs)
 
 
 def native_bf16(device) -> bool:
@@ -183,5 +215,7 @@ class FusedMLP:
         """Force a refresh of the low-precision copies at the next call."""
         self._key = None
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return _FusedMLPFunction.apply(self.activation, x, *self._compute_tensors(), *self._masters)
+    def __call__(self, x: torch.Tensor, weight_grad_rows: int | None = None) -> torch.Tensor:
+        """The MLP on ``x``; with ``weight_grad_rows`` r, only rows ``:r`` contribute weight gradients."""
+        return _FusedMLPFunction.apply(self.activation, weight_grad_rows, x, *self._compute_tensors(),
+                                       *self._masters)

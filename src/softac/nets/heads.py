@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from softac.losses.sac import squashed_gaussian_log_prob
-from softac.nets.encoders import ACTIVATIONS, mlp
+from softac.nets.encoders import ACTIVATIONS, frozen, mlp
 from softac.nets.fused import FusedMLP
 
 
@@ -32,18 +32,20 @@ class SquashedGaussianActor(nn.Module):
                                                          self.activation, dtype)
         return self
 
-    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True,
+                weight_grad_rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.encoder(obs)
         if fused and self.fused is not None:
-            out = self.fused(x)
+            out = self.fused(x, weight_grad_rows)
         else:
             out = self.head(self.trunk(x)).float()
         mean, log_std = out.chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def sample(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]``."""
-        mean, log_std = self(obs)
+    def sample(self, obs, weight_grad_rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]``
+        (``weight_grad_rows``: see :class:`~softac.nets.fused.FusedMLP`; the fused path only)."""
+        mean, log_std = self(obs, weight_grad_rows=weight_grad_rows)
         u = mean + log_std.exp() * torch.randn_like(mean)
         return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
 
@@ -136,3 +138,22 @@ class QEnsemble(nn.Module):
         if self.fused is not None:
             return self.fused(x).squeeze(-1)
         return self.net(x).squeeze(-1).float()
+
+    def q_and_policy_q(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
+                       policy_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Q(s, a)`` and ``Q(s, a~)`` on the same weights, each ``[N, B]``.
+
+        ``Q(s, a)`` trains the critic (gradients reach its weights); ``Q(s, a~)`` is for the actor's loss:
+        gradients reach ``a~`` only, as if the critic were frozen. On the fused path both are one pass over
+        the 2B stacked rows (a pass at 256 rows costs nearly what one at 512 does: it is overhead-bound);
+        the plain path runs the two passes, the second with the weights frozen.
+        """
+        features = self.encoder(obs)
+        if self.fused is None:
+            q = self.net(torch.cat([features, action], dim=-1)).squeeze(-1).float()
+            with frozen(self):
+                q_pi = self.net(torch.cat([features.detach(), policy_action], dim=-1)).squeeze(-1).float()
+            return q, q_pi
+        x = torch.cat([torch.cat([features, action], dim=-1), torch.cat([features.detach(), policy_action], dim=-1)])
+        q_both = self.fused(x, weight_grad_rows=action.shape[0]).squeeze(-1)
+        return q_both[:, :action.shape[0]], q_both[:, action.shape[0]:]
