@@ -5,7 +5,7 @@ batch 256, two 256-unit layers, gamma 0.95, tau 0.05, lr 1e-3, one gradient step
 one torch thread (``--threads`` sets another count for both sides). Steps/s are measured once learning has started (random warm-up steps excluded)
 and exclude evaluation.
 
-    .venv/bin/python bench/parking_speed.py --steps 1500 --envs 1 4 --precision fp32 bf16
+    .venv/bin/python bench/parking_speed.py --steps 1500 --envs 1 --precision auto --beside --repeats 3
 
 Each side runs in its own process; besides wall-clock steps/s over the timed window the table gives the
 CPU time per env step of that process and its env workers over the same window: on a machine whose cores
@@ -22,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 WARMUP = 500  # random-action steps before learning starts, on both sides
@@ -44,7 +45,8 @@ def cpu_seconds() -> float:
     return total
 
 
-def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", threads: int = 1) -> tuple[float, float]:
+def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", threads: int = 1,
+                  beside: bool = False) -> tuple[float, float]:
     """(steps/s, CPU ms per step) of softac over the timed window, read at the loop's train-log rows."""
     from softac.config import load_config
     from softac.log import RunLogger
@@ -63,7 +65,8 @@ def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", t
                                           f"run.total_steps={WARMUP + steps}", "run.eval_every=100000000",
                                           "run.eval_episodes=1", "run.checkpoint_every=100000000",
                                           "run.log_every=100", "run.progress=false", f"run.threads={threads}",
-                                          f"run.seed={seed}", f"algo.precision={precision}"])
+                                          f"run.seed={seed}", f"algo.precision={precision}",
+                                          f"env.step_beside_update={str(beside).lower()}"])
     with tempfile.TemporaryDirectory() as d:
         train(cfg, run_dir=Path(d) / "run")
     start = next(m for m in marks if m[0] >= START)
@@ -97,10 +100,11 @@ def sb3_window(steps: int, seed: int) -> tuple[float, float]:
 
 
 def _child(side: str, steps: int, n_envs: int, seed: int, precision: str = "fp32",
-           threads: int = 1) -> tuple[float, float]:
+           threads: int = 1, beside: bool = False) -> tuple[float, float]:
     """Time one side in a fresh process (no state shared between the two sides)."""
     out = subprocess.run([sys.executable, __file__, "--one", side, "--steps", str(steps), "--envs", str(n_envs),
-                          "--seed", str(seed), "--precision", precision, "--threads", str(threads)],
+                          "--seed", str(seed), "--precision", precision, "--threads", str(threads),
+                          *(["--beside"] if beside else [])],
                          capture_output=True, text=True,
                          check=True).stdout
     rate, cpu = out.strip().splitlines()[-1].split()
@@ -115,27 +119,36 @@ def main() -> None:
     p.add_argument("--no-sb3", action="store_true", help="time softac only")
     p.add_argument("--precision", nargs="+", default=["fp32"], help="softac algo.precision values to time")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for both sides")
+    p.add_argument("--beside", action="store_true",
+                   help="also time softac with env.step_beside_update (the env steps in its own process during the update)")
+    p.add_argument("--repeats", type=int, default=1, help="rounds, each timing every row once (medians reported)")
     p.add_argument("--one", choices=["softac", "sb3"], help=argparse.SUPPRESS)  # internal: time one side here
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.one:
         rate, cpu = sb3_window(args.steps, args.seed) if args.one == "sb3" else softac_window(
-            args.steps, args.envs[0], args.seed, args.precision[0], args.threads)
+            args.steps, args.envs[0], args.seed, args.precision[0], args.threads, args.beside)
         print(rate, cpu)
         return
-    results = {}
-    if not args.no_sb3:
-        results["sb3 SAC+HER (1 env)"] = _child("sb3", args.steps, 1, args.seed, threads=args.threads)
-        print("sb3 SAC+HER (1 env): %.1f steps/s, %.1f CPU ms/step" % results["sb3 SAC+HER (1 env)"], flush=True)
+    rows: list[tuple[str, tuple]] = [] if args.no_sb3 else [("sb3 SAC+HER (1 env)", ("sb3", 1, "fp32", False))]
     for n, precision in [(n, pr) for n in args.envs for pr in args.precision]:
-        key = f"softac SAC+HER ({n} env{'s' if n > 1 else ''}, {precision})"
-        results[key] = _child("softac", args.steps, n, args.seed, precision, args.threads)
-        print(f"{key}: %.1f steps/s, %.1f CPU ms/step" % results[key], flush=True)
-    base = results.get("sb3 SAC+HER (1 env)")
-    print("\n| run | steps/s after warm-up | vs SB3 | CPU ms per env step (process + env workers) | vs SB3 |\n|---|---|---|---|---|")
-    for key, (rate, cpu) in results.items():
+        rows.append((f"softac SAC+HER ({n} env{'s' if n > 1 else ''}, {precision})", ("softac", n, precision, False)))
+        if args.beside:
+            rows.append((f"softac SAC+HER ({n} env{'s' if n > 1 else ''} stepped beside the update, {precision})",
+                         ("softac", n, precision, True)))
+    results: dict[str, list[tuple[float, float]]] = {key: [] for key, _ in rows}
+    for r in range(args.repeats):  # every row once per round, so slow phases of the machine hit all rows
+        for key, (side, n, precision, beside) in rows:
+            results[key].append(_child(side, args.steps, n, args.seed, precision, args.threads, beside))
+            print(f"round {r + 1}: {key}: %.1f steps/s, %.1f CPU ms/step" % results[key][-1], flush=True)
+    med = {key: (float(np.median([x[0] for x in v])), float(np.median([x[1] for x in v]))) for key, v in results.items()}
+    base = med.get("sb3 SAC+HER (1 env)")
+    print(f"\n| run | steps/s after warm-up (median of {args.repeats}) | vs SB3 | CPU ms per env step "
+          "(process + env workers) | vs SB3 |\n|---|---|---|---|---|")
+    for key, (rate, cpu) in med.items():
+        runs = ", ".join(f"{x[0]:.1f}" for x in results[key])
         ratio = f"{rate / base[0]:.2f}x | {cpu:.1f} | {base[1] / cpu:.2f}x" if base else f"- | {cpu:.1f} | -"
-        print(f"| {key} | {rate:.1f} | {ratio} |")
+        print(f"| {key} | {rate:.1f} ({runs}) | {ratio} |")
 
 
 if __name__ == "__main__":

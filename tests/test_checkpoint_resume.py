@@ -48,16 +48,18 @@ def test_existing_run_is_never_overwritten(tmp_path, tiny_cfg):
     train(cfg, run_dir=tmp_path / "r", force=True)
 
 
-def test_resume_reproduces_the_uninterrupted_run(tmp_path, tiny_cfg):
+@pytest.mark.parametrize("beside", [False, True], ids=["sync", "env-beside-update"])
+def test_resume_reproduces_the_uninterrupted_run(tmp_path, tiny_cfg, beside):
     # A run killed after its checkpoint at step 300 and resumed must make the same updates
-    # (same env states, same random actions, same minibatches) as the run that never stopped.
-    full = train(tiny_cfg("buffer.save_with_checkpoint=true"), run_dir=tmp_path / "full")
-    train(tiny_cfg("buffer.save_with_checkpoint=true", "run.total_steps=300"), run_dir=tmp_path / "half")
-    resumed = train(tiny_cfg("buffer.save_with_checkpoint=true", "run.total_steps=600"), resume=True,
-                    run_dir=tmp_path / "half")
+    # (same env states, same random actions, same minibatches) as the run that never stopped;
+    # also where the env steps in its own process while the update runs.
+    opts = ("buffer.save_with_checkpoint=true", f"env.step_beside_update={str(beside).lower()}")
+    full = train(tiny_cfg(*opts), run_dir=tmp_path / "full")
+    train(tiny_cfg(*opts, "run.total_steps=300"), run_dir=tmp_path / "half")
+    resumed = train(tiny_cfg(*opts, "run.total_steps=600"), resume=True, run_dir=tmp_path / "half")
     _, a, sa = load_learner(tmp_path / "full")
     _, b, sb = load_learner(tmp_path / "half")
-    assert sa["step"] == sb["step"] == 600 and sa["updates"] == sb["updates"] > 0
+    assert sa["step"] == sb["step"] == 600 and sa["updates"] == sb["updates"] == 401  # steps 200..600
     assert torch.equal(_params(a), _params(b))
     assert torch.equal(a.log_alpha, b.log_alpha)
     assert full.final_eval["returns"] == resumed.final_eval["returns"]

@@ -57,6 +57,10 @@ class EnvConfig:
     """Time limit in env steps; null keeps the env's own limit."""
     n_envs: int = bounded(1, 1)
     """Envs stepped in parallel by the collector (async processes when > 1)."""
+    step_beside_update: bool = False
+    """Off-policy learners: step the envs in their own process(es) while the learner's update runs, so
+    an env step costs only its round trip (the update then samples the replay without the step in
+    flight). Pays off where an env step is dear next to the update (parking-v0: ~0.6 ms)."""
     refined_reward: bool = False
     """Report 003's refined reward (BipedalWalker): a fall gives -10, every other reward is x10."""
     terrain: Literal["random", "fixed"] = "random"

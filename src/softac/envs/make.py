@@ -69,6 +69,6 @@ def make_vector_env(cfg: EnvConfig, n_envs: int | None = None, render_mode: str 
     n = cfg.n_envs if n_envs is None else n_envs
     make_env(cfg).close()  # fail here, in this process, with a readable error
     fns = [lambda: make_env(cfg, render_mode) for _ in range(n)]
-    if n == 1:
+    if n == 1 and not cfg.step_beside_update:
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP, context="spawn")

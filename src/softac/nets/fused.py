@@ -117,7 +117,8 @@ def mlp_backward(activation: str, saved: list[torch.Tensor], ws, grad_out: torch
             if w.dim() == 2:
                 dws[i] = torch.mm(gr.t(), hr).float()
             elif h.dim() == 2:
-                dws[i] = torch.matmul(hr.t(), gr).float()
+                # (matmul folds the members into the columns: its result is strided; the grad must be dense)
+                dws[i] = torch.matmul(hr.t(), gr).to(torch.float32, memory_format=torch.contiguous_format)
             else:
                 dws[i] = torch.bmm(hr.transpose(1, 2), gr).float()
         if need_b[i]:

@@ -49,7 +49,22 @@ class Collector:
         return self.obs
 
     def step(self, action: np.ndarray) -> list[Episode]:
-        obs, reward, terminated, truncated, info = self.envs.step(action)
+        self.step_async(action)
+        return self.step_wait()
+
+    def step_async(self, action: np.ndarray) -> None:
+        """Send ``action``; async envs step it in their processes until :meth:`step_wait`."""
+        self._action = action
+        if hasattr(self.envs, "step_async"):
+            self.envs.step_async(action)
+
+    def step_wait(self) -> list[Episode]:
+        """Finish the step sent by :meth:`step_async`: store the transition, return the episodes that ended."""
+        action = self._action
+        if hasattr(self.envs, "step_wait"):
+            obs, reward, terminated, truncated, info = self.envs.step_wait()
+        else:
+            obs, reward, terminated, truncated, info = self.envs.step(action)
         done = terminated | truncated
         next_obs = obs
         if done.any():

@@ -156,6 +156,17 @@ class Trainer:
         return evaluate(self.algo.actor, self.cfg.env, episodes or self.cfg.run.eval_episodes,
                         self.cfg.run.seed + EVAL_SEED_OFFSET, self.device)
 
+    def _update_due(self, step: int, learning_starts: int) -> bool:
+        """Off-policy learners update every ``update_every`` vector steps once ``learning_starts`` are in."""
+        return (self.off_policy and step >= learning_starts
+                and (step // self.collector.n) % self.cfg.algo.update_every == 0)
+
+    def _run_updates(self, count: int) -> None:
+        for _ in range(count):
+            self._metrics = self.algo.update(self.buffer.sample())
+            self.loss_sum += _loss_total(self._metrics)
+        self.updates += count
+
     def run(self, log: RunLogger) -> Results:
         cfg, algo = self.cfg, self.algo
         n = self.collector.n
@@ -169,13 +180,19 @@ class Trainer:
         learning_starts = cfg.algo.learning_starts if self.off_policy else 0
         updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
         observe = getattr(algo, "observe", None)
+        beside = self.off_policy and cfg.env.step_beside_update
+        self._metrics = {}
         try:
             while self.step < cfg.run.total_steps:
                 if self.step < learning_starts:
                     action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
                 else:
                     action = algo.act(obs_to_tensor(self.collector.obs, self.device)).cpu().numpy()
-                for ep in self.collector.step(action):
+                # With env.step_beside_update the update runs while the env processes step; else after the step.
+                self.collector.step_async(action)
+                if beside and self._update_due(self.step + n, learning_starts) and len(self.buffer):
+                    self._run_updates(updates_per_call)
+                for ep in self.collector.step_wait():
                     recent.append(ep)
                     if self.videos:
                         self.videos.episode_done(algo.actor)
@@ -188,11 +205,9 @@ class Trainer:
                         metrics = dict(observed)
                         self.updates += int(metrics.pop("updates", 1))
                         self.loss_sum += _loss_total(metrics)
-                if self.off_policy and self.step >= learning_starts and (self.step // n) % cfg.algo.update_every == 0:
-                    for _ in range(updates_per_call):
-                        metrics = algo.update(self.buffer.sample())
-                        self.loss_sum += _loss_total(metrics)
-                    self.updates += updates_per_call
+                if not beside and self._update_due(self.step, learning_starts):
+                    self._run_updates(updates_per_call)
+                metrics = self._metrics or metrics
                 crossed = lambda every: self.step // every > prev // every or self.step >= cfg.run.total_steps
                 if crossed(cfg.run.log_every):
                     self._check_finite()
