@@ -43,10 +43,10 @@ def load() -> str:
     return "load %.1f/%.1f/%.1f" % os.getloadavg()
 
 
-def softac_config(args, precision: str, run_dir: Path) -> Config:
+def softac_config(args, precision: str, run_dir: Path, beside: bool = False) -> Config:
     h = HYPER
     return Config(
-        env=EnvConfig(id=args.env),
+        env=EnvConfig(id=args.env, step_beside_update=beside),
         algo=SACConfig(gamma=h["gamma"], tau=h["tau"], lr_actor=h["lr"], lr_critic=h["lr"], lr_alpha=h["lr"],
                        batch_size=h["batch_size"], hidden_sizes=h["hidden"], learn_alpha=True, alpha=1.0,
                        learning_starts=args.warmup, precision=precision),
@@ -57,7 +57,7 @@ def softac_config(args, precision: str, run_dir: Path) -> Config:
         description="bench/speed.py")
 
 
-def run_softac(args, precision: str) -> tuple[float, float]:
+def run_softac(args, precision: str, beside: bool = False) -> tuple[float, float]:
     """(env steps per wall second, env steps per CPU second of this process), both over the steps after
     the warm-up: the loop's train.csv has the wall clock at each logged step, and the process's CPU clock
     is read whenever the loop writes a train row (a wrapper around ``RunLogger.log``, this process only)."""
@@ -73,7 +73,7 @@ def run_softac(args, precision: str) -> tuple[float, float]:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             run_dir = Path(tmp) / "run"
-            train(softac_config(args, precision, run_dir), force=True, run_dir=run_dir)
+            train(softac_config(args, precision, run_dir, beside), force=True, run_dir=run_dir)
             rows = read_csv(run_dir / "train.csv")
     finally:
         RunLogger.log = write
@@ -158,6 +158,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-sb3", action="store_true", help="softac only (no ratio)")
     p.add_argument("--updates-only", action="store_true", help="only the update-vs-floor timing")
     p.add_argument("--no-floor", action="store_true", help="skip the update-vs-floor timing")
+    p.add_argument("--beside", action="store_true",
+                   help="also time softac with env.step_beside_update (the env steps in its own process during the update)")
     p.add_argument("--compile", action="store_true",
                    help="also time torch.compile(SAC.update) (compile time, then updates/s) against eager")
     args = p.parse_args(argv)
@@ -168,14 +170,15 @@ def main(argv=None) -> int:
     if not args.updates_only:
         # Wall-clock rate is what a user sees; the CPU-time rate (steps per CPU second of this process)
         # is far less sensitive to other processes on a shared machine.
-        rates: dict[str, list[tuple[float, float]]] = {"sb3": [], "softac": []}
+        sides = ["sb3", "softac"] + (["beside"] if args.beside else [])
+        rates: dict[str, list[tuple[float, float]]] = {who: [] for who in sides}
         for i in range(args.pairs):
-            order = ("sb3", "softac") if i % 2 == 0 else ("softac", "sb3")
+            order = sides if i % 2 == 0 else sides[::-1]
             for who in order:
                 if who == "sb3" and args.no_sb3:
                     continue
                 before = load()
-                wall, cpu = run_sb3(args) if who == "sb3" else run_softac(args, args.precision)
+                wall, cpu = run_sb3(args) if who == "sb3" else run_softac(args, args.precision, who == "beside")
                 rates[who].append((wall, cpu))
                 print(f"pair {i + 1}  {who:7s} {wall:7.1f} env steps/s wall, {cpu:7.1f} per CPU-second   "
                       f"({before} -> {load()})", flush=True)
@@ -183,11 +186,16 @@ def main(argv=None) -> int:
                for who, v in rates.items() if v}
         print(f"softac SAC ({args.precision}): median {med['softac'][0]:.1f} env steps/s wall, "
               f"{med['softac'][1]:.1f} per CPU-second, over {len(rates['softac'])} runs")
+        if "beside" in med:
+            print(f"softac SAC ({args.precision}, env.step_beside_update): median {med['beside'][0]:.1f} env steps/s "
+                  f"wall, {med['beside'][1]:.1f} per CPU-second (the env process's CPU not counted)")
         if "sb3" in med:
             print(f"Stable-Baselines3 SAC:  median {med['sb3'][0]:.1f} env steps/s wall, "
                   f"{med['sb3'][1]:.1f} per CPU-second, over {len(rates['sb3'])} runs")
             print(f"ratio softac / SB3: {med['softac'][0] / med['sb3'][0]:.2f}x wall, "
                   f"{med['softac'][1] / med['sb3'][1]:.2f}x CPU time")
+            if "beside" in med:
+                print(f"ratio softac (env beside the update) / SB3: {med['beside'][0] / med['sb3'][0]:.2f}x wall")
 
     for precision in [] if args.no_floor else dict.fromkeys([args.precision, "fp32"]):
         u, f = time_updates(args, precision)

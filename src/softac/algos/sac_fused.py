@@ -85,7 +85,11 @@ def fused_update(sac, batch) -> dict[str, torch.Tensor]:
     log_prob, next_log_prob = log_prob_all[:b], log_prob_all[b:]
 
     # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s'))
-    next_q = aggregate(sac.critic_target(batch.next_obs, a[b:]), cfg.aggregation)
+    ft = sac.critic_target.fused
+    wt = ft._compute_tensors()
+    xt = torch.cat([sac.critic_target.encoder(batch.next_obs), a[b:]], -1)
+    next_q = aggregate(mlp_forward(ft.activation, xt, wt[:len(ft.weights)], wt[len(ft.weights):])[0].squeeze(-1),
+                       cfg.aggregation)
     y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
 
     # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).

@@ -208,7 +208,7 @@ class FusedMLP:
                 if len(self._copies) != len(self._masters) or any(
                         c.shape != p.shape or c.device != p.device for c, p in zip(self._copies, self._masters)):
                     self._copies = [torch.empty_like(p, dtype=self.dtype) for p in self._masters]
-                torch._foreach_copy_(self._copies, [p.detach() for p in self._masters])
+                torch._foreach_copy_(self._copies, self._masters)  # (no_grad: no detach needed)
             self._key = tuple((p.data_ptr(), p._version) for p in self._masters)
         return self._copies
 
