@@ -167,9 +167,10 @@ def test_render_draws_the_lot_without_a_display():
     assert np.abs(later.astype(int) - first.astype(int)).mean() > 0.5  # the car moved
 
 
-@pytest.mark.parametrize("walls,parked", [(False, 0), (True, 5)])
+@pytest.mark.parametrize("walls,parked", [(False, 0), (True, 5), (True, 20)])
 def test_fast_observations_give_highway_envs_own_trajectories(walls, parked):
-    """The pandas-free observe (8x faster steps) returns exactly what highway-env's own returns."""
+    """The pandas-free observe (8x faster steps) and the skipped lane search (fast_simulation, ~2x) give
+    exactly highway-env's own episodes: observations, rewards, terminations, success and crashes."""
     import gymnasium as gym
 
     fast = _env(walls=walls, parked_vehicles=parked)
@@ -177,7 +178,7 @@ def test_fast_observations_give_highway_envs_own_trajectories(walls, parked):
     rng = np.random.default_rng(0)
     fast.reset(seed=3)
     own.reset(seed=3)
-    ends = 0
+    ends = crashes = 0
     for i in range(250):
         action = rng.uniform(-1, 1, 2).astype(np.float32)
         a, ra, ta, _, ia = fast.step(action)
@@ -185,10 +186,13 @@ def test_fast_observations_give_highway_envs_own_trajectories(walls, parked):
         for key in a:
             assert np.array_equal(a[key], b[key].astype(np.float32)), key
         assert (ra, ta, ia["is_success"], ia["crashed"]) == (rb, tb, bool(ib["is_success"]), ib["crashed"])
+        crashes += ia["crashed"]
         if ta or i % 60 == 59:
             ends += 1
             fast.reset(seed=i)
             own.reset(seed=i)
     assert ends >= 4
+    assert crashes > 0 or not walls  # collisions with walls / parked cars were exercised
+    assert fast.unwrapped.road.vehicles[0].on_state_update.__name__ == "_no_op"
     fast.close()
     own.close()

@@ -47,6 +47,9 @@ class ParkingConfig:
     """Success (and termination) when the goal reward is above minus this."""
     collision_reward: float = -5.0
     """Reward added at a step where the ego car is crashed."""
+    fast_simulation: bool = True
+    """Skip highway-env's closest-lane search after every simulation step, whose result parking never reads:
+    the episodes are identical and a step ~2x cheaper. false: highway-env's own step."""
 
 
 @dataclass(frozen=True)

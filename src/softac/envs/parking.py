@@ -72,6 +72,8 @@ class ParkingTask(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         fast_goal_observations(self.env.unwrapped)  # highway-env rebuilds its observation types on reset
+        if self.cfg.fast_simulation:
+            skip_lane_tracking(self.env.unwrapped)  # ... and its vehicles
         return self._obs(obs), info
 
     def step(self, action):
@@ -109,20 +111,51 @@ def fast_goal_observations(core) -> None:
             obs_type.observe = _goal_observe(obs_type)
 
 
+# The ego features read straight from the vehicle: the same properties ``Vehicle.to_dict`` reads, without
+# the lane offsets it also computes (which need the vehicle's lane, see ``skip_lane_tracking``).
+_EGO_FEATURES = {"presence": lambda v: 1, "x": lambda v: v.position[0], "y": lambda v: v.position[1],
+                 "vx": lambda v: v.velocity[0], "vy": lambda v: v.velocity[1], "heading": lambda v: v.heading,
+                 "cos_h": lambda v: v.direction[0], "sin_h": lambda v: v.direction[1]}
+
+
 def _goal_observe(obs_type):
     features, scales = list(obs_type.features), obs_type.scales
+    direct = all(f in _EGO_FEATURES for f in features)
 
     def observe() -> OrderedDict:
         vehicle = obs_type.observer_vehicle
         if not vehicle:
             zeros = np.zeros(len(features))
             return OrderedDict([(k, zeros.copy()) for k in ("observation", "achieved_goal", "desired_goal")])
-        ego, goal = vehicle.to_dict(), vehicle.goal.to_dict()
-        ego = np.array([ego[f] for f in features], dtype=np.float64) / scales
+        goal = vehicle.goal.to_dict()
+        if direct:
+            ego = np.array([_EGO_FEATURES[f](vehicle) for f in features], dtype=np.float64) / scales
+        else:
+            d = vehicle.to_dict()
+            ego = np.array([d[f] for f in features], dtype=np.float64) / scales
         goal = np.array([goal[f] for f in features], dtype=np.float64) / scales
         return OrderedDict([("observation", ego), ("achieved_goal", ego.copy()), ("desired_goal", goal)])
 
     return observe
+
+
+def skip_lane_tracking(core) -> None:
+    """Stop highway-env's vehicles from searching for their closest lane after every simulation step.
+
+    ``Vehicle.on_state_update`` scans every lane of the road network (each parking spot is a lane) at each
+    of a policy step's simulation steps: over half of a parking step. Parking never reads the result: the
+    observation (``_goal_observe`` above), reward, success and collisions depend on positions and headings
+    only. ``tests/test_parking.py`` checks that whole episodes are identical with and without it.
+    """
+    road = getattr(core, "road", None)
+    if road is None or road.record_history:
+        return
+    for vehicle in road.vehicles:
+        vehicle.on_state_update = _no_op
+
+
+def _no_op() -> None:
+    return None
 
 
 def highway_config(cfg: ParkingConfig) -> dict:
