@@ -49,7 +49,7 @@ class ParkingConfig:
     """Reward added at a step where the ego car is crashed."""
     fast_simulation: bool = True
     """Skip highway-env's closest-lane search after every simulation step, whose result parking never reads:
-    the episodes are identical and a step ~2x cheaper. false: highway-env's own step."""
+    the episodes are identical and a step ~3x cheaper (0.65 -> 0.2 ms here). false: highway-env's own step."""
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ class EnvConfig:
     step_beside_update: bool = False
     """Off-policy learners: step the envs in their own process(es) while the learner's update runs, so
     an env step costs only its round trip (the update then samples the replay without the step in
-    flight). Pays off where an env step is dear next to the update (parking-v0: ~0.6 ms)."""
+    flight). Pays off only where an env step costs well over the ~0.3 ms round trip (BENCHMARKS.md)."""
     refined_reward: bool = False
     """Report 003's refined reward (BipedalWalker): a fall gives -10, every other reward is x10."""
     terrain: Literal["random", "fixed"] = "random"
