@@ -129,10 +129,11 @@ def _updates(algo, buf, n, seed=0):
                                      dict(aggregation="median", n_critics=4, reward_scale=2.0),
                                      dict(aggregation="min", learn_alpha=False, alpha=0.3)],
                          ids=["min", "mean", "median3", "median4-scaled", "fixed-alpha"])
-def test_fused_fp32_update_matches_reference(variant, hand_written):
+@pytest.mark.parametrize("actor_update", ["after_critic", "simultaneous"])
+def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update):
     """Both fused updates (hand-written gradients, and autograd through the fused nodes, which image
-    encoders use) take the reference path's step."""
-    ref, fast = _pair("fp32-fused", **variant)
+    encoders use) take the reference path's step, in either order of the critic and actor steps."""
+    ref, fast = _pair("fp32-fused", actor_update=actor_update, **variant)
     assert fast.hand_written_gradients and not ref.hand_written_gradients
     fast.hand_written_gradients = hand_written
     buf = _buffer()
@@ -171,6 +172,16 @@ def test_fused_weight_grad_rows_match_two_passes():
     for p, g in zip(q.parameters(), ref_w):
         torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(a_pi.grad, ref_a, rtol=1e-5, atol=1e-6)
+
+
+def test_the_actor_update_order_matters():
+    """after_critic and simultaneous are different algorithms: the actor's first step differs."""
+    ref, _ = _pair("fp32")
+    other, _ = _pair("fp32", actor_update="simultaneous")
+    buf = _buffer()
+    m_after, m_sim = _updates(ref, buf, 1), _updates(other, buf, 1)
+    torch.testing.assert_close(m_after[0]["loss_q"], m_sim[0]["loss_q"])  # the same critic loss ...
+    assert not torch.allclose(m_after[0]["loss_pi"], m_sim[0]["loss_pi"])  # ... but J_pi on other critics
 
 
 def test_hand_written_update_only_for_flat_fused_nets():

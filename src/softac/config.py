@@ -108,6 +108,10 @@ class SACConfig:
     """Target entropy H-bar for the learned alpha; null means -dim(A)."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before the Bellman target."""
+    actor_update: Literal["after_critic", "simultaneous"] = "after_critic"
+    """after_critic: the actor's loss reads the critics after their step (SB3, CleanRL). simultaneous: every
+    loss at the same parameters, then every step, as in the original SAC code; one stacked critic pass,
+    a slightly faster update (BENCHMARKS.md has its 3-seed BipedalWalker check)."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log sigma."""
     log_std_max: float = 2.0

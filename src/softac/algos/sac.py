@@ -8,7 +8,7 @@ import math
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, simultaneous_gradient_steps
+from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
 from softac.algos.sac_fused import can_fuse, fused_update
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
@@ -72,10 +72,11 @@ class SAC:
     def update(self, batch) -> dict[str, torch.Tensor]:
         """One gradient step on critics, actor and alpha, then the Polyak step. No host syncs.
 
-        All three losses are taken at the same parameters and then all three steps are made, as in the
-        original SAC code (one graph per iteration): the actor's J_pi reads the critics from before their
-        step. That lets the critic's Q(s, a) and the actor's Q(s, a~) be one pass of the critic ensemble,
-        and pi(.|s) and pi(.|s') one pass of the actor, on the fused path.
+        ``algo.actor_update``: after_critic (the default) steps the critics first and J_pi reads the stepped
+        critics; simultaneous takes every loss at the same parameters, then every step, as in the original
+        SAC code (one graph per iteration), which lets the critic's Q(s, a) and the actor's Q(s, a~) be one
+        pass of the critic ensemble on the fused path. Either way pi(.|s) and pi(.|s') are one actor pass
+        there (the critic step does not touch the actor).
         """
         if self.hand_written_gradients:
             return fused_update(self, batch)
@@ -89,12 +90,21 @@ class SAC:
             next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
             y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
         # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
-        q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
-        loss_q = critic_loss(q, y)
+        simultaneous = cfg.actor_update == "simultaneous"
+        if simultaneous:
+            q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
+            loss_q = critic_loss(q, y)
+        else:  # the critics' step first; J_pi then reads the stepped critics
+            q = self.critic(batch.obs, batch.action)
+            loss_q = critic_loss(q, y)
+            gradient_step(self.critic_opt, loss_q)
+            with frozen(self.critic):
+                q_pi = self.critic(batch.obs, action)
         loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
-        steps = [(self.critic_opt, loss_q), (self.actor_opt, loss_pi)]
+        steps = [(self.critic_opt, loss_q)] if simultaneous else []
+        steps.append((self.actor_opt, loss_pi))
         if self.alpha_opt is not None:
             # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)]. J_pi reads alpha detached and
             # J(alpha) reads log pi detached, so each loss reaches only its own parameters.

@@ -60,10 +60,16 @@ def can_fuse(sac) -> bool:
     return all(ids(p for g in o.param_groups for p in g["params"]) == ids(m) for o, m in groups)
 
 
+def _critic_step(sac, grads: list[torch.Tensor]) -> None:
+    for p, g in zip(sac.critic.fused._masters, grads):
+        p.grad = g
+    optimizer_step(sac.critic_opt)
+
+
 @torch.no_grad()
 def fused_update(sac, batch) -> dict[str, torch.Tensor]:
-    """The same step as ``SAC.update`` (all three losses at the current parameters, then the three steps
-    and Polyak), with the gradients computed by hand."""
+    """The same step as ``SAC.update`` (``algo.actor_update`` decides whether the actor's loss reads the
+    critics before or after their step), with the gradients computed by hand."""
     cfg, actor, critic = sac.cfg, sac.actor, sac.critic
     alpha = sac.log_alpha.detach().exp()
     b = batch.action.shape[0]
@@ -92,23 +98,36 @@ def fused_update(sac, batch) -> dict[str, torch.Tensor]:
                        cfg.aggregation)
     y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
 
-    # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
     fc = critic.fused
-    wc = fc._compute_tensors()
     n_c = len(fc.weights)
     feats = critic.encoder(batch.obs)
-    xc = torch.cat([torch.cat([feats, batch.action], -1), torch.cat([feats, a[:b]], -1)])
-    q_both, saved_c = mlp_forward(fc.activation, xc, wc[:n_c], wc[n_c:])
-    q_both = q_both.squeeze(-1)
-    q, q_pi = q_both[:, :b], q_both[:, b:]
-    q_pi_agg = aggregate(q_pi, cfg.aggregation)
+    x_q, x_pi = torch.cat([feats, batch.action], -1), torch.cat([feats, a[:b]], -1)
+    metrics: dict[str, torch.Tensor] = {}
+    if cfg.actor_update == "simultaneous":
+        # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
+        wc = fc._compute_tensors()
+        q_both, saved_c = mlp_forward(fc.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
+        q_both = q_both.squeeze(-1)
+        q, q_pi = q_both[:, :b], q_both[:, b:]
+        grad_q = torch.cat([(q - y) / b, aggregate_weights(q_pi, cfg.aggregation) / -b], 1).unsqueeze(-1)
+        dxc, dwc, dbc = mlp_backward(fc.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
+        _critic_step(sac, dwc + dbc)
+        grad_action = dxc[b:, -n_act:]
+    else:
+        # The critics' step first, then Q(s, a~) on the stepped critics (their bf16 copies refreshed).
+        wc = fc._compute_tensors()
+        q, saved_c = mlp_forward(fc.activation, x_q, wc[:n_c], wc[n_c:])
+        q = q.squeeze(-1)
+        _, dwc, dbc = mlp_backward(fc.activation, saved_c, wc[:n_c], ((q - y) / b).unsqueeze(-1))
+        _critic_step(sac, dwc + dbc)
+        wc = fc._compute_tensors()
+        q_pi, saved_pi = mlp_forward(fc.activation, x_pi, wc[:n_c], wc[n_c:])
+        q_pi = q_pi.squeeze(-1)
+        grad_pi = (aggregate_weights(q_pi, cfg.aggregation) / -b).unsqueeze(-1)
+        dxc, _, _ = mlp_backward(fc.activation, saved_pi, wc[:n_c], grad_pi, need_x=True, need_w=False)
+        grad_action = dxc[:, -n_act:]
     loss_q = critic_loss(q, y)
-    loss_pi = actor_loss(log_prob, q_pi_agg, alpha)
-
-    # Critic backward: dJ_Q/dQ on rows :B, dJ_pi/dQ on rows B: (these reach a~ only).
-    grad_q = torch.cat([(q - y) / b, aggregate_weights(q_pi, cfg.aggregation) / -b], 1).unsqueeze(-1)
-    dxc, dwc, dbc = mlp_backward(fc.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
-    grad_action = dxc[b:, -n_act:]
+    loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
 
     # Actor backward, rows :B: through tanh, the reparameterisation, the log-prob and the clamp.
     a_cur, std_eps = a[:b], std[:b] * eps[:b]
@@ -120,13 +139,9 @@ def fused_update(sac, batch) -> dict[str, torch.Tensor]:
     _, dwa, dba = mlp_backward(fa.activation, saved_a, wa[:n_layers], torch.cat([grad_u, grad_log_std], -1),
                                rows=b)
 
-    metrics = {"loss_q": loss_q, "loss_pi": loss_pi, "alpha": alpha, "q": q.mean(),
-               "entropy": -log_prob.mean()}
-    for p, g in zip(fc._masters, dwc + dbc):
-        p.grad = g
+    metrics.update(loss_q=loss_q, loss_pi=loss_pi, alpha=alpha, q=q.mean(), entropy=-log_prob.mean())
     for p, g in zip(fa._masters, dwa + dba):
         p.grad = g
-    optimizer_step(sac.critic_opt)
     optimizer_step(sac.actor_opt)
     if sac.alpha_opt is not None:
         metrics["loss_alpha"] = alpha_loss(sac.log_alpha, log_prob, sac.target_entropy)
