@@ -74,3 +74,21 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, tiny_cfg):
     _, algo, state = load_learner(tmp_path / "nan")
     assert state["step"] == 100 and state["updates"] == 0  # the loss blew up at the first update (step 200)
     assert torch.isfinite(_params(algo)).all()
+
+
+def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path, tiny_cfg):
+    """Settings added later take their defaults (which keep the earlier behaviour) when an older checkpoint
+    resumes; a setting that really differs is still refused."""
+    from softac.train.checkpoint import save_checkpoint
+
+    train(tiny_cfg("run.total_steps=300"), run_dir=tmp_path / "old")
+    path = tmp_path / "old" / "checkpoint.pt"
+    state = torch.load(path, weights_only=False)
+    for section, key in (("env", "step_beside_update"), ("run", "flush_denormal"), ("algo", "actor_update")):
+        del state["config"][section][key]
+    state.pop("format", None)
+    save_checkpoint(state, path)
+    train(tiny_cfg("run.total_steps=400"), resume=True, run_dir=tmp_path / "old")
+    assert load_learner(tmp_path / "old")[2]["step"] == 400
+    with pytest.raises(CheckpointError, match="another config.*actor_update"):
+        train(tiny_cfg("run.total_steps=500", "algo.actor_update=simultaneous"), resume=True, run_dir=tmp_path / "old")

@@ -177,6 +177,10 @@ class RunConfig:
     """Torch device of the networks and the replay buffer."""
     threads: int = bounded(0, 0)
     """Torch intra-op threads; 0 keeps torch's default."""
+    flush_denormal: bool = True
+    """Flush denormal floats (below ~1.2e-38) to zero on the CPU, for the whole process: Adam's second
+    moments of tiny gradients turn denormal and every op touching them gets slow (an update ~14 % slower
+    in training here, BENCHMARKS.md). false: IEEE gradual underflow."""
     progress: bool = True
     """Show the progress bar."""
     video_every: int = bounded(0, 0)

@@ -33,7 +33,7 @@ from softac.video import TrainingVideos
 
 # Keys a resumed run may change: how long it runs and how it reports, not what it learns.
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
-                     "run.log_every", "description"}
+                     "run.log_every", "run.flush_denormal", "description"}
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
 
 
@@ -101,6 +101,7 @@ class Trainer:
         self.cfg, self.run_dir = cfg, run_dir
         if cfg.run.threads:
             torch.set_num_threads(cfg.run.threads)
+        torch.set_flush_denormal(cfg.run.flush_denormal)
         self.device = torch.device(cfg.run.device)
         self.rng = seed_everything(cfg.run.seed)
         self.envs = make_vector_env(cfg.env)
@@ -253,7 +254,13 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
     state = None
     if resume:
         state = load_checkpoint(run_dir, cfg.run.device)
-        diff = config_diff(state["config"], to_dict(cfg))
+        # Through from_dict first: a setting added since the checkpoint was written takes its default
+        # (every new setting's default keeps the earlier behaviour), so older runs still resume.
+        try:
+            saved = to_dict(from_dict(state["config"]))
+        except ConfigError:
+            saved = state["config"]
+        diff = config_diff(saved, to_dict(cfg))
         if diff:
             raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
     save_yaml(cfg, run_dir / "config.yaml")
