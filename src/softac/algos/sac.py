@@ -84,13 +84,20 @@ class SAC:
         alpha = self.log_alpha.detach().exp()
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,
         # fp32 outputs, so every loss below is computed in fp32.)
-        action, log_prob, next_action, next_log_prob = self._sample_current_and_next(batch.obs, batch.next_obs)
+        simultaneous = cfg.actor_update == "simultaneous"
+        if simultaneous or self._stack_actor_passes:
+            action, log_prob, next_action, next_log_prob = self._sample_current_and_next(batch.obs, batch.next_obs)
+        else:
+            # a~ is drawn after the critics' step (a shared encoder the actor trains moves in that step);
+            # its noise first, so that every path draws the same numbers.
+            noise = torch.randn(batch.action.shape, device=batch.action.device)
+            with torch.no_grad():
+                next_action, next_log_prob = self.actor.sample(batch.next_obs)
         # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
         with torch.no_grad():
             next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
             y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
         # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
-        simultaneous = cfg.actor_update == "simultaneous"
         if simultaneous:
             q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
             loss_q = critic_loss(q, y)
@@ -98,6 +105,8 @@ class SAC:
             q = self.critic(batch.obs, batch.action)
             loss_q = critic_loss(q, y)
             gradient_step(self.critic_opt, loss_q)
+            if not self._stack_actor_passes:
+                action, log_prob = self.actor.sample(batch.obs, noise=noise)
             with frozen(self.critic):
                 q_pi = self.critic(batch.obs, action)
         loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)

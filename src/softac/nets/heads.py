@@ -42,11 +42,13 @@ class SquashedGaussianActor(nn.Module):
         mean, log_std = out.chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def sample(self, obs, weight_grad_rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs, weight_grad_rows: int | None = None,
+               noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]``
-        (``weight_grad_rows``: see :class:`~softac.nets.fused.FusedMLP`; the fused path only)."""
+        (``weight_grad_rows``: see :class:`~softac.nets.fused.FusedMLP`, the fused path only; ``noise``:
+        eps drawn by the caller, else a fresh standard normal)."""
         mean, log_std = self(obs, weight_grad_rows=weight_grad_rows)
-        u = mean + log_std.exp() * torch.randn_like(mean)
+        u = mean + log_std.exp() * (torch.randn_like(mean) if noise is None else noise)
         return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
 
     def act(self, obs, deterministic: bool = False) -> torch.Tensor:
