@@ -56,12 +56,14 @@ def test_the_next_action_is_the_one_bootstrapped_from():
         assert bool(keep) and algo.act({"obs": torch.tensor([[1.5]])}).item() == algo.actor.controls[a_next].item()
 
 
-def test_memory_is_stated_and_a_too_large_table_is_refused_in_one_line(capsys):
+def test_memory_is_stated_and_a_too_large_table_is_refused_in_one_line(capsys, tmp_path):
     algo = _chain_sarsa()
     assert "3 bins ^ 1 state dims = 3 one-hot features x 2 actions" in algo.summary()
-    code = cli.main(["train", "pendulum", "env.id=BipedalWalker-v3", "algo=sarsa", "run.total_steps=10"])
+    code = cli.main(["train", "pendulum", "env.id=BipedalWalker-v3", "algo=sarsa", "run.total_steps=10",
+                     f"run.out_dir={tmp_path}"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err
+    assert not any(tmp_path.iterdir())  # the refused run left no directory behind
     assert "10^24" in err and "max_memory_mb" in err and "fewer bins" in err
     space = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)})
     cfg = load_config("pendulum", ["algo=sarsa"]).algo

@@ -264,7 +264,12 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
         if diff:
             raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
     save_yaml(cfg, run_dir / "config.yaml")
-    trainer = Trainer(cfg, run_dir)
+    try:
+        trainer = Trainer(cfg, run_dir)
+    except (ConfigError, CheckpointError):
+        if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
+            shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
+        raise
     try:
         if state is not None:
             trainer.load_state_dict(state)
