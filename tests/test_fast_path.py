@@ -185,9 +185,12 @@ def test_the_actor_update_order_matters():
 
 
 def test_hand_written_update_only_for_flat_fused_nets():
-    assert SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).hand_written_gradients == (
-        SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused is not None)
+    for precision in ("auto", "fp32-fused"):  # auto is bf16 or fp32-fused: fused either way
+        assert SAC(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).hand_written_gradients
     assert not SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).hand_written_gradients
+    images = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)})
+    assert not SAC(SACConfig(hidden_sizes=(8,), cnn_channels=(4, 4, 4), encoder_features=8), images,
+                   ACT).hand_written_gradients  # an image encoder keeps autograd
 
 
 def test_bf16_update_keeps_fp32_and_tracks_reference():

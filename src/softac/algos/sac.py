@@ -12,7 +12,7 @@ from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradie
 from softac.algos.sac_fused import can_fuse, fused_update
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
-from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor, make_encoder
+from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.fused import native_bf16
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
@@ -24,10 +24,6 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     if precision == "auto":
         precision = "bf16" if native_bf16(device) else "fp32-fused"
     return FUSED_DTYPE[precision]
-
-
-def batch_size(obs: dict[str, torch.Tensor]) -> int:
-    return next(iter(obs.values())).shape[0]
 
 
 class SAC:
@@ -57,9 +53,6 @@ class SAC:
                                if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
-        # One actor pass over s and s' stacked pays off only for the fused MLP on a flat encoder (an image
-        # encoder would run its backward over the 2B rows).
-        self._stack_actor_passes = self.actor.fused is not None and isinstance(actor_encoder, FlatEncoder)
         self._online = list(self.critic.parameters())
         self._target = list(self.critic_target.parameters())
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
@@ -75,8 +68,8 @@ class SAC:
         ``algo.actor_update``: after_critic (the default) steps the critics first and J_pi reads the stepped
         critics; simultaneous takes every loss at the same parameters, then every step, as in the original
         SAC code (one graph per iteration), which lets the critic's Q(s, a) and the actor's Q(s, a~) be one
-        pass of the critic ensemble on the fused path. Either way pi(.|s) and pi(.|s') are one actor pass
-        there (the critic step does not touch the actor).
+        pass of the critic ensemble on the fused path. On state-vector tasks the hand-written update
+        (``sac_fused``) also makes pi(.|s) and pi(.|s') one actor pass.
         """
         if self.hand_written_gradients:
             return fused_update(self, batch)
@@ -85,14 +78,13 @@ class SAC:
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,
         # fp32 outputs, so every loss below is computed in fp32.)
         simultaneous = cfg.actor_update == "simultaneous"
-        if simultaneous or self._stack_actor_passes:
-            action, log_prob, next_action, next_log_prob = self._sample_current_and_next(batch.obs, batch.next_obs)
-        else:
-            # a~ is drawn after the critics' step (a shared encoder the actor trains moves in that step);
-            # its noise first, so that every path draws the same numbers.
-            noise = torch.randn(batch.action.shape, device=batch.action.device)
-            with torch.no_grad():
-                next_action, next_log_prob = self.actor.sample(batch.next_obs)
+        # a~'s noise first, so that every path (the hand-written one included) draws the same numbers; under
+        # after_critic a~ itself is drawn after the critics' step (a shared encoder the actor trains moves in it).
+        noise = torch.randn(batch.action.shape, device=batch.action.device)
+        if simultaneous:
+            action, log_prob = self.actor.sample(batch.obs, noise=noise)
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor.sample(batch.next_obs)
         # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
         with torch.no_grad():
             next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
@@ -105,8 +97,7 @@ class SAC:
             q = self.critic(batch.obs, batch.action)
             loss_q = critic_loss(q, y)
             gradient_step(self.critic_opt, loss_q)
-            if not self._stack_actor_passes:
-                action, log_prob = self.actor.sample(batch.obs, noise=noise)
+            action, log_prob = self.actor.sample(batch.obs, noise=noise)
             with frozen(self.critic):
                 q_pi = self.critic(batch.obs, action)
         loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
@@ -123,19 +114,6 @@ class SAC:
         simultaneous_gradient_steps(steps)
         polyak_(self._target, self._online, cfg.tau)
         return metrics
-
-    def _sample_current_and_next(self, obs, next_obs):
-        """a~ ~ pi(.|s) with gradients, a' ~ pi(.|s') without. Where the actor is fused and its encoder is
-        a plain concatenation, one pass over the stacked 2B rows (only the first B train the weights)."""
-        if not self._stack_actor_passes:
-            action, log_prob = self.actor.sample(obs)
-            with torch.no_grad():
-                next_action, next_log_prob = self.actor.sample(next_obs)
-            return action, log_prob, next_action, next_log_prob
-        b = batch_size(obs)
-        both, both_log_prob = self.actor.sample({k: torch.cat([obs[k], next_obs[k]]) for k in obs},
-                                                weight_grad_rows=b)
-        return both[:b], both_log_prob[:b], both[b:].detach(), both_log_prob[b:].detach()
 
     # -- checkpoints: state dicts of tensors only (loaded with weights_only=True)
     def state_dict(self) -> dict:

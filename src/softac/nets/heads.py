@@ -32,22 +32,19 @@ class SquashedGaussianActor(nn.Module):
                                                          self.activation, dtype)
         return self
 
-    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True,
-                weight_grad_rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.encoder(obs)
         if fused and self.fused is not None:
-            out = self.fused(x, weight_grad_rows)
+            out = self.fused(x)
         else:
             out = self.head(self.trunk(x)).float()
         mean, log_std = out.chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def sample(self, obs, weight_grad_rows: int | None = None,
-               noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]``
-        (``weight_grad_rows``: see :class:`~softac.nets.fused.FusedMLP`, the fused path only; ``noise``:
+    def sample(self, obs, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]`` (``noise``:
         eps drawn by the caller, else a fresh standard normal)."""
-        mean, log_std = self(obs, weight_grad_rows=weight_grad_rows)
+        mean, log_std = self(obs)
         u = mean + log_std.exp() * (torch.randn_like(mean) if noise is None else noise)
         return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
 
