@@ -3,7 +3,8 @@
 Both sides use the same settings (parking-sac-her: no walls, 100-step episodes, HER future k=4,
 batch 256, two 256-unit layers, gamma 0.95, tau 0.05, lr 1e-3, one gradient step per env step) and
 one torch thread (``--threads`` sets another count for both sides). Steps/s are measured once learning has started (random warm-up steps excluded)
-and exclude evaluation.
+and exclude evaluation; softac's one-off compile of the update (``algo.compile``, on here as in any long run) falls
+in the 100 steps between the warm-up and the timed window.
 
     .venv/bin/python bench/parking_speed.py --steps 1500 --envs 1 --precision auto --beside --repeats 3
 
@@ -46,7 +47,7 @@ def cpu_seconds() -> float:
 
 
 def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", threads: int = 1,
-                  beside: bool = False) -> tuple[float, float]:
+                  beside: bool = False, compile: str = "on") -> tuple[float, float]:
     """(steps/s, CPU ms per step) of softac over the timed window, read at the loop's train-log rows."""
     from softac.config import load_config
     from softac.log import RunLogger
@@ -66,7 +67,7 @@ def softac_window(steps: int, n_envs: int, seed: int, precision: str = "fp32", t
                                           "run.eval_episodes=1", "run.checkpoint_every=100000000",
                                           "run.log_every=100", "run.progress=false", f"run.threads={threads}",
                                           f"run.seed={seed}", f"algo.precision={precision}",
-                                          f"env.step_beside_update={str(beside).lower()}"])
+                                          f"env.step_beside_update={str(beside).lower()}", f"algo.compile={compile}"])
     with tempfile.TemporaryDirectory() as d:
         train(cfg, run_dir=Path(d) / "run")
     start = next(m for m in marks if m[0] >= START)
@@ -100,10 +101,10 @@ def sb3_window(steps: int, seed: int) -> tuple[float, float]:
 
 
 def _child(side: str, steps: int, n_envs: int, seed: int, precision: str = "fp32",
-           threads: int = 1, beside: bool = False) -> tuple[float, float]:
+           threads: int = 1, beside: bool = False, compile: str = "on") -> tuple[float, float]:
     """Time one side in a fresh process (no state shared between the two sides)."""
     out = subprocess.run([sys.executable, __file__, "--one", side, "--steps", str(steps), "--envs", str(n_envs),
-                          "--seed", str(seed), "--precision", precision, "--threads", str(threads),
+                          "--seed", str(seed), "--precision", precision, "--threads", str(threads), "--compile", compile,
                           *(["--beside"] if beside else [])],
                          capture_output=True, text=True,
                          check=True).stdout
@@ -121,13 +122,15 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads for both sides")
     p.add_argument("--beside", action="store_true",
                    help="also time softac with env.step_beside_update (the env steps in its own process during the update)")
+    p.add_argument("--compile", default="on", choices=["auto", "on", "off"],
+                   help="softac's algo.compile (on: what a long run gets; the compile falls before the timed window)")
     p.add_argument("--repeats", type=int, default=1, help="rounds, each timing every row once (medians reported)")
     p.add_argument("--one", choices=["softac", "sb3"], help=argparse.SUPPRESS)  # internal: time one side here
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     if args.one:
         rate, cpu = sb3_window(args.steps, args.seed) if args.one == "sb3" else softac_window(
-            args.steps, args.envs[0], args.seed, args.precision[0], args.threads, args.beside)
+            args.steps, args.envs[0], args.seed, args.precision[0], args.threads, args.beside, args.compile)
         print(rate, cpu)
         return
     rows: list[tuple[str, tuple]] = [] if args.no_sb3 else [("sb3 SAC+HER (1 env)", ("sb3", 1, "fp32", False))]
@@ -139,7 +142,7 @@ def main() -> None:
     results: dict[str, list[tuple[float, float]]] = {key: [] for key, _ in rows}
     for r in range(args.repeats):  # every row once per round, so slow phases of the machine hit all rows
         for key, (side, n, precision, beside) in rows:
-            results[key].append(_child(side, args.steps, n, args.seed, precision, args.threads, beside))
+            results[key].append(_child(side, args.steps, n, args.seed, precision, args.threads, beside, args.compile))
             print(f"round {r + 1}: {key}: %.1f steps/s, %.1f CPU ms/step" % results[key][-1], flush=True)
     med = {key: (float(np.median([x[0] for x in v])), float(np.median([x[1] for x in v]))) for key, v in results.items()}
     base = med.get("sb3 SAC+HER (1 env)")

@@ -8,7 +8,8 @@ gamma 0.99, tau 0.005, learned alpha, lr 3e-4, one gradient step per env step, b
 same number of steps; the runs alternate (SB3, softac, softac, SB3, ...) in one process so that
 machine noise hits both alike, and the ratio is of the medians. softac runs its real training
 loop (``softac.train.train`` with a ``Config``), SB3 its ``learn``. Only the steps after the
-warm-up (random actions, no updates) are timed.
+warm-up (random actions, no updates) are timed, and for softac not its first 200 steps with updates either:
+they hold the one-off compile of the update (``algo.compile``), printed on its own line.
 
 It then times softac's update alone (``SAC.update`` on replayed batches) against the floor: the
 same networks' forward + backward + Adam steps of one update with the SAC arithmetic (sampling,
@@ -36,6 +37,9 @@ from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig
 from softac.log import RunLogger, read_csv
 from softac.train import train
 
+# softac's first SETTLE steps with updates are not timed: with algo.compile they hold the one-off compile of the
+# update (what a long run pays once; ``auto`` compiles every run of >= 10k updates), printed on its own.
+SETTLE = 200
 HYPER = dict(gamma=0.99, tau=0.005, lr=3e-4, batch_size=256, hidden=(256, 256), buffer=1_000_000)
 
 
@@ -49,10 +53,10 @@ def softac_config(args, precision: str, run_dir: Path, beside: bool = False) -> 
         env=EnvConfig(id=args.env, step_beside_update=beside),
         algo=SACConfig(gamma=h["gamma"], tau=h["tau"], lr_actor=h["lr"], lr_critic=h["lr"], lr_alpha=h["lr"],
                        batch_size=h["batch_size"], hidden_sizes=h["hidden"], learn_alpha=True, alpha=1.0,
-                       learning_starts=args.warmup, precision=precision),
+                       learning_starts=args.warmup, precision=precision, compile=args.compile),
         buffer=BufferConfig(capacity=h["buffer"]),
         run=RunConfig(total_steps=args.warmup + args.steps, seed=args.seed, eval_every=10 ** 9, eval_episodes=1,
-                      checkpoint_every=10 ** 9, log_every=args.warmup, out_dir=str(run_dir.parent),
+                      checkpoint_every=10 ** 9, log_every=SETTLE, out_dir=str(run_dir.parent),
                       name=run_dir.name, threads=args.threads, progress=False),
         description="bench/speed.py")
 
@@ -78,8 +82,10 @@ def run_softac(args, precision: str, beside: bool = False) -> tuple[float, float
     finally:
         RunLogger.log = write
     at = {int(r["step"]): r["time"] for r in rows}
-    start, end = args.warmup, args.warmup + args.steps
-    return args.steps / (at[end] - at[start]), args.steps / (cpu_at[end] - cpu_at[start])
+    start, end = args.warmup + SETTLE, args.warmup + args.steps
+    print(f"         softac's first {SETTLE} steps with updates: {at[start] - at[args.warmup]:.1f} s "
+          f"(compile={args.compile})", flush=True)
+    return (end - start) / (at[end] - at[start]), (end - start) / (cpu_at[end] - cpu_at[start])
 
 
 def run_sb3(args) -> tuple[float, float]:
@@ -127,9 +133,10 @@ def floor_step(algo: SAC, batch) -> None:
 
 def time_updates(args, precision: str, repeats: int = 7, n: int = 50) -> tuple[float, float]:
     """(updates/s of SAC.update, updates/s of the floor), medians of interleaved blocks."""
-    cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision)
+    cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision, compile=args.compile)
     space, buf = _filled_buffer(cfg)
     algo = SAC(cfg, space, 4)
+    algo.compile_update(10 ** 9)  # as a long run would
     upd, flo = [], []
     for _ in range(5):
         algo.update(buf.sample())
@@ -160,12 +167,12 @@ def main(argv=None) -> int:
     p.add_argument("--no-floor", action="store_true", help="skip the update-vs-floor timing")
     p.add_argument("--beside", action="store_true",
                    help="also time softac with env.step_beside_update (the env steps in its own process during the update)")
-    p.add_argument("--compile", action="store_true",
-                   help="also time torch.compile(SAC.update) (compile time, then updates/s) against eager")
+    p.add_argument("--compile", default="on", choices=["auto", "on", "off"],
+                   help="softac's SACConfig.compile (on: what a long run gets; the bench's runs are short)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
-          f"{args.warmup}-step warm-up, softac precision={args.precision}; {load()}", flush=True)
+          f"{args.warmup}-step warm-up, softac precision={args.precision} compile={args.compile}; {load()}", flush=True)
 
     if not args.updates_only:
         # Wall-clock rate is what a user sees; the CPU-time rate (steps per CPU second of this process)
@@ -201,36 +208,7 @@ def main(argv=None) -> int:
         u, f = time_updates(args, precision)
         print(f"update alone ({precision}): {u:.0f} updates/s ({1e3 / u:.2f} ms); floor (same networks' fwd+bwd+Adam): "
               f"{f:.0f}/s ({1e3 / f:.2f} ms); update at {100 * u / f:.0f}% of the floor rate   ({load()})", flush=True)
-    if args.compile:
-        for precision in dict.fromkeys(["fp32", args.precision]):
-            print(time_compiled(precision), flush=True)
     return 0
-
-
-def time_compiled(precision: str, n: int = 50) -> str:
-    """torch.compile of the whole update: its compile time and its rate against eager, interleaved."""
-    cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision)
-    space, buf = _filled_buffer(cfg)
-    algo = SAC(cfg, space, 4)
-    compiled = torch.compile(algo.update)
-    t = time.perf_counter()
-    try:
-        for _ in range(3):
-            compiled(buf.sample())
-    except Exception as e:  # noqa: BLE001 - a failed compile is a result to report, not a crash
-        return f"torch.compile ({precision}): fails after {time.perf_counter() - t:.0f} s: {type(e).__name__}: " \
-               f"{str(e).splitlines()[0][:120]}"
-    compile_s = time.perf_counter() - t
-    rates: dict[str, list[float]] = {"eager": [], "compiled": []}
-    for _ in range(5):
-        for name, f in (("eager", algo.update), ("compiled", compiled)):
-            t = time.perf_counter()
-            for _ in range(n):
-                f(buf.sample())
-            rates[name].append(n / (time.perf_counter() - t))
-    e, c = statistics.median(rates["eager"]), statistics.median(rates["compiled"])
-    return (f"torch.compile ({precision}): compile {compile_s:.0f} s, then {c:.0f} updates/s against eager {e:.0f}/s "
-            f"({c / e:.2f}x)   ({load()})")
 
 
 if __name__ == "__main__":

@@ -151,6 +151,47 @@ def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update
         torch.testing.assert_close(s_fast["critic_opt"]["state"][k]["exp_avg_sq"], v["exp_avg_sq"], rtol=1e-3, atol=1e-9)
 
 
+@pytest.mark.parametrize("variant", [dict(actor_update="after_critic"),
+                                     dict(actor_update="simultaneous", aggregation="median", n_critics=3,
+                                          learn_alpha=False, alpha=0.3, reward_scale=2.0)],
+                         ids=["after_critic-min", "simultaneous-median3-fixed"])
+def test_compiled_update_matches_reference(variant):
+    """torch.compile of the hand-written update (Inductor's kernels, Adam written as tensor ops) takes the
+    reference path's steps; the optimizer state it writes is the one a checkpoint and ``opt.step()`` read."""
+    ref, fast = _pair("fp32-fused", compile="on", **variant)
+    assert fast.compile_update() and fast._hand_written.compiled
+    buf = _buffer()
+    m_ref, m_fast = _updates(ref, buf, 3), _updates(fast, buf, 3)
+    assert fast._hand_written.compiled  # it did not fall back to eager
+    for a, b in zip(m_ref, m_fast):
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
+    s_ref, s_fast = ref.state_dict(), fast.state_dict()
+    for part in ("actor", "critic", "critic_target"):
+        for k in s_ref[part]:
+            torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(s_fast["log_alpha"], s_ref["log_alpha"])
+    for part in ("critic_opt", "actor_opt"):
+        for k, v in s_ref[part]["state"].items():
+            torch.testing.assert_close(s_fast[part]["state"][k]["step"], v["step"])
+            torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
+
+
+def test_compile_policy():
+    """auto compiles only runs long enough to pay the compile back; off never; the eager default elsewhere."""
+    from softac.algos.sac import COMPILE_MIN_UPDATES
+
+    auto = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
+    assert not auto.compile_update(COMPILE_MIN_UPDATES - 1) and not auto._hand_written.compiled
+    assert not auto.compile_update(None)
+    assert auto.compile_update(COMPILE_MIN_UPDATES) and auto._hand_written.compiled
+    off = SAC(SACConfig(hidden_sizes=(8,), compile="off"), SPACE, ACT)
+    assert not off.compile_update(10 ** 9)
+    ref = SAC(SACConfig(hidden_sizes=(8,), precision="fp32", compile="on"), SPACE, ACT)
+    assert not ref.compile_update(10 ** 9)  # the autograd reference path is never compiled
+
+
 def test_fused_weight_grad_rows_match_two_passes():
     """One fused pass over stacked rows, weight gradients from rows :B only, gives the critic step's weight
     gradients and the frozen actor-step input gradients of two separate autograd passes."""

@@ -140,6 +140,11 @@ class SACConfig:
     fp32 master weights, gradients and losses), ``fp32-fused`` (the same kernels in float32: the fastest choice
     on CPUs without bfloat16 units), ``fp32`` (plain autograd modules in float32, the reference path);
     ``auto`` is bf16 where the device has native bfloat16 matmuls, else fp32-fused."""
+    compile: Literal["auto", "on", "off"] = "auto"
+    """Compile the hand-written update (state-vector tasks on the fused path) with torch.compile: Inductor turns
+    the small ops around the matmuls into a few C++ kernels, ~1.5x faster on this CPU, after a one-off compile of
+    ~15 s (cached on disk). ``auto``: compiled when the run makes at least 10k updates; ``on`` always (it needs a
+    C++ compiler); ``off``: eager."""
 
 
 @dataclass(frozen=True)

@@ -9,11 +9,23 @@ import gymnasium as gym
 import torch
 
 from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
-from softac.algos.sac_fused import can_fuse, fused_update
+from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.fused import native_bf16
+
+# Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
+# (~3 s from the on-disk cache) and saves ~1.5 ms per update, so it pays back after ~10k updates.
+COMPILE_MIN_UPDATES = 10_000
+
+
+def compiler_available() -> bool:
+    """Whether Inductor can build CPU kernels here (it needs a C++ compiler)."""
+    import shutil
+
+    return any(shutil.which(c) for c in ("g++", "c++", "clang++"))
+
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
 FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
@@ -57,6 +69,20 @@ class SAC:
         self._target = list(self.critic_target.parameters())
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
         self.hand_written_gradients = can_fuse(self)
+        self._hand_written = HandWrittenUpdate(self) if self.hand_written_gradients else None
+
+    def compile_update(self, total_updates: int | None = None) -> bool:
+        """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes at least
+        ``COMPILE_MIN_UPDATES`` updates, which pay back the one-off compile); returns whether it is compiled."""
+        mode = self.cfg.compile
+        wanted = mode == "on" or (mode == "auto" and total_updates is not None and total_updates >= COMPILE_MIN_UPDATES)
+        if not (wanted and self._hand_written is not None and compiler_available()):
+            if mode == "on" and self._hand_written is not None and not compiler_available():
+                raise RuntimeError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
+                                   "install one or set algo.compile=auto or off")
+            return False
+        self._hand_written.compile(strict=mode == "on")
+        return True
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -72,7 +98,7 @@ class SAC:
         (``sac_fused``) also makes pi(.|s) and pi(.|s') one actor pass.
         """
         if self.hand_written_gradients:
-            return fused_update(self, batch)
+            return self._hand_written(batch)
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,

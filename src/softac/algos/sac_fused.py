@@ -22,9 +22,13 @@ Gradients (``B`` rows, ``N`` critics, a = tanh(u), u = mu + sigma eps, alpha det
 
 from __future__ import annotations
 
+import time
+import warnings
+from dataclasses import dataclass
+from functools import partial
+
 import torch
 
-from softac.algos.common import optimizer_step
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
 from softac.nets.fused import mlp_backward, mlp_forward
@@ -57,77 +61,107 @@ def can_fuse(sac) -> bool:
         return False
     ids = lambda ps: {id(p) for p in ps}
     groups = [(sac.actor_opt, actor.fused._masters), (sac.critic_opt, critic.fused._masters)]
-    return all(ids(p for g in o.param_groups for p in g["params"]) == ids(m) for o, m in groups)
+    opts = [o for o, _ in groups] + ([sac.alpha_opt] if sac.alpha_opt is not None else [])
+    return (all(ids(p for g in o.param_groups for p in g["params"]) == ids(m) for o, m in groups)
+            and all(can_step_directly(o) for o in opts))
 
 
-def _critic_step(sac, grads: list[torch.Tensor]) -> None:
-    for p, g in zip(sac.critic.fused._masters, grads):
-        p.grad = g
-    optimizer_step(sac.critic_opt)
+@dataclass(frozen=True)
+class StepSpec:
+    """Everything static about one SAC's update: Python constants that a compiled step specialises on."""
+
+    activation: str
+    aggregation: str
+    actor_update: str
+    n_act: int
+    log_std_min: float
+    log_std_max: float
+    reward_scale: float
+    dtype: torch.dtype  # the matmul dtype of the fused MLPs
+    tau: float
+    target_entropy: float
+    learn_alpha: bool
+    adam: tuple  # (lr, beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
 
 
-@torch.no_grad()
-def fused_update(sac, batch) -> dict[str, torch.Tensor]:
-    """The same step as ``SAC.update`` (``algo.actor_update`` decides whether the actor's loss reads the
-    critics before or after their step), with the gradients computed by hand."""
-    cfg, actor, critic = sac.cfg, sac.actor, sac.critic
-    alpha = sac.log_alpha.detach().exp()
-    b = batch.action.shape[0]
-    n_act = batch.action.shape[-1]
+def adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
+    """Adam in place. Eager: torch's fused kernel (the step ``Adam.step`` takes). Compiled: the same
+    equations as tensor ops, which Inductor fuses into the update's kernels (it cannot trace the fused one):
+        m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
+        theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)."""
+    torch._foreach_add_(steps, 1)
+    if not torch.compiler.is_compiling():
+        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
+                           beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False, grad_scale=None,
+                           found_inf=None)
+        return
+    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+        if weight_decay:
+            g = g + weight_decay * p
+        m.lerp_(g, 1 - beta1)
+        v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+        denom = v.sqrt() / (1 - beta2 ** t).sqrt() + eps
+        p.sub_(m / denom * (lr / (1 - beta1 ** t)))
+
+
+def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
+             action, reward, discount, eps) -> dict[str, torch.Tensor]:
+    """One SAC update as a pure function of tensors, written in place into them.
+
+    ``actor`` / ``critic``: ``(masters, exp_avgs, exp_avg_sqs, steps)``, masters being the fused MLP's weights
+    then biases (fp32); ``target``: the target critics' masters; ``alpha_state``: ``(log_alpha, exp_avg,
+    exp_avg_sq, step)``; ``x_*``: encoded observations; ``eps``: the reparameterisation noise of pi(.|s) and
+    pi(.|s'), ``[2B, A]``. Returns the metrics (tensors, no host sync)."""
+    b, n_act = action.shape[0], spec.n_act
+    cast = (lambda ts: ts) if spec.dtype == torch.float32 else (lambda ts: [t.to(spec.dtype) for t in ts])
+    log_alpha = alpha_state[0]
+    alpha = log_alpha.exp()
+    lr_a, lr_c, lr_alpha = spec.adam
 
     # pi(.|s) and pi(.|s') in one pass of the actor (rows :B are s and train the actor).
-    fa = actor.fused
-    wa = fa._compute_tensors()
-    n_layers = len(fa.weights)
-    x = torch.cat([actor.encoder(batch.obs), actor.encoder(batch.next_obs)])
-    out, saved_a = mlp_forward(fa.activation, x, wa[:n_layers], wa[n_layers:])
+    n_a = len(actor[0]) // 2
+    wa = cast(actor[0])
+    out, saved_a = mlp_forward(spec.activation, torch.cat([x_actor, x_actor_next]), wa[:n_a], wa[n_a:])
     mean, raw_log_std = out[:, :n_act], out[:, n_act:]
-    log_std = raw_log_std.clamp(actor.log_std_min, actor.log_std_max)
+    log_std = raw_log_std.clamp(spec.log_std_min, spec.log_std_max)
     std = log_std.exp()
-    eps = torch.randn_like(mean)
     u = mean + std * eps
     a = torch.tanh(u)
     log_prob_all = squashed_gaussian_log_prob(mean, log_std, u)
     log_prob, next_log_prob = log_prob_all[:b], log_prob_all[b:]
 
     # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s'))
-    ft = sac.critic_target.fused
-    wt = ft._compute_tensors()
-    xt = torch.cat([sac.critic_target.encoder(batch.next_obs), a[b:]], -1)
-    next_q = aggregate(mlp_forward(ft.activation, xt, wt[:len(ft.weights)], wt[len(ft.weights):])[0].squeeze(-1),
-                       cfg.aggregation)
-    y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+    n_c = len(critic[0]) // 2
+    wt = cast(target)
+    q_next = mlp_forward(spec.activation, torch.cat([x_target_next, a[b:]], -1), wt[:n_c], wt[n_c:])[0]
+    y = soft_target(spec.reward_scale * reward, discount, aggregate(q_next.squeeze(-1), spec.aggregation),
+                    next_log_prob, alpha)
 
-    fc = critic.fused
-    n_c = len(fc.weights)
-    feats = critic.encoder(batch.obs)
-    x_q, x_pi = torch.cat([feats, batch.action], -1), torch.cat([feats, a[:b]], -1)
-    metrics: dict[str, torch.Tensor] = {}
-    if cfg.actor_update == "simultaneous":
+    x_q, x_pi = torch.cat([x_critic, action], -1), torch.cat([x_critic, a[:b]], -1)
+    wc = cast(critic[0])
+    if spec.actor_update == "simultaneous":
         # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
-        wc = fc._compute_tensors()
-        q_both, saved_c = mlp_forward(fc.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
+        q_both, saved_c = mlp_forward(spec.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
         q_both = q_both.squeeze(-1)
         q, q_pi = q_both[:, :b], q_both[:, b:]
-        grad_q = torch.cat([(q - y) / b, aggregate_weights(q_pi, cfg.aggregation) / -b], 1).unsqueeze(-1)
-        dxc, dwc, dbc = mlp_backward(fc.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
-        _critic_step(sac, dwc + dbc)
+        grad_q = torch.cat([(q - y) / b, aggregate_weights(q_pi, spec.aggregation) / -b], 1).unsqueeze(-1)
+        dxc, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
+        adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         grad_action = dxc[b:, -n_act:]
     else:
-        # The critics' step first, then Q(s, a~) on the stepped critics (their bf16 copies refreshed).
-        wc = fc._compute_tensors()
-        q, saved_c = mlp_forward(fc.activation, x_q, wc[:n_c], wc[n_c:])
+        # The critics' step first, then Q(s, a~) on the stepped critics.
+        q, saved_c = mlp_forward(spec.activation, x_q, wc[:n_c], wc[n_c:])
         q = q.squeeze(-1)
-        _, dwc, dbc = mlp_backward(fc.activation, saved_c, wc[:n_c], ((q - y) / b).unsqueeze(-1))
-        _critic_step(sac, dwc + dbc)
-        wc = fc._compute_tensors()
-        q_pi, saved_pi = mlp_forward(fc.activation, x_pi, wc[:n_c], wc[n_c:])
+        _, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], ((q - y) / b).unsqueeze(-1))
+        adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
+        wc = cast(critic[0])
+        q_pi, saved_pi = mlp_forward(spec.activation, x_pi, wc[:n_c], wc[n_c:])
         q_pi = q_pi.squeeze(-1)
-        grad_pi = (aggregate_weights(q_pi, cfg.aggregation) / -b).unsqueeze(-1)
-        dxc, _, _ = mlp_backward(fc.activation, saved_pi, wc[:n_c], grad_pi, need_x=True, need_w=False)
+        grad_pi = (aggregate_weights(q_pi, spec.aggregation) / -b).unsqueeze(-1)
+        dxc, _, _ = mlp_backward(spec.activation, saved_pi, wc[:n_c], grad_pi, need_x=True, need_w=False)
         grad_action = dxc[:, -n_act:]
-    loss_q = critic_loss(q, y)
-    loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
+    metrics = {"loss_q": critic_loss(q, y), "loss_pi": actor_loss(log_prob, aggregate(q_pi, spec.aggregation), alpha),
+               "alpha": alpha, "q": q.mean(), "entropy": -log_prob.mean()}
 
     # Actor backward, rows :B: through tanh, the reparameterisation, the log-prob and the clamp.
     a_cur, std_eps = a[:b], std[:b] * eps[:b]
@@ -135,17 +169,101 @@ def fused_update(sac, batch) -> dict[str, torch.Tensor]:
     grad_u = grad_action * (1.0 - a_cur * a_cur) + (2.0 * dlog_prob) * a_cur
     grad_log_std = grad_u * std_eps - dlog_prob
     raw = raw_log_std[:b]
-    grad_log_std = grad_log_std * ((raw >= actor.log_std_min) & (raw <= actor.log_std_max))
-    _, dwa, dba = mlp_backward(fa.activation, saved_a, wa[:n_layers], torch.cat([grad_u, grad_log_std], -1),
-                               rows=b)
-
-    metrics.update(loss_q=loss_q, loss_pi=loss_pi, alpha=alpha, q=q.mean(), entropy=-log_prob.mean())
-    for p, g in zip(fa._masters, dwa + dba):
-        p.grad = g
-    optimizer_step(sac.actor_opt)
-    if sac.alpha_opt is not None:
-        metrics["loss_alpha"] = alpha_loss(sac.log_alpha, log_prob, sac.target_entropy)
-        sac.log_alpha.grad = -(log_prob + sac.target_entropy).mean()
-        optimizer_step(sac.alpha_opt)
-    polyak_(sac._target, sac._online, cfg.tau)
+    grad_log_std = grad_log_std * ((raw >= spec.log_std_min) & (raw <= spec.log_std_max))
+    _, dwa, dba = mlp_backward(spec.activation, saved_a, wa[:n_a], torch.cat([grad_u, grad_log_std], -1), rows=b)
+    adam_(actor[0], dwa + dba, *actor[1:], *lr_a)
+    if spec.learn_alpha:
+        metrics["loss_alpha"] = alpha_loss(log_alpha, log_prob, spec.target_entropy)
+        adam_([log_alpha], [-(log_prob + spec.target_entropy).mean()], *([t] for t in alpha_state[1:]), *lr_alpha)
+    polyak_(target, critic[0], spec.tau)
     return metrics
+
+
+def _adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
+    """``(exp_avgs, exp_avg_sqs, steps)`` of ``params`` in ``opt``'s state, created as torch's fused Adam
+    creates them on its first step (so checkpoints and a later ``opt.step()`` read them unchanged)."""
+    for p in params:
+        if not opt.state.get(p):
+            opt.state[p] = {"step": torch.zeros((), dtype=torch.float32, device=p.device),
+                            "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                            "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
+    states = [opt.state[p] for p in params]
+    return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
+
+
+def _hyper(opt: torch.optim.Adam) -> tuple:
+    g = opt.param_groups[0]
+    return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
+
+
+def can_step_directly(opt) -> bool:
+    """Whether ``opt`` is a plain fused Adam over one param group, whose step ``sac_step`` can take itself."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return False
+    g = opt.param_groups[0]
+    return bool(g.get("fused")) and not (g["amsgrad"] or g["maximize"] or g["capturable"] or g["differentiable"]
+                                         or g.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
+                                         or opt._optimizer_step_post_hooks or isinstance(g["lr"], torch.Tensor))
+
+
+# Inductor options tried in turn at the first compiled call.
+COMPILE_OPTIONS = ({"cpp_wrapper": True}, {})
+
+
+class HandWrittenUpdate:
+    """``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
+    turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, BENCHMARKS.md)."""
+
+    def __init__(self, sac):
+        cfg = sac.cfg
+        self.sac = sac
+        alpha_hyper = _hyper(sac.alpha_opt) if sac.alpha_opt is not None else None
+        self.spec = StepSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
+                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
+                             cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
+                             (_hyper(sac.actor_opt), _hyper(sac.critic_opt), alpha_hyper))
+        self.step = partial(sac_step, self.spec)
+        self.compiled, self._strict, self._first = False, False, False
+        self.compile_seconds: float | None = None
+
+    def compile(self, strict: bool = False) -> None:
+        """Compile at the first call; if that fails, fall back to the eager step with a warning (``strict``: raise)."""
+        self.compiled, self._strict, self._first = True, strict, True
+
+    def _first_compiled_call(self, args):
+        """Compile and run: Inductor with its C++ wrapper (~5 % faster than its Python one), else without it,
+        else eager. (fullgraph: a failed compile fails before any tensor is written.)"""
+        self._first, why = False, ""
+        t = time.perf_counter()
+        for options in COMPILE_OPTIONS:
+            step = torch.compile(partial(sac_step, self.spec), fullgraph=True, dynamic=False, options=options)
+            try:
+                metrics = step(*args)
+            except Exception as e:  # noqa: BLE001 - any compiler failure: the eager step computes the same
+                why = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"[:200]
+                continue
+            self.step, self.compile_seconds = step, time.perf_counter() - t
+            print(f"compiled the SAC update in {self.compile_seconds:.1f} s", flush=True)
+            return metrics
+        if self._strict:
+            raise RuntimeError(f"algo.compile=on: torch.compile failed ({why}); set algo.compile=off")
+        warnings.warn(f"torch.compile of the SAC update failed ({why}); running it eagerly", stacklevel=3)
+        self.compiled = False
+        return self.step(*args)
+
+    def __call__(self, batch) -> dict[str, torch.Tensor]:
+        sac = self.sac
+        actor, critic, target = sac.actor.fused._masters, sac.critic.fused._masters, sac.critic_target.fused._masters
+        la = sac.log_alpha
+        alpha_state = (la, *([t[0] for t in _adam_tensors(sac.alpha_opt, [la])] if sac.alpha_opt is not None else []))
+        eps = torch.randn(2 * batch.action.shape[0], self.spec.n_act, device=batch.action.device)
+        args = ((actor, *_adam_tensors(sac.actor_opt, actor)), (critic, *_adam_tensors(sac.critic_opt, critic)),
+                target, alpha_state, sac.actor.encoder(batch.obs), sac.actor.encoder(batch.next_obs),
+                sac.critic.encoder(batch.obs), sac.critic_target.encoder(batch.next_obs), batch.action,
+                batch.reward, batch.discount, eps)
+        with torch.no_grad():
+            metrics = self._first_compiled_call(args) if self._first else self.step(*args)
+        # Compiled kernels write the tensors without bumping their version counters, which the fused MLPs'
+        # low-precision copies (used by autograd callers such as export) rely on.
+        torch.autograd.graph.increment_version(actor + critic + target + [la])
+        return metrics

@@ -54,7 +54,7 @@ def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | 
     """act(h W + b) (``activation`` None: no activation); in place where that saves a kernel."""
     if w.dim() == 2:  # nn.Linear layout [out, in]
         if (activation == "relu" and _MKLDNN_LINEAR_RELU and h.device.type == "cpu" and w.dtype == torch.bfloat16
-                and h.is_contiguous()):
+                and h.is_contiguous() and not torch.compiler.is_compiling()):  # (Inductor fuses its own)
             return torch.ops.mkldnn._linear_pointwise(h, w, b, "relu", [], "")
         z = torch.addmm(b, h, w.t())
     else:

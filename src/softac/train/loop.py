@@ -109,6 +109,9 @@ class Trainer:
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
+        if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
+            a = cfg.algo
+            self.algo.compile_update(max(0, cfg.run.total_steps - a.learning_starts) // a.update_every * a.gradient_steps)
         # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
         self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device) if self.off_policy else None
         if self.off_policy and self.buffer is None:
