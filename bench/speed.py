@@ -5,8 +5,9 @@
 
 Both learners train on BipedalWalker-v3 with the same hyper-parameters (256x256 nets, batch 256,
 gamma 0.99, tau 0.005, learned alpha, lr 3e-4, one gradient step per env step, buffer 1e6) for the
-same number of steps; the runs alternate (SB3, softac, softac, SB3, ...) in one process so that
-machine noise hits both alike, and the ratio is of the medians. softac runs its real training
+same number of steps; the runs alternate (SB3, softac, softac, SB3, ...), each in a fresh process (a learner
+run earlier in the same process slows the next: softac ran 13 % slower after SB3 runs in its process; with
+``--same-process`` they share one), so that machine noise hits both alike, and the ratio is of the medians. softac runs its real training
 loop (``softac.train.train`` with a ``Config``), SB3 its ``learn``. Only the steps after the
 warm-up (random actions, no updates) are timed, and for softac not its first 200 steps with updates either:
 they hold the one-off compile of the update (``algo.compile``), printed on its own line.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -153,6 +155,20 @@ def time_updates(args, precision: str, repeats: int = 7, n: int = 50) -> tuple[f
     return statistics.median(upd), statistics.median(flo)
 
 
+def run_side(args, who: str) -> tuple[float, float]:
+    """(wall, CPU) rates of one run of ``who`` (sb3, softac or beside): in a fresh process unless --same-process."""
+    if args.same_process or args.one:
+        return run_sb3(args) if who == "sb3" else run_softac(args, args.precision, who == "beside")
+    argv = [sys.executable, __file__, "--one", who, "--steps", str(args.steps), "--warmup", str(args.warmup),
+            "--threads", str(args.threads), "--env", args.env, "--seed", str(args.seed), "--precision", args.precision,
+            "--compile", args.compile]
+    out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.strip().splitlines()
+    for line in out[:-1]:
+        print(line, flush=True)
+    wall, cpu = out[-1].split()
+    return float(wall), float(cpu)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=10_000, help="timed env steps per run (after the warm-up)")
@@ -169,8 +185,13 @@ def main(argv=None) -> int:
                    help="also time softac with env.step_beside_update (the env steps in its own process during the update)")
     p.add_argument("--compile", default="on", choices=["auto", "on", "off"],
                    help="softac's SACConfig.compile (on: what a long run gets; the bench's runs are short)")
+    p.add_argument("--same-process", action="store_true", help="run every side in this process (the old way)")
+    p.add_argument("--one", choices=["sb3", "softac", "beside"], help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.one:
+        print(*run_side(args, args.one))
+        return 0
     print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
           f"{args.warmup}-step warm-up, softac precision={args.precision} compile={args.compile}; {load()}", flush=True)
 
@@ -185,7 +206,7 @@ def main(argv=None) -> int:
                 if who == "sb3" and args.no_sb3:
                     continue
                 before = load()
-                wall, cpu = run_sb3(args) if who == "sb3" else run_softac(args, args.precision, who == "beside")
+                wall, cpu = run_side(args, who)
                 rates[who].append((wall, cpu))
                 print(f"pair {i + 1}  {who:7s} {wall:7.1f} env steps/s wall, {cpu:7.1f} per CPU-second   "
                       f"({before} -> {load()})", flush=True)

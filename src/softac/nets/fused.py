@@ -50,6 +50,13 @@ def _mkldnn_linear_relu_available() -> bool:
 _MKLDNN_LINEAR_RELU = _mkldnn_linear_relu_available()
 
 
+def _as_reduction(w: torch.Tensor) -> bool:
+    """Whether an ensemble layer with one output (the critics' Q head) runs as a multiply-and-sum instead of a
+    matmul: compiled, Inductor fuses it into the kernels around it, where a [N, B, H] x [N, H, 1] matmul is a
+    whole kernel launch for ~0.1 % of the FLOPs. (Eager, a bf16 elementwise pass is slower than the matmul.)"""
+    return w.dim() == 3 and w.shape[-1] == 1 and torch.compiler.is_compiling()
+
+
 def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | None) -> torch.Tensor:
     """act(h W + b) (``activation`` None: no activation); in place where that saves a kernel."""
     if w.dim() == 2:  # nn.Linear layout [out, in]
@@ -60,7 +67,10 @@ def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | 
     else:
         if h.dim() == 2:  # one input shared by the N members
             h = h.expand(w.shape[0], *h.shape)
-        z = torch.baddbmm(b, h, w)
+        if _as_reduction(w):
+            z = (h.float() * w.transpose(1, 2).float()).sum(-1, keepdim=True) + b.float()
+        else:
+            z = torch.baddbmm(b, h, w)
     return z if activation is None else _FORWARD[activation](z)
 
 
@@ -113,6 +123,15 @@ def mlp_backward(activation: str, saved: list[torch.Tensor], ws, grad_out: torch
         if sl.stop is not None and g.dim() == 3:
             # (a row slice of [N, R, F] is strided per member; bmm takes a slow path on it, 2x the copy)
             gr, hr = gr.contiguous(), hr.contiguous()
+        if _as_reduction(w) and h.dim() == 3:  # the Q head (see _as_reduction): sums and products, no matmuls
+            gf, hf = gr.float(), hr.float()
+            if need_w[i]:
+                dws[i] = (hf * gf).sum(1, keepdim=True).transpose(1, 2).contiguous()
+            if need_b[i]:
+                dbs[i] = gf.sum(1, keepdim=True)
+            if i > 0 or need_x:
+                g = (g.float() * w.transpose(1, 2).float()).to(ws[0].dtype)
+            continue
         if need_w[i]:
             if w.dim() == 2:
                 dws[i] = torch.mm(gr.t(), hr).float()
