@@ -63,12 +63,15 @@ def _layer(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, activation: str | 
         if (activation == "relu" and _MKLDNN_LINEAR_RELU and h.device.type == "cpu" and w.dtype == torch.bfloat16
                 and h.is_contiguous() and not torch.compiler.is_compiling()):  # (Inductor fuses its own)
             return torch.ops.mkldnn._linear_pointwise(h, w, b, "relu", [], "")
-        z = torch.addmm(b, h, w.t())
+        # (compiled, the bias goes into the kernel Inductor fuses after the matmul, with the activation)
+        z = torch.mm(h, w.t()) + b if torch.compiler.is_compiling() else torch.addmm(b, h, w.t())
     else:
         if h.dim() == 2:  # one input shared by the N members
             h = h.expand(w.shape[0], *h.shape)
         if _as_reduction(w):
             z = (h.float() * w.transpose(1, 2).float()).sum(-1, keepdim=True) + b.float()
+        elif torch.compiler.is_compiling():
+            z = torch.bmm(h, w) + b
         else:
             z = torch.baddbmm(b, h, w)
     return z if activation is None else _FORWARD[activation](z)
