@@ -131,16 +131,16 @@ def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_acto
     log_prob, next_log_prob = log_prob_all[:b], log_prob_all[b:]
 
     # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s'))
-    n_c = len(critic[0]) // 2
-    wt = cast(target)
-    q_next = mlp_forward(spec.activation, torch.cat([x_target_next, a[b:]], -1), wt[:n_c], wt[n_c:])[0]
-    y = soft_target(spec.reward_scale * reward, discount, aggregate(q_next.squeeze(-1), spec.aggregation),
-                    next_log_prob, alpha)
-
+    n_c, n = len(critic[0]) // 2, critic[0][0].shape[0]
+    target_of = lambda q_next: soft_target(spec.reward_scale * reward, discount,
+                                           aggregate(q_next, spec.aggregation), next_log_prob, alpha)
     x_q, x_pi = torch.cat([x_critic, action], -1), torch.cat([x_critic, a[:b]], -1)
-    wc = cast(critic[0])
+    x_next = torch.cat([x_target_next, a[b:]], -1)
     if spec.actor_update == "simultaneous":
+        wt = cast(target)
+        y = target_of(mlp_forward(spec.activation, x_next, wt[:n_c], wt[n_c:])[0].squeeze(-1))
         # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
+        wc = cast(critic[0])
         q_both, saved_c = mlp_forward(spec.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
         q_both = q_both.squeeze(-1)
         q, q_pi = q_both[:, :b], q_both[:, b:]
@@ -149,11 +149,17 @@ def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_acto
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         grad_action = dxc[b:, -n_act:]
     else:
-        # The critics' step first, then Q(s, a~) on the stepped critics.
-        q, saved_c = mlp_forward(spec.activation, x_q, wc[:n_c], wc[n_c:])
-        q = q.squeeze(-1)
-        _, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], ((q - y) / b).unsqueeze(-1))
+        # Q_i(s, a) and Q_targ,i(s', a') in one pass of a 2N-member ensemble (the N critics, then their targets):
+        # one matmul per layer instead of two; only the first N members are differentiated.
+        w_both = [torch.cat([o, t]) for o, t in zip(cast(critic[0]), cast(target))]
+        x_both = torch.cat([x_q.expand(n, *x_q.shape), x_next.expand(n, *x_next.shape)])
+        out, saved = mlp_forward(spec.activation, x_both, w_both[:n_c], w_both[n_c:])
+        out = out.squeeze(-1)
+        q, y = out[:n], target_of(out[n:])
+        _, dwc, dbc = mlp_backward(spec.activation, [t[:n] for t in saved], [w[:n] for w in w_both[:n_c]],
+                                   ((q - y) / b).unsqueeze(-1))
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
+        # Then Q(s, a~) on the stepped critics.
         wc = cast(critic[0])
         q_pi, saved_pi = mlp_forward(spec.activation, x_pi, wc[:n_c], wc[n_c:])
         q_pi = q_pi.squeeze(-1)
