@@ -17,11 +17,18 @@ from softac.config import ConfigError, Config, SACConfig, field_docs, load_confi
     (["envv.id=x"], "unknown key 'envv': did you mean 'env'"),
     (["algo=sacc"], "algo.name: unknown learner 'sacc'"),
     (["run.total_steps"], "expected key=value"),
+    (["algo.compile=maybe"], "expected one of 'auto', 'on', 'off'"),
 ])
 def test_bad_overrides_give_one_line(override, needle):
     with pytest.raises(ConfigError) as e:
         load_config("pendulum", override)
     assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_on_and_off_stay_words():
+    """YAML 1.1 reads a bare on / off as a bool; a setting whose values are 'on' / 'off' still gets the word."""
+    assert load_config("pendulum", ["algo.compile=on"]).algo.compile == "on"
+    assert load_config("pendulum", ["algo.compile=off"]).algo.compile == "off"
 
 
 def test_unknown_preset_suggests_closest():

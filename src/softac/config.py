@@ -393,6 +393,8 @@ def _coerce(value, tp, key):
                 pass
         raise bad
     if origin is Literal:
+        if isinstance(value, bool) and {"on", "off"} <= set(typing.get_args(tp)):
+            value = "on" if value else "off"  # YAML 1.1 reads a bare on / off (and yes / no) as a bool
         if value not in typing.get_args(tp):
             close = difflib.get_close_matches(str(value), [str(a) for a in typing.get_args(tp)], 1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
