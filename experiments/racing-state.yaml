@@ -3,3 +3,4 @@ extends: racing-asymmetric
 algo:
   actor_keys: [state]
   critic_keys: [state]
+  precision: auto  # no image encoder: the hand-written (compiled) update, not the pixel agents' fp32 autograd
