@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -13,6 +14,7 @@ from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+from softac.nets.cnn import frames_to_float
 from softac.nets.fused import native_bf16
 
 # Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
@@ -36,6 +38,16 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     if precision == "auto":
         precision = "bf16" if native_bf16(device) else "fp32-fused"
     return FUSED_DTYPE[precision]
+
+
+def _frames_as_float(batch):
+    """``batch`` with its uint8 frame-stack leaves as the CNN's float input (see ``frames_to_float``)."""
+    conv = lambda obs: {k: frames_to_float(v) if v.dtype == torch.uint8 and v.dim() == 4 else v for k, v in obs.items()}
+    if not any(v.dtype == torch.uint8 for v in batch.obs.values()):
+        return batch
+    return dataclasses.replace(batch, obs=conv(batch.obs), next_obs=conv(batch.next_obs)) \
+        if dataclasses.is_dataclass(batch) else type(batch)(**{**vars(batch), "obs": conv(batch.obs),
+                                                               "next_obs": conv(batch.next_obs)})
 
 
 class SAC:
@@ -99,6 +111,7 @@ class SAC:
         """
         if self.hand_written_gradients:
             return self._hand_written(batch)
+        batch = _frames_as_float(batch)  # each image batch converted once, not in each of the CNN's 4-5 passes
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,

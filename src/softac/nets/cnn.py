@@ -19,6 +19,12 @@ def conv_out(size: int) -> int:
     return size
 
 
+def frames_to_float(x: torch.Tensor) -> torch.Tensor:
+    """uint8 frame stacks ``[B, S, H, W]`` -> float in [0, 1], channels_last: what the CNN reads. An update that
+    reads a batch several times converts it once (``softac.algos.sac``), not in every encoder call."""
+    return x.to(torch.float32, memory_format=torch.channels_last).mul_(1.0 / 255.0)
+
+
 class NatureCNN(nn.Module):
     """uint8 ``[B, C, H, W]`` -> ``[B, out_dim]`` features in (-1, 1)."""
 
@@ -33,18 +39,23 @@ class NatureCNN(nn.Module):
         for (k, s), width in zip(KERNELS, channels):
             layers += [nn.Conv2d(c, width, k, s), nn.ReLU()]
             c = width
-        self.convs = nn.Sequential(*layers)
+        # channels_last (NHWC): oneDNN's convolutions on the CPU run ~1.7x faster forward + backward in it here
+        # than in NCHW, which they reorder to and from at every call (BENCHMARKS.md, racing).
+        self.convs = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.project = nn.Sequential(nn.Linear(c * conv_out(size) ** 2, out_dim), nn.LayerNorm(out_dim), nn.Tanh())
         self.out_dim = out_dim
 
+    @staticmethod
+    def _input(x: torch.Tensor) -> torch.Tensor:
+        return frames_to_float(x) if x.dtype == torch.uint8 else x.contiguous(memory_format=torch.channels_last)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.float() / 255.0 if x.dtype == torch.uint8 else x
-        return self.project(self.convs(x).flatten(1))
+        return self.project(self.convs(self._input(x)).flatten(1))
 
     @torch.no_grad()
     def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees."""
-        x = x.float() / 255.0 if x.dtype == torch.uint8 else x
+        x = self._input(x)
         maps = []
         for layer in self.convs:
             x = layer(x)
