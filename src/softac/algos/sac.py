@@ -11,7 +11,7 @@ import torch
 
 from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
 from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
-from softac.config import SACConfig
+from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.cnn import frames_to_float
@@ -90,7 +90,7 @@ class SAC:
         wanted = mode == "on" or (mode == "auto" and total_updates is not None and total_updates >= COMPILE_MIN_UPDATES)
         if not (wanted and self._hand_written is not None and compiler_available()):
             if mode == "on" and self._hand_written is not None and not compiler_available():
-                raise RuntimeError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
+                raise ConfigError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
                                    "install one or set algo.compile=auto or off")
             return False
         self._hand_written.compile(strict=mode == "on")

@@ -252,7 +252,9 @@ class HandWrittenUpdate:
             print(f"compiled the SAC update in {self.compile_seconds:.1f} s", flush=True)
             return metrics
         if self._strict:
-            raise RuntimeError(f"algo.compile=on: torch.compile failed ({why}); set algo.compile=off")
+            from softac.config import ConfigError  # (the CLI prints it as one line)
+
+            raise ConfigError(f"algo.compile=on: torch.compile failed ({why}); set algo.compile=off")
         warnings.warn(f"torch.compile of the SAC update failed ({why}); running it eagerly", stacklevel=3)
         self.compiled = False
         return self.step(*args)
