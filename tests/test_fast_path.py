@@ -178,6 +178,25 @@ def test_compiled_update_matches_reference(variant):
             torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
 
 
+def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
+    """auto: a compile that fails warns once and runs the eager step, which writes the same update; on: one line."""
+    import softac.algos.sac_fused as sf
+    from softac.config import ConfigError
+
+    monkeypatch.setattr(sf, "COMPILE_OPTIONS", ({"_raise_error_for_testing": True},))
+    ref, fast = _pair("fp32-fused")
+    fast._hand_written.compile(strict=False)
+    buf = _buffer()
+    with pytest.warns(UserWarning, match="running it eagerly"):
+        m_fast = _updates(fast, buf, 2)
+    assert not fast._hand_written.compiled
+    torch.testing.assert_close(m_fast[-1]["loss_q"], _updates(ref, buf, 2)[-1]["loss_q"], rtol=1e-4, atol=1e-5)
+    _, strict = _pair("fp32-fused")
+    strict._hand_written.compile(strict=True)
+    with pytest.raises(ConfigError, match="algo.compile=on: torch.compile failed"):
+        strict.update(buf.sample())
+
+
 def test_compile_policy():
     """auto compiles only runs long enough to pay the compile back; off never; the eager default elsewhere."""
     from softac.algos.sac import COMPILE_MIN_UPDATES

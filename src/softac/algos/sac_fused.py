@@ -242,8 +242,8 @@ class HandWrittenUpdate:
         self._first, why = False, ""
         t = time.perf_counter()
         for options in COMPILE_OPTIONS:
-            step = torch.compile(partial(sac_step, self.spec), fullgraph=True, dynamic=False, options=options)
             try:
+                step = torch.compile(partial(sac_step, self.spec), fullgraph=True, dynamic=False, options=options)
                 metrics = step(*args)
             except Exception as e:  # noqa: BLE001 - any compiler failure: the eager step computes the same
                 why = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"[:200]
