@@ -115,3 +115,23 @@ def test_training_from_pixels_runs_with_the_frame_buffer(tmp_path):
         trainer.close()
     assert res.steps == 120 and trainer.updates > 0 and len(trainer.buffer) == 120
     assert np.isfinite(res.final_eval["return_mean"])
+
+
+def test_bf16_precision_runs_the_cnn_in_bf16_with_fp32_masters(space):
+    """precision=bf16: the convolutions in bf16 (autocast), features within bf16 rounding of fp32, and every
+    parameter, gradient and optimizer state still float32; fp32 keeps the CNN in float32."""
+    ref = _sac(space)
+    torch.manual_seed(0)
+    fast = SAC(SACConfig(hidden_sizes=(32,), encoder_features=16, cnn_channels=(4, 8, 8), precision="bf16"), space, 3)
+    fast.load_state_dict(ref.state_dict())
+    cnns = [m for m in fast.critic.modules() if isinstance(m, NatureCNN)]
+    assert cnns and all(m.compute_dtype == torch.bfloat16 for m in cnns)
+    assert all(m.compute_dtype is None for m in ref.critic.modules() if isinstance(m, NatureCNN))
+    batch = _batch(space)
+    f_ref, f_fast = ref.critic.encoder(batch.obs), fast.critic.encoder(batch.obs)
+    assert f_fast.dtype == torch.float32
+    torch.testing.assert_close(f_fast, f_ref, rtol=0.05, atol=0.05)
+    fast.update(batch)
+    for p in fast.critic.parameters():
+        assert p.dtype == torch.float32 and (p.grad is None or p.grad.dtype == torch.float32)
+    assert all(t.dtype == torch.float32 for s in fast.critic_opt.state.values() for t in s.values())

@@ -14,7 +14,7 @@ from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
 from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
-from softac.nets.cnn import frames_to_float
+from softac.nets.cnn import frames_to_float, set_compute_dtype
 from softac.nets.fused import native_bf16
 
 # Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
@@ -67,6 +67,9 @@ class SAC:
                                 cfg.n_critics, cfg.activation).to(self.device)
         self.actor.use_fused(fused_dtype(cfg.precision, self.device))
         self.critic.use_fused(fused_dtype(cfg.precision, self.device))
+        # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
+        for net in (self.actor, self.critic):
+            set_compute_dtype(net, torch.bfloat16 if fused_dtype(cfg.precision, self.device) == torch.bfloat16 else None)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)

@@ -44,13 +44,23 @@ class NatureCNN(nn.Module):
         self.convs = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.project = nn.Sequential(nn.Linear(c * conv_out(size) ** 2, out_dim), nn.LayerNorm(out_dim), nn.Tanh())
         self.out_dim = out_dim
+        # The convolutions' compute dtype (None: the weights' float32). bfloat16 runs them under autocast: fp32 master
+        # weights and gradients, bf16 products on AMX, ~2x faster forward + backward here; the projection stays fp32.
+        self.compute_dtype: torch.dtype | None = None
 
     @staticmethod
     def _input(x: torch.Tensor) -> torch.Tensor:
         return frames_to_float(x) if x.dtype == torch.uint8 else x.contiguous(memory_format=torch.channels_last)
 
+    def _convs(self, x: torch.Tensor) -> torch.Tensor:
+        if self.compute_dtype is None or self.compute_dtype == torch.float32:
+            return self.convs(x)
+        with torch.autocast(x.device.type, dtype=self.compute_dtype):
+            h = self.convs(x)
+        return h.float()
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.project(self.convs(self._input(x)).flatten(1))
+        return self.project(self._convs(self._input(x)).flatten(1))
 
     @torch.no_grad()
     def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -62,3 +72,10 @@ class NatureCNN(nn.Module):
             if isinstance(layer, nn.ReLU):
                 maps.append(x)
         return maps
+
+
+def set_compute_dtype(module: nn.Module, dtype: torch.dtype | None) -> None:
+    """Run every CNN inside ``module`` in ``dtype`` (``NatureCNN.compute_dtype``)."""
+    for m in module.modules():
+        if isinstance(m, NatureCNN):
+            m.compute_dtype = dtype
