@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from softac.algos.common import adam, frozen, gradient_step, optimizer_step
-from softac.algos.sac import SAC
+from softac.algos.sac import SAC, compiler_available
 from softac.buffers import ReplayBuffer
 from softac.config import SACConfig
 from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor
@@ -155,6 +155,7 @@ def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update
                                      dict(actor_update="simultaneous", aggregation="median", n_critics=3,
                                           learn_alpha=False, alpha=0.3, reward_scale=2.0)],
                          ids=["after_critic-min", "simultaneous-median3-fixed"])
+@pytest.mark.skipif(not compiler_available(), reason="torch.compile needs a C++ compiler")
 def test_compiled_update_matches_reference(variant):
     """torch.compile of the hand-written update (Inductor's kernels, Adam written as tensor ops) takes the
     reference path's steps; the optimizer state it writes is the one a checkpoint and ``opt.step()`` read."""
@@ -197,6 +198,7 @@ def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
         strict.update(buf.sample())
 
 
+@pytest.mark.skipif(not compiler_available(), reason="torch.compile needs a C++ compiler")
 def test_compile_policy():
     """auto compiles only runs long enough to pay the compile back; off never; the eager default elsewhere."""
     from softac.algos.sac import COMPILE_MIN_UPDATES
