@@ -123,6 +123,26 @@ def _updates(algo, buf, n, seed=0):
     return [algo.update(buf.sample()) for _ in range(n)]
 
 
+def _assert_same_steps(ref, fast, n):
+    """``n`` updates of ``fast`` take ``ref``'s steps: metrics, weights, temperature and both Adams' state."""
+    buf = _buffer()
+    m_ref, m_fast = _updates(ref, buf, n), _updates(fast, buf, n)
+    for a, b in zip(m_ref, m_fast):
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
+    s_ref, s_fast = ref.state_dict(), fast.state_dict()
+    for part in ("actor", "critic", "critic_target"):
+        for k in s_ref[part]:
+            torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(s_fast["log_alpha"], s_ref["log_alpha"])
+    for part in ("critic_opt", "actor_opt"):  # Adam saw the same gradients, and its state reads as torch's
+        for k, v in s_ref[part]["state"].items():
+            torch.testing.assert_close(s_fast[part]["state"][k]["step"], v["step"])
+            torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
+            torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg_sq"], v["exp_avg_sq"], rtol=1e-3, atol=1e-9)
+
+
 @pytest.mark.parametrize("hand_written", [True, False], ids=["hand-written", "autograd"])
 @pytest.mark.parametrize("variant", [dict(aggregation="min"), dict(aggregation="mean"),
                                      dict(aggregation="median", n_critics=3),
@@ -136,19 +156,7 @@ def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update
     ref, fast = _pair("fp32-fused", actor_update=actor_update, **variant)
     assert fast.hand_written_gradients and not ref.hand_written_gradients
     fast.hand_written_gradients = hand_written
-    buf = _buffer()
-    m_ref, m_fast = _updates(ref, buf, 3), _updates(fast, buf, 3)
-    for a, b in zip(m_ref, m_fast):
-        assert a.keys() == b.keys()
-        for k in a:
-            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
-    s_ref, s_fast = ref.state_dict(), fast.state_dict()
-    for part in ("actor", "critic", "critic_target"):
-        for k in s_ref[part]:
-            torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
-    torch.testing.assert_close(s_fast["log_alpha"], s_ref["log_alpha"])
-    for k, v in s_ref["critic_opt"]["state"].items():  # Adam saw the same gradients
-        torch.testing.assert_close(s_fast["critic_opt"]["state"][k]["exp_avg_sq"], v["exp_avg_sq"], rtol=1e-3, atol=1e-9)
+    _assert_same_steps(ref, fast, 3)
 
 
 @pytest.mark.parametrize("variant", [dict(actor_update="after_critic"),
@@ -161,22 +169,8 @@ def test_compiled_update_matches_reference(variant):
     reference path's steps; the optimizer state it writes is the one a checkpoint and ``opt.step()`` read."""
     ref, fast = _pair("fp32-fused", compile="on", **variant)
     assert fast.compile_update() and fast._hand_written.compiled
-    buf = _buffer()
-    m_ref, m_fast = _updates(ref, buf, 3), _updates(fast, buf, 3)
+    _assert_same_steps(ref, fast, 3)
     assert fast._hand_written.compiled  # it did not fall back to eager
-    for a, b in zip(m_ref, m_fast):
-        assert a.keys() == b.keys()
-        for k in a:
-            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
-    s_ref, s_fast = ref.state_dict(), fast.state_dict()
-    for part in ("actor", "critic", "critic_target"):
-        for k in s_ref[part]:
-            torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
-    torch.testing.assert_close(s_fast["log_alpha"], s_ref["log_alpha"])
-    for part in ("critic_opt", "actor_opt"):
-        for k, v in s_ref[part]["state"].items():
-            torch.testing.assert_close(s_fast[part]["state"][k]["step"], v["step"])
-            torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
 
 
 def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):

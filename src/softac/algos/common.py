@@ -17,15 +17,36 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+def is_plain_fused_adam(opt) -> bool:
+    """Whether ``opt`` is torch's fused Adam over one param group with nothing on top (no amsgrad, hooks,
+    tensor lr, ...): its step is then exactly one ``fused_adam_`` call."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return False
+    g = opt.param_groups[0]
+    return bool(g.get("fused")) and not (g["amsgrad"] or g["maximize"] or g["capturable"] or g["differentiable"]
+                                         or g.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
+                                         or opt._optimizer_step_post_hooks or isinstance(g["lr"], torch.Tensor))
+
+
+def adam_hyper(opt: torch.optim.Adam) -> tuple:
+    """``(lr, beta1, beta2, eps, weight_decay)`` of a one-group Adam, in ``fused_adam_``'s order."""
+    g = opt.param_groups[0]
+    return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
+
+
+def fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
+    """One Adam step in torch's fused kernel (the call ``Adam.step`` makes for a plain fused Adam), steps included."""
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
+                       beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False, grad_scale=None,
+                       found_inf=None)
+
+
 def _fused_adam_state(opt: torch.optim.Optimizer):
     """The tensors of a fused Adam's one param group when its step can be one direct kernel call, else None."""
-    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+    if not is_plain_fused_adam(opt):
         return None
     group = opt.param_groups[0]
-    if (not group.get("fused") or group["amsgrad"] or group["maximize"] or group["capturable"]
-            or group["differentiable"] or group.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
-            or opt._optimizer_step_post_hooks or isinstance(group["lr"], torch.Tensor)):
-        return None
     params = [p for p in group["params"] if p.grad is not None]
     states = [opt.state.get(p) for p in params]
     if not params or any(not s for s in states):
@@ -46,14 +67,9 @@ def optimizer_step(opt: torch.optim.Optimizer) -> None:
         opt.step()
         torch.autograd.graph.increment_version([p for g in opt.param_groups for p in g["params"]])
         return
-    group, params, states = found
-    steps = [s["step"] for s in states]
-    beta1, beta2 = group["betas"]
-    torch._foreach_add_(steps, 1)
-    torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],
-                       [s["exp_avg_sq"] for s in states], [], steps, amsgrad=False, lr=group["lr"],
-                       beta1=beta1, beta2=beta2, weight_decay=group["weight_decay"], eps=group["eps"],
-                       maximize=False, grad_scale=None, found_inf=None)
+    _, params, states = found
+    fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states],
+                [s["step"] for s in states], *adam_hyper(opt))
     torch.autograd.graph.increment_version(params)
 
 

@@ -42,12 +42,10 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
 
 def _frames_as_float(batch):
     """``batch`` with its uint8 frame-stack leaves as the CNN's float input (see ``frames_to_float``)."""
-    conv = lambda obs: {k: frames_to_float(v) if v.dtype == torch.uint8 and v.dim() == 4 else v for k, v in obs.items()}
     if not any(v.dtype == torch.uint8 for v in batch.obs.values()):
         return batch
-    return dataclasses.replace(batch, obs=conv(batch.obs), next_obs=conv(batch.next_obs)) \
-        if dataclasses.is_dataclass(batch) else type(batch)(**{**vars(batch), "obs": conv(batch.obs),
-                                                               "next_obs": conv(batch.next_obs)})
+    conv = lambda obs: {k: frames_to_float(v) if v.dtype == torch.uint8 and v.dim() == 4 else v for k, v in obs.items()}
+    return dataclasses.replace(batch, obs=conv(batch.obs), next_obs=conv(batch.next_obs))
 
 
 class SAC:
@@ -65,11 +63,11 @@ class SAC:
                                            cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
-        self.actor.use_fused(fused_dtype(cfg.precision, self.device))
-        self.critic.use_fused(fused_dtype(cfg.precision, self.device))
-        # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
+        dtype = fused_dtype(cfg.precision, self.device)
         for net in (self.actor, self.critic):
-            set_compute_dtype(net, torch.bfloat16 if fused_dtype(cfg.precision, self.device) == torch.bfloat16 else None)
+            net.use_fused(dtype)
+            # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
+            set_compute_dtype(net, torch.bfloat16 if dtype == torch.bfloat16 else None)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)
@@ -90,11 +88,12 @@ class SAC:
         """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes at least
         ``COMPILE_MIN_UPDATES`` updates, which pay back the one-off compile); returns whether it is compiled."""
         mode = self.cfg.compile
-        wanted = mode == "on" or (mode == "auto" and total_updates is not None and total_updates >= COMPILE_MIN_UPDATES)
-        if not (wanted and self._hand_written is not None and compiler_available()):
-            if mode == "on" and self._hand_written is not None and not compiler_available():
+        if self._hand_written is None or mode == "off" or (mode == "auto" and (total_updates or 0) < COMPILE_MIN_UPDATES):
+            return False
+        if not compiler_available():
+            if mode == "on":
                 raise ConfigError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
-                                   "install one or set algo.compile=auto or off")
+                                  "install one or set algo.compile=auto or off")
             return False
         self._hand_written.compile(strict=mode == "on")
         return True

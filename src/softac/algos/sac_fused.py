@@ -29,6 +29,7 @@ from functools import partial
 
 import torch
 
+from softac.algos.common import adam_hyper, fused_adam_, is_plain_fused_adam
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
 from softac.nets.fused import mlp_backward, mlp_forward
@@ -63,7 +64,7 @@ def can_fuse(sac) -> bool:
     groups = [(sac.actor_opt, actor.fused._masters), (sac.critic_opt, critic.fused._masters)]
     opts = [o for o, _ in groups] + ([sac.alpha_opt] if sac.alpha_opt is not None else [])
     return (all(ids(p for g in o.param_groups for p in g["params"]) == ids(m) for o, m in groups)
-            and all(can_step_directly(o) for o in opts))
+            and all(is_plain_fused_adam(o) for o in opts))
 
 
 @dataclass(frozen=True)
@@ -89,12 +90,10 @@ def adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, we
     equations as tensor ops, which Inductor fuses into the update's kernels (it cannot trace the fused one):
         m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
         theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)."""
-    torch._foreach_add_(steps, 1)
     if not torch.compiler.is_compiling():
-        torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
-                           beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False, grad_scale=None,
-                           found_inf=None)
+        fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay)
         return
+    torch._foreach_add_(steps, 1)
     for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
         if weight_decay:
             g = g + weight_decay * p
@@ -197,21 +196,6 @@ def _adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
     return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
 
 
-def _hyper(opt: torch.optim.Adam) -> tuple:
-    g = opt.param_groups[0]
-    return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
-
-
-def can_step_directly(opt) -> bool:
-    """Whether ``opt`` is a plain fused Adam over one param group, whose step ``sac_step`` can take itself."""
-    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
-        return False
-    g = opt.param_groups[0]
-    return bool(g.get("fused")) and not (g["amsgrad"] or g["maximize"] or g["capturable"] or g["differentiable"]
-                                         or g.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
-                                         or opt._optimizer_step_post_hooks or isinstance(g["lr"], torch.Tensor))
-
-
 # Inductor options tried in turn at the first compiled call.
 COMPILE_OPTIONS = ({"cpp_wrapper": True}, {})
 
@@ -223,11 +207,11 @@ class HandWrittenUpdate:
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
-        alpha_hyper = _hyper(sac.alpha_opt) if sac.alpha_opt is not None else None
+        alpha_hyper = adam_hyper(sac.alpha_opt) if sac.alpha_opt is not None else None
         self.spec = StepSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                              sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                              cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
-                             (_hyper(sac.actor_opt), _hyper(sac.critic_opt), alpha_hyper))
+                             (adam_hyper(sac.actor_opt), adam_hyper(sac.critic_opt), alpha_hyper))
         self.step = partial(sac_step, self.spec)
         self.compiled, self._strict, self._first = False, False, False
         self.compile_seconds: float | None = None
