@@ -14,5 +14,6 @@ compare:
     td3: {preset: report001-td3}
     sac-fixed-min: {preset: report001-sac-fixed, overrides: {algo.aggregation: min}}
     sac-fixed-mean: {preset: report001-sac-fixed, overrides: {algo.aggregation: mean}}
-    sac-fixed-median: {preset: report001-sac-fixed, overrides: {algo.aggregation: median}}
+    # The median of 2 critics is their mean, so the median learner has 3: the smallest N where they differ.
+    sac-fixed-median: {preset: report001-sac-fixed, overrides: {algo.aggregation: median, algo.n_critics: 3}}
     sac-learned: {preset: report001-sac-learned}

@@ -1,6 +1,12 @@
 """softac compare: parallel runs, the table and plot, resume skipping finished runs, and one-line errors."""
 
 import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -57,6 +63,12 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     assert not failed and sum("(resume)" in m for m in lines) == 2
     assert all(r["env_steps"] == "450" and r["seeds"] == "1" for r in csv.DictReader(open(out["csv"])))
 
+    # One learner at a time: only its runs start, and the table still has both learners.
+    lines.clear()
+    out, failed = compare(str(path), ["run.total_steps=600"], jobs=2, seeds=[0], log=lines.append, learners=["td3"])
+    assert not failed and [m for m in lines if m.startswith("start")] == ["start td3__seed0 (resume)"]
+    assert {r["learner"]: r["env_steps"] for r in csv.DictReader(open(out["csv"]))} == {"sarsa": "450", "td3": "600"}
+
 
 def _write(path, rows):
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -91,6 +103,43 @@ def test_the_table_gives_success_episode_length_and_losses(tmp_path):
     assert out["training_png"].read_bytes()[:4] == b"\x89PNG"
 
 
+def _processes_naming(text: str) -> list[int]:
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                pids.append(int(proc.name))
+        except OSError:
+            pass  # the process ended while we looked
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="reads the process table from /proc")
+def test_a_stopped_comparison_stops_its_runs(tmp_path):
+    """SIGTERM to `softac compare` ends its training processes too; each keeps its last checkpoint."""
+    path, runs = _experiment(tmp_path), str(tmp_path / "out")
+    cmd = [sys.executable, "-u", "-m", "softac.cli", "compare", str(path), "run.total_steps=1000000", "--jobs", "2"]
+    parent = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_processes_naming(runs)) < 2 and time.monotonic() < deadline and parent.poll() is None:
+            time.sleep(0.2)
+        assert len(_processes_naming(runs)) == 2, "the runs did not start"
+        time.sleep(2)  # let them get past their imports
+        parent.send_signal(signal.SIGTERM)
+        out, _ = parent.communicate(timeout=60)
+        assert parent.returncode == 1 and "interrupted; every run keeps its last checkpoint" in out
+        deadline = time.monotonic() + 10  # terminated children may take a moment to go
+        while _processes_naming(runs) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _processes_naming(runs), "training processes outlived the comparison"
+    finally:  # whatever failed, leave nothing running
+        if parent.poll() is None:
+            parent.kill()
+        for pid in _processes_naming(runs):
+            os.kill(pid, signal.SIGKILL)
+
+
 def test_bad_experiments_are_refused_in_one_line(tmp_path, capsys):
     with pytest.raises(ConfigError, match="unknown key 'seed'; valid keys"):
         load_experiment(str(_experiment(tmp_path, seed=[0])))
@@ -102,6 +151,9 @@ def test_bad_experiments_are_refused_in_one_line(tmp_path, capsys):
     assert cli.main(["compare", str(_experiment(tmp_path, seeds="zero"))]) == 2
     err = capsys.readouterr().err.strip()
     assert "compare.seeds must be a non-empty list of integers" in err and "\n" not in err
+    assert cli.main(["compare", str(_experiment(tmp_path)), "--learners", "sac"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no learner 'sac'; the learners are sarsa, td3" in err and "\n" not in err
 
 
 def test_the_report001_grid_builds():
@@ -112,6 +164,8 @@ def test_the_report001_grid_builds():
     assert (by["ddpg"].n_critics, by["ddpg"].policy_delay, by["ddpg"].target_noise) == (1, 1, 0.0)
     assert (by["td3"].n_critics, by["td3"].policy_delay, by["td3"].target_noise) == (2, 2, 0.2)
     assert [by[f"sac-fixed-{a}"].aggregation for a in ("min", "mean", "median")] == ["min", "mean", "median"]
+    # The median of 2 critics is their mean: the median learner has 3, the smallest N where it differs.
+    assert [by[f"sac-fixed-{a}"].n_critics for a in ("min", "mean", "median")] == [2, 2, 3]
     assert not by["sac-fixed-min"].learn_alpha and by["sac-learned"].learn_alpha
     assert {(a.hidden_sizes, a.batch_size, a.lr_actor, a.lr_critic, a.tau) for a in by.values()} == {
         ((512, 512), 64, 1e-3, 2e-3, 0.005)}

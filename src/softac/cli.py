@@ -115,7 +115,8 @@ def cmd_compare(args) -> None:
     from softac.compare import compare
 
     try:
-        out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds)
+        out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds,
+                              learners=args.learners)
     except KeyboardInterrupt:
         raise SystemExit("interrupted; every run keeps its last checkpoint and the same `softac compare` "
                          "command resumes them (finished runs are skipped)") from None
@@ -165,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--jobs", type=int, help="runs at a time, each on one thread (default: the number of cores)")
     cp.add_argument("--out-dir", help="where the runs and the table go (default: the experiment's out_dir)")
     cp.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the experiment's")
+    cp.add_argument("--learners", nargs="+", help="start only these learners' runs; the table still covers every "
+                    "run with an evaluation")
     cp.set_defaults(fn=cmd_compare)
 
     pr = sub.add_parser("presets", help="list the presets, one line each")

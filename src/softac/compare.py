@@ -26,8 +26,10 @@ from __future__ import annotations
 import csv
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +48,7 @@ THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THRE
 @dataclass
 class Job:
     label: str          # learner, or learner__setting
+    learner: str
     seed: int
     cfg: C.Config
     run_dir: Path
@@ -130,7 +133,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
                     cfg = C.load_config(str(learner["preset"]), over)
                 except C.ConfigError as e:
                     raise C.ConfigError(f"{where}: {e}") from None
-                exp.jobs.append(Job(label, seed, cfg, root / label / f"seed{seed}"))
+                exp.jobs.append(Job(label, str(name), seed, cfg, root / label / f"seed{seed}"))
     return exp
 
 
@@ -150,19 +153,35 @@ def _command(job: Job, config_path: Path) -> list[str]:
     return cmd + (["--resume"] if (job.run_dir / "checkpoint.pt").exists() else ["--force"])
 
 
-def run_jobs(exp: Experiment, jobs: int, log=print) -> list[Job]:
-    """Run the unfinished jobs, at most ``jobs`` at a time, each a ``softac train`` process on one thread.
-    Returns the jobs that failed (their logs say why)."""
-    pending = [j for j in exp.jobs if not is_finished(j)]
-    skipped = len(exp.jobs) - len(pending)
+def select_learners(exp: Experiment, learners) -> list[Job]:
+    """The jobs of the named learners (all when ``learners`` is None); unknown names are a one-line error."""
+    if learners is None:
+        return list(exp.jobs)
+    known = list(dict.fromkeys(j.learner for j in exp.jobs))
+    unknown = [n for n in learners if n not in known]
+    if unknown:
+        raise C.ConfigError(f"{exp.path}: no learner {', '.join(map(repr, unknown))}; the learners are {', '.join(known)}")
+    return [j for j in exp.jobs if j.learner in learners]
+
+
+def run_jobs(exp: Experiment, jobs: int, log=print, learners=None) -> list[Job]:
+    """Run the unfinished jobs (of ``learners`` only, if given), at most ``jobs`` at a time, each a
+    ``softac train`` process on one thread. Returns the jobs that failed (their logs say why)."""
+    chosen = select_learners(exp, learners)
+    pending = [j for j in chosen if not is_finished(j)]
+    skipped = len(chosen) - len(pending)
     if skipped:
-        log(f"{skipped} of {len(exp.jobs)} runs already finished, skipped")
+        log(f"{skipped} of {len(chosen)} runs already finished, skipped")
     spool = exp.out_dir / "jobs"
     spool.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, **THREAD_ENV}
     running: list[tuple[Job, subprocess.Popen, float, object]] = []
     failed: list[Job] = []
     total, done = len(pending), 0
+    # A SIGTERM (a scheduler's or `kill`'s stop) is handled as Ctrl-C, so the runs stop with the comparison
+    # instead of running on orphaned. (Background jobs of a non-interactive shell ignore SIGINT.)
+    on_main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _interrupt) if on_main else None
     try:
         while pending or running:
             while pending and len(running) < jobs:
@@ -195,7 +214,14 @@ def run_jobs(exp: Experiment, jobs: int, log=print) -> list[Job]:
         for _, proc, _, _ in running:
             proc.wait()
         raise
+    finally:
+        if on_main:
+            signal.signal(signal.SIGTERM, old_term)
     return failed
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 # --------------------------------------------------------------------------- table and plot
@@ -327,11 +353,16 @@ def write_report(exp: Experiment) -> dict[str, Path]:
 
 
 def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: str | None = None, seeds=None,
-            log=print) -> tuple[dict[str, Path], list[Job]]:
-    """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs)."""
+            log=print, learners=None) -> tuple[dict[str, Path], list[Job]]:
+    """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs).
+
+    ``learners`` restricts which runs start; the table and plot still cover every run of the experiment
+    that has an evaluation, so a grid can be run a few learners at a time."""
     exp = load_experiment(name_or_path, overrides, out_dir, seeds)
+    chosen = select_learners(exp, learners)
     n = jobs or os.cpu_count() or 1
-    log(f"{exp.path}: {len(exp.labels)} learners x {len(exp.seeds)} seeds = {len(exp.jobs)} runs, "
+    only = f" (learners {', '.join(learners)}: {len(chosen)} runs)" if learners is not None else ""
+    log(f"{exp.path}: {len(exp.labels)} learners x {len(exp.seeds)} seeds = {len(exp.jobs)} runs{only}, "
         f"{n} at a time, in {exp.out_dir}")
-    failed = run_jobs(exp, n, log)
+    failed = run_jobs(exp, n, log, learners)
     return write_report(exp), failed
