@@ -100,6 +100,34 @@ def test_normalisation_statistics_are_saved_and_used_by_the_deployed_actor(tmp_p
     assert not torch.allclose(algo.actor.act(obs, True), mean.clamp(-1, 1))
 
 
+@pytest.mark.parametrize("tanh_mean", [False, True])
+def test_the_numpy_rollout_step_computes_the_torch_one(tmp_path, tanh_mean):
+    """The rollout's steps run the nets in numpy on the CPU; the torch path (other devices) gives the same
+    action, log-prob and value, and both update the normaliser the same way."""
+    from softac.train.loop import Trainer, prepare_run_dir
+
+    cfg = _tiny("env.n_envs=2", f"algo.tanh_mean={str(tanh_mean).lower()}")
+    prepare_run_dir(tmp_path / "r", False, False)
+    algo = Trainer(cfg, tmp_path / "r").algo
+    assert algo._numpy
+    obs = {"obs": torch.tensor([[0.3, -0.9, 4.0], [-1.0, 0.2, -2.5]])}
+    for p in [*algo.value.parameters(), *algo.actor.policy.net.parameters()]:  # away from the heads' small init
+        p.data.normal_(0, 0.5)
+    runs = []
+    for numpy_step in (True, False):
+        algo._numpy = numpy_step
+        torch.manual_seed(3)
+        rms = algo.actor.obs_norm.stats["obs"]
+        saved = {k: v.clone() for k, v in rms.state_dict().items()}
+        action = algo.act(obs)
+        runs.append((action, *algo._pending[1:], rms.mean.clone()))
+        rms.load_state_dict(saved)
+    for a, b in zip(*runs):
+        assert torch.allclose(torch.as_tensor(a), torch.as_tensor(b), atol=1e-5)
+    _, log_prob, value = (torch.as_tensor(v) for v in runs[0][1:4])
+    assert log_prob.shape == value.shape == (2,) and value.abs().sum() > 0
+
+
 def test_resume_mid_rollout_reproduces_the_uninterrupted_run(straight_and_resumed):
     # 300 steps is 2 rollouts of 128 and 44 steps into the third: the partial rollout is in the checkpoint.
     (full, a, sa), (resumed, b, sb) = straight_and_resumed(_tiny)

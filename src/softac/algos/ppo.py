@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from softac.algos.common import adam, gradient_step, obs_to_tensor
+from softac.algos.common import adam, gradient_step
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
@@ -30,9 +30,8 @@ class RunningMeanStd(nn.Module):
         self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
 
-    @torch.no_grad()
     def update(self, x) -> None:
-        """Fold in a batch ``[B, *shape]`` (a tensor or an array)."""
+        """Fold in a batch ``[B, *shape]`` (a tensor or an array). (No grad mode needed: buffers need no grad.)"""
         if self.mean.device.type == "cpu":
             # Per env step this runs on a handful of numbers: numpy on views of the buffers costs a few
             # microseconds, where the same dozen torch ops cost ~0.3 ms.
@@ -68,17 +67,17 @@ class ObsNormalizer(nn.Module):
         for k, rms in self.stats.items():
             rms.update(obs[k])
 
-    @torch.no_grad()
-    def update_and_normalize(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """``update`` then ``forward``; on the CPU in numpy (the same float64 arithmetic, a fraction of the cost)."""
-        self.update(obs)
+    def normalize_numpy(self, obs: dict[str, np.ndarray], update: bool) -> dict[str, np.ndarray]:
+        """``forward`` (after ``update`` if asked) on numpy arrays, for the rollout's steps: the same float64
+        arithmetic as ``forward``, at a fraction of the cost of torch ops on a handful of numbers."""
+        if update:
+            self.update(obs)
         out = dict(obs)
         for k, rms in self.stats.items():
-            if rms.mean.device.type != "cpu":
-                out[k] = self(obs)[k]
-                continue
-            x = (np.asarray(obs[k], np.float64) - rms.mean.numpy()) / np.sqrt(rms.var.numpy() + 1e-8)
-            out[k] = torch.from_numpy(np.clip(x, -self.clip, self.clip).astype(np.float32))
+            mean, var = (rms.mean.numpy(), rms.var.numpy()) if rms.mean.device.type == "cpu" else \
+                (rms.mean.cpu().numpy(), rms.var.cpu().numpy())
+            x = (np.asarray(obs[k], np.float64) - mean) / np.sqrt(var + 1e-8)
+            out[k] = np.clip(x, -self.clip, self.clip).astype(np.float32)
         return out
 
     def forward(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -89,10 +88,47 @@ class ObsNormalizer(nn.Module):
         return out
 
 
+_NUMPY_ACTIVATIONS = {"tanh": np.tanh, "relu": lambda z: np.maximum(z, 0.0, out=z)}
+
+
 class _Fusable(nn.Module):
-    """An MLP ``self.net`` that the update can run as one fused node (``use_fused``), env steps as plain layers."""
+    """An MLP ``self.net`` that the update can run as one fused node (``use_fused``), env steps as plain layers
+    or, on the CPU, in numpy (``numpy_forward``)."""
 
     fused: FusedMLP | None = None
+
+    @property
+    def numpy_ready(self) -> bool:
+        """Whether ``numpy_forward`` computes this net: fp32 weights on the CPU, flat leaves, a numpy activation."""
+        from softac.nets import FlatEncoder
+
+        return (isinstance(self.encoder, FlatEncoder) and self.activation in _NUMPY_ACTIVATIONS
+                and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in self.net.parameters()))
+
+    def numpy_forward(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The MLP on a rollout step's few rows, in numpy on views of the fp32 weights (which the optimizer and
+        ``load_state_dict`` write in place, so the views never go stale). Why: torch spends ~5-10 us per module
+        call and op here, numpy ~1 us; this was most of the per-step cost of PPO with one env."""
+        keys = self.encoder.keys
+        x = np.asarray(obs[keys[0]], np.float32).reshape(len(obs[keys[0]]), -1) if len(keys) == 1 else \
+            np.concatenate([np.asarray(obs[k], np.float32).reshape(len(obs[k]), -1) for k in keys], -1)
+        layers = self._numpy_layers()
+        act = _NUMPY_ACTIVATIONS[self.activation]
+        for i, (w_t, b) in enumerate(layers):
+            x = x @ w_t + b
+            if i < len(layers) - 1:
+                x = act(x)
+        return x
+
+    def _numpy_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(W^T, b) of each layer as numpy views, rebuilt only if a weight's storage moved (e.g. ``.to()``)."""
+        cache = self.__dict__.get("_numpy_cache")
+        if cache is None or any(t.data_ptr() != ptr for t, ptr in cache[0]):
+            tensors = [t for m in self.net if isinstance(m, nn.Linear) for t in (m.weight, m.bias)]
+            views = [t.detach().numpy() for t in tensors]
+            cache = ([(t, t.data_ptr()) for t in tensors], [(w.T, b) for w, b in zip(views[::2], views[1::2])])
+            self.__dict__["_numpy_cache"] = cache
+        return cache[1]
 
     def use_fused(self, dtype: torch.dtype | None):
         linears = [m for m in self.net if isinstance(m, nn.Linear)]
@@ -161,9 +197,10 @@ class PPO:
                                    cfg.activation).to(self.device)
         policy.use_fused(FUSED_DTYPE[cfg.precision])
         self.value.use_fused(FUSED_DTYPE[cfg.precision])
+        self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
-        self.discounted_return: torch.Tensor | None = None   # [n_envs]
+        self.discounted_return: np.ndarray | None = None     # [n_envs], float64
         self.rollout: RolloutBuffer | None = None             # sized on the first step (n_envs)
         self._pending = None                                   # what act() computed for the step observe() stores
 
@@ -171,57 +208,72 @@ class PPO:
         if self.rollout is None:
             shapes = {k: tuple(s.shape) for k, s in self.obs_space.spaces.items()}
             self.rollout = RolloutBuffer(self.cfg.n_steps, n_envs, shapes, self.action_dim, self.device)
-            self.discounted_return = torch.zeros(n_envs, dtype=torch.float64, device=self.device)
+            self.discounted_return = np.zeros(n_envs)
         return self.rollout
 
-    def _normalize(self, obs: dict[str, torch.Tensor], update: bool) -> dict[str, torch.Tensor]:
-        norm = self.actor.obs_norm
-        return {k: v.float() for k, v in (norm.update_and_normalize(obs) if update else norm(obs)).items()}
+    # -- the rollout's steps run in numpy: a step's work is a few small ops, each ~1 us in numpy against
+    # ~5-10 us in torch, which made the per-step overhead most of PPO's time with one env (BENCHMARKS.md).
+    def _policy_step(self, x: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """mu(s) and log sigma of the normalised observation, as numpy arrays."""
+        policy = self.actor.policy
+        if self._numpy:
+            mean = policy.numpy_forward(x)
+            return (np.tanh(mean) if policy.tanh_mean else mean), policy.log_std.detach().numpy()
+        with torch.no_grad():
+            mean, log_std = policy(self._as_tensors(x))
+        return mean.numpy(force=True), log_std[0].numpy(force=True)
 
-    @torch.no_grad()
+    def _value_step(self, x: dict[str, np.ndarray]) -> np.ndarray:
+        if self._numpy:
+            return self.value.numpy_forward(x)[:, 0]
+        with torch.no_grad():
+            return self.value(self._as_tensors(x)).numpy(force=True)
+
+    def _as_tensors(self, x: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(v, device=self.device).float() for k, v in x.items()}  # as the rollout stores them
+
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
         """Sample a ~ pi(.|s) for every env (remembering log pi(a|s) and V(s)); the env gets clip(a, -1, 1)."""
         if deterministic:
-            return self.actor.act(obs, True)
-        x = self._normalize(obs, update=True)
-        mean, log_std = self.actor.policy(x)
-        action = mean + log_std.exp() * torch.randn_like(mean)
-        self._pending = (x, action, diagonal_gaussian_log_prob(mean, log_std, action), self.value(x))
-        return action.clamp(-1.0, 1.0)
+            with torch.no_grad():
+                return self.actor.act(obs, True)
+        x = self.actor.obs_norm.normalize_numpy({k: v.numpy(force=True) for k, v in obs.items()}, update=True)
+        mean, log_std = self._policy_step(x)
+        eps = torch.randn(mean.shape).numpy()  # torch's generator, which checkpoints carry
+        action = (mean + np.exp(log_std) * eps).astype(np.float32)
+        log_prob = diagonal_gaussian_log_prob(mean, log_std, action).astype(np.float32)
+        self._pending = (x, action, log_prob, self._value_step(x).astype(np.float32))
+        return torch.from_numpy(np.clip(action, -1.0, 1.0))
 
     def _scale_reward(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
         """r / sqrt(Var[R] + eps), R the running discounted return (reset at episode ends), clipped."""
         if not self.cfg.normalize_reward:
             return reward
-        ret = self.discounted_return.cpu().numpy()
+        ret = self.discounted_return
         ret[:] = ret * self.cfg.gamma + reward
         self.return_rms.update(ret)
         scaled = np.clip(reward / np.sqrt(float(self.return_rms.var) + 1e-8), -self.cfg.clip_reward,
                          self.cfg.clip_reward)
         ret[done] = 0.0
-        self.discounted_return.copy_(torch.from_numpy(ret))
         return scaled
 
     @torch.no_grad()
     def observe(self, tr) -> dict | None:
         rollout = self._rollout(len(tr.reward))
         x, action, log_prob, value = self._pending
-        dev = self.device
         reward = self._scale_reward(np.asarray(tr.reward, np.float64), tr.done)
-        terminated = torch.as_tensor(tr.terminated, device=dev)
-        done = torch.as_tensor(tr.done, device=dev)
-        next_value = torch.zeros_like(value)
-        truncated = done & ~terminated
-        if (tr.done & ~tr.terminated).any():
+        truncated = tr.done & ~tr.terminated
+        next_value = np.zeros_like(value)
+        if truncated.any():
             # A time limit is not the end of the task: bootstrap from V of the true final observation.
-            final = self._normalize(obs_to_tensor(tr.next_obs, dev), update=False)
-            next_value = torch.where(truncated, self.value(final), next_value)
-        rollout.add(x, action, log_prob, value, reward, terminated, done, next_value)
+            final = self.actor.obs_norm.normalize_numpy(tr.next_obs, update=False)
+            next_value = np.where(truncated, self._value_step(final), next_value)
+        rollout.add(x, action, log_prob, value, reward, tr.terminated, tr.done, next_value)
         if not rollout.full:
             return None
-        last_value = self.value(self._normalize(obs_to_tensor(tr.next_obs, dev), update=False))
+        last = self._value_step(self.actor.obs_norm.normalize_numpy(tr.next_obs, update=False))
         with torch.enable_grad():
-            metrics = self.update(rollout, last_value)
+            metrics = self.update(rollout, torch.as_tensor(last, dtype=torch.float32, device=self.device))
         rollout.clear()
         return metrics
 
@@ -262,7 +314,7 @@ class PPO:
     def state_dict(self) -> dict:
         return {"actor": self.actor.state_dict(), "value": self.value.state_dict(), "opt": self.opt.state_dict(),
                 "return_rms": self.return_rms.state_dict(),
-                "discounted_return": self.discounted_return,
+                "discounted_return": None if self.discounted_return is None else torch.from_numpy(self.discounted_return.copy()),
                 "rollout": self.rollout.state_dict() if self.rollout is not None else None,
                 "n_envs": self.rollout.n_envs if self.rollout is not None else 0}
 
@@ -273,4 +325,4 @@ class PPO:
         self.return_rms.load_state_dict(state["return_rms"])
         if state.get("rollout") is not None:
             self._rollout(state["n_envs"]).load_state_dict(state["rollout"])
-            self.discounted_return = state["discounted_return"].to(self.device)
+            self.discounted_return = np.array(state["discounted_return"].cpu(), dtype=np.float64)

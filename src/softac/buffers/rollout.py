@@ -36,13 +36,26 @@ class RolloutBuffer:
         self.log_prob, self.value, self.reward = (torch.zeros((t, n), device=self.device) for _ in range(3))
         self.terminated, self.done, self.next_value = (torch.zeros((t, n), device=self.device) for _ in range(3))
         self.pos = 0
+        # On the CPU each step writes through numpy views of the storage (~1 us a field, against ~5-10 us for
+        # a torch conversion and indexed copy); the views stay valid because nothing reallocates the storage.
+        self._views = None if self.device.type != "cpu" else (
+            {k: v.numpy() for k, v in self.obs.items()}, [getattr(self, name).numpy() for name in self.FIELDS])
 
     @property
     def full(self) -> bool:
         return self.pos == self.n_steps
 
-    def add(self, obs: dict[str, torch.Tensor], action, log_prob, value, reward, terminated, done, next_value) -> None:
+    def add(self, obs: dict, action, log_prob, value, reward, terminated, done, next_value) -> None:
+        """One step of every env: numpy arrays (or tensors), cast to the storage's float32."""
         t = self.pos
+        if self._views is not None:
+            obs_views, field_views = self._views
+            for k, v in obs.items():
+                obs_views[k][t] = v
+            for view, v in zip(field_views, (action, log_prob, value, reward, terminated, done, next_value)):
+                view[t] = v
+            self.pos += 1
+            return
         for k, v in obs.items():
             self.obs[k][t] = v
         for name, v in zip(self.FIELDS, (action, log_prob, value, reward, terminated, done, next_value)):

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import torch
 
 
@@ -58,9 +60,11 @@ def value_loss(value: torch.Tensor, returns: torch.Tensor, old_value: torch.Tens
 
 
 def diagonal_gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-    """log N(a; mean, diag(exp(log_std)^2)) summed over action dims: ``[B, A] -> [B]``."""
-    z = (action - mean) * torch.exp(-log_std)
-    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    """log N(a; mean, diag(exp(log_std)^2)) summed over action dims: ``[B, A] -> [B]`` (torch tensors, or
+    numpy arrays for the rollout's steps)."""
+    exp = np.exp if isinstance(log_std, np.ndarray) else torch.exp
+    z = (action - mean) * exp(-log_std)
+    return (-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 
 def diagonal_gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
