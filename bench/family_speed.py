@@ -107,19 +107,29 @@ def main() -> None:
     p.add_argument("--ppo-steps", type=int, default=8192, help="PPO env steps (whole rollouts of 2048)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sb3", action="store_true", help="softac only")
+    p.add_argument("--compile", choices=["on", "off", "auto"], default="on",
+                   help="softac's algo.compile for TD3 / DDPG (default on: a long run's auto compiles, this short "
+                        "one would not; the compile falls in the untimed warm-up)")
+    p.add_argument("--learners", nargs="+", default=["td3", "ddpg", "ppo", "sarsa"],
+                   choices=["td3", "ddpg", "ppo", "sarsa"])
     args = p.parse_args()
     torch.set_num_threads(1)
     total = WARMUP + 100 + args.steps
     rows = []
-    for name, preset, over, n, start in (("td3", "pendulum", TD3_OURS, total, WARMUP + 100),
-                                         ("ddpg", "pendulum", DDPG_OURS, total, WARMUP + 100),
+    compiled = [f"algo.compile={args.compile}"]
+    for name, preset, over, n, start in (("td3", "pendulum", TD3_OURS + compiled, total, WARMUP + 100),
+                                         ("ddpg", "pendulum", DDPG_OURS + compiled, total, WARMUP + 100),
                                          ("ppo", "pendulum", PPO_OURS, args.ppo_steps, 100)):
+        if name not in args.learners:
+            continue
         (ours, ours_wall) = softac_steps_per_s(preset, over, n, start, args.seed)
         line = f"{name:5s} softac {ours:6.0f} steps/s CPU ({ours_wall:4.0f} wall)"
         if not args.no_sb3:
             theirs, theirs_wall = sb3_steps_per_s(name, n, args.seed)
             line += f"   SB3 {theirs:6.0f} steps/s CPU ({theirs_wall:4.0f} wall)   ratio {ours / theirs:.2f}x"
         print(line, flush=True)
+    if "sarsa" not in args.learners:
+        return
     sarsa, sarsa_wall = softac_steps_per_s("mountaincar-sarsa", [], 20000, 100, args.seed)
     print(f"sarsa softac {sarsa:6.0f} steps/s CPU ({sarsa_wall:4.0f} wall)   MountainCarContinuous-v0, "
           f"no SB3 counterpart", flush=True)

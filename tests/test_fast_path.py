@@ -175,10 +175,10 @@ def test_compiled_update_matches_reference(variant):
 
 def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
     """auto: a compile that fails warns once and runs the eager step, which writes the same update; on: one line."""
-    import softac.algos.sac_fused as sf
+    import softac.algos.compiled as compiled
     from softac.config import ConfigError
 
-    monkeypatch.setattr(sf, "COMPILE_OPTIONS", ({"_raise_error_for_testing": True},))
+    monkeypatch.setattr(compiled, "COMPILE_OPTIONS", ({"_raise_error_for_testing": True},))
     ref, fast = _pair("fp32-fused")
     fast._hand_written.compile(strict=False)
     buf = _buffer()

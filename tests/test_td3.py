@@ -130,3 +130,56 @@ def test_learns_pendulum(tmp_path, variant):
     res = train(cfg, run_dir=tmp_path / variant)
     assert res.final_eval["return_mean"] > -700, res.final_eval["return_mean"]
     assert math.isfinite(res.final_eval["return_mean"])
+
+
+def _td3_pair(variant, precision="fp32-fused", **extra):
+    """(reference, hand-written) TD3s with the same weights: plain fp32 autograd, and the hand-written update."""
+    over = ["algo=td3", "algo.hidden_sizes=[16,16]", "algo.lr_actor=1e-2", "algo.lr_critic=1e-2",
+            *(DDPG if variant == "ddpg" else []), *(["algo.n_critics=3", "algo.aggregation=median"]
+                                                    if variant == "median3" else []),
+            *(f"algo.{k}={v}" for k, v in extra.items())]
+    space = make_env(load_config("pendulum").env).observation_space
+    torch.manual_seed(0)
+    ref = TD3(load_config("pendulum", [*over, "algo.precision=fp32"]).algo, space, 1)
+    torch.manual_seed(0)
+    fast = TD3(load_config("pendulum", [*over, f"algo.precision={precision}"]).algo, space, 1)
+    fast.load_state_dict(ref.state_dict())
+    assert fast.hand_written_gradients and not ref.hand_written_gradients
+    return ref, fast
+
+
+def _assert_same_td3_steps(ref, fast, n=4):
+    batch = _batch()
+    runs = []
+    for algo in (ref, fast):
+        torch.manual_seed(1)
+        runs.append([algo.update(batch) for _ in range(n)])
+    for a, b in zip(*runs):
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5)
+    s_ref, s_fast = ref.state_dict(), fast.state_dict()
+    for part in ("actor", "critic", "actor_target", "critic_target"):
+        for k in s_ref[part]:
+            torch.testing.assert_close(s_fast[part][k], s_ref[part][k], rtol=1e-4, atol=1e-6)
+    for part in ("critic_opt", "actor_opt"):  # Adam saw the same gradients, and its state reads as torch's
+        for k, v in s_ref[part]["state"].items():
+            torch.testing.assert_close(s_fast[part]["state"][k]["step"], v["step"])
+            torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
+    assert (fast.critic_updates, fast.actor_updates) == (ref.critic_updates, ref.actor_updates)
+
+
+@pytest.mark.parametrize("variant", ["td3", "ddpg", "median3"])
+def test_hand_written_update_matches_the_reference(variant):
+    """TD3's and DDPG's hand-written critic and actor steps (smoothing, delay, Polyak of both targets) take
+    the autograd reference's steps in fp32."""
+    _assert_same_td3_steps(*_td3_pair(variant))
+
+
+@pytest.mark.skipif(not __import__("softac.algos.compiled", fromlist=["x"]).compiler_available(),
+                    reason="torch.compile needs a C++ compiler")
+def test_compiled_update_matches_the_reference():
+    ref, fast = _td3_pair("td3", compile="on")
+    assert fast.compile_update() and fast._hand_written.compiled
+    _assert_same_td3_steps(ref, fast)
+    assert fast._hand_written.compiled  # it did not fall back to eager

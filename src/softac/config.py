@@ -247,6 +247,9 @@ class TD3Config:
     precision: Literal["bf16", "fp32-fused", "fp32"] = "bf16"
     """Matmuls of the update as SAC's: fused MLP kernels in bf16 (fp32 masters, outputs and losses), fused in fp32,
     or plain fp32 autograd (the reference). Env-step actions always use the plain fp32 layers."""
+    compile: Literal["auto", "on", "off"] = "auto"
+    """As SAC's: compile the hand-written update (state-vector tasks on the fused path) with torch.compile.
+    ``auto``: when the run makes at least 10k updates; ``on`` always (it needs a C++ compiler); ``off``: eager."""
 
 
 @dataclass(frozen=True)

@@ -10,24 +10,13 @@ import gymnasium as gym
 import torch
 
 from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
+from softac.algos.compiled import COMPILE_MIN_UPDATES, compiler_available, should_compile  # noqa: F401 (re-exported)
 from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
-from softac.config import ConfigError, SACConfig
+from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.cnn import frames_to_float, set_compute_dtype
 from softac.nets.fused import native_bf16
-
-# Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
-# (~3 s from the on-disk cache) and saves ~1.5 ms per update, so it pays back after ~10k updates.
-COMPILE_MIN_UPDATES = 10_000
-
-
-def compiler_available() -> bool:
-    """Whether Inductor can build CPU kernels here (it needs a C++ compiler)."""
-    import shutil
-
-    return any(shutil.which(c) for c in ("g++", "c++", "clang++"))
-
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
 FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
@@ -87,15 +76,9 @@ class SAC:
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes at least
         ``COMPILE_MIN_UPDATES`` updates, which pay back the one-off compile); returns whether it is compiled."""
-        mode = self.cfg.compile
-        if self._hand_written is None or mode == "off" or (mode == "auto" and (total_updates or 0) < COMPILE_MIN_UPDATES):
+        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None):
             return False
-        if not compiler_available():
-            if mode == "on":
-                raise ConfigError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
-                                  "install one or set algo.compile=auto or off")
-            return False
-        self._hand_written.compile(strict=mode == "on")
+        self._hand_written.compile(strict=self.cfg.compile == "on")
         return True
 
     @torch.inference_mode()

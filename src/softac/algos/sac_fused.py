@@ -22,14 +22,13 @@ Gradients (``B`` rows, ``N`` critics, a = tanh(u), u = mu + sigma eps, alpha det
 
 from __future__ import annotations
 
-import time
-import warnings
 from dataclasses import dataclass
 from functools import partial
 
 import torch
 
 from softac.algos.common import adam_hyper, fused_adam_, is_plain_fused_adam
+from softac.algos.compiled import CompiledStep
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
 from softac.nets.fused import mlp_backward, mlp_forward
@@ -51,20 +50,24 @@ def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
     raise ValueError(f"unknown aggregation {how!r}")
 
 
-def can_fuse(sac) -> bool:
-    """Whether ``sac``'s nets fit the hand-written update (fused MLPs over flat encoders, disjoint optimizers)."""
+def can_fuse_nets(nets_and_opts, extra_opts=()) -> bool:
+    """Whether every ``(net, optimizer)`` fits a hand-written update: a fused MLP over a flat encoder, whose
+    optimizer is a plain fused Adam over exactly its master weights (and ``extra_opts`` plain fused Adams)."""
     from softac.nets import FlatEncoder
 
-    actor, critic = sac.actor, sac.critic
-    if actor.fused is None or critic.fused is None:
-        return False
-    if not (isinstance(actor.encoder, FlatEncoder) and isinstance(critic.encoder, FlatEncoder)):
-        return False
     ids = lambda ps: {id(p) for p in ps}
-    groups = [(sac.actor_opt, actor.fused._masters), (sac.critic_opt, critic.fused._masters)]
-    opts = [o for o, _ in groups] + ([sac.alpha_opt] if sac.alpha_opt is not None else [])
-    return (all(ids(p for g in o.param_groups for p in g["params"]) == ids(m) for o, m in groups)
-            and all(is_plain_fused_adam(o) for o in opts))
+    for net, opt in nets_and_opts:
+        if net.fused is None or not isinstance(net.encoder, FlatEncoder):
+            return False
+        if ids(p for g in opt.param_groups for p in g["params"]) != ids(net.fused._masters):
+            return False
+    return all(is_plain_fused_adam(o) for o in [*(o for _, o in nets_and_opts), *extra_opts])
+
+
+def can_fuse(sac) -> bool:
+    """Whether ``sac``'s nets fit the hand-written update (fused MLPs over flat encoders, disjoint optimizers)."""
+    return can_fuse_nets([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
+                         [sac.alpha_opt] if sac.alpha_opt is not None else [])
 
 
 @dataclass(frozen=True)
@@ -184,7 +187,7 @@ def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_acto
     return metrics
 
 
-def _adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
+def adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
     """``(exp_avgs, exp_avg_sqs, steps)`` of ``params`` in ``opt``'s state, created as torch's fused Adam
     creates them on its first step (so checkpoints and a later ``opt.step()`` read them unchanged)."""
     for p in params:
@@ -194,10 +197,6 @@ def _adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
                             "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
     states = [opt.state[p] for p in params]
     return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
-
-
-# Inductor options tried in turn at the first compiled call.
-COMPILE_OPTIONS = ({"cpp_wrapper": True}, {})
 
 
 class HandWrittenUpdate:
@@ -212,49 +211,27 @@ class HandWrittenUpdate:
                              sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                              cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
                              (adam_hyper(sac.actor_opt), adam_hyper(sac.critic_opt), alpha_hyper))
-        self.step = partial(sac_step, self.spec)
-        self.compiled, self._strict, self._first = False, False, False
-        self.compile_seconds: float | None = None
+        self.step = CompiledStep(partial(sac_step, self.spec), "SAC update")
+
+    @property
+    def compiled(self) -> bool:
+        return self.step.compiled
 
     def compile(self, strict: bool = False) -> None:
-        """Compile at the first call; if that fails, fall back to the eager step with a warning (``strict``: raise)."""
-        self.compiled, self._strict, self._first = True, strict, True
-
-    def _first_compiled_call(self, args):
-        """Compile and run: Inductor with its C++ wrapper (~5 % faster than its Python one), else without it,
-        else eager. (fullgraph: a failed compile fails before any tensor is written.)"""
-        self._first, why = False, ""
-        t = time.perf_counter()
-        for options in COMPILE_OPTIONS:
-            try:
-                step = torch.compile(partial(sac_step, self.spec), fullgraph=True, dynamic=False, options=options)
-                metrics = step(*args)
-            except Exception as e:  # noqa: BLE001 - any compiler failure: the eager step computes the same
-                why = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"[:200]
-                continue
-            self.step, self.compile_seconds = step, time.perf_counter() - t
-            print(f"compiled the SAC update in {self.compile_seconds:.1f} s", flush=True)
-            return metrics
-        if self._strict:
-            from softac.config import ConfigError  # (the CLI prints it as one line)
-
-            raise ConfigError(f"algo.compile=on: torch.compile failed ({why}); set algo.compile=off")
-        warnings.warn(f"torch.compile of the SAC update failed ({why}); running it eagerly", stacklevel=3)
-        self.compiled = False
-        return self.step(*args)
+        self.step.compile(strict)
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
         sac = self.sac
         actor, critic, target = sac.actor.fused._masters, sac.critic.fused._masters, sac.critic_target.fused._masters
         la = sac.log_alpha
-        alpha_state = (la, *([t[0] for t in _adam_tensors(sac.alpha_opt, [la])] if sac.alpha_opt is not None else []))
+        alpha_state = (la, *([t[0] for t in adam_tensors(sac.alpha_opt, [la])] if sac.alpha_opt is not None else []))
         eps = torch.randn(2 * batch.action.shape[0], self.spec.n_act, device=batch.action.device)
-        args = ((actor, *_adam_tensors(sac.actor_opt, actor)), (critic, *_adam_tensors(sac.critic_opt, critic)),
+        args = ((actor, *adam_tensors(sac.actor_opt, actor)), (critic, *adam_tensors(sac.critic_opt, critic)),
                 target, alpha_state, sac.actor.encoder(batch.obs), sac.actor.encoder(batch.next_obs),
                 sac.critic.encoder(batch.obs), sac.critic_target.encoder(batch.next_obs), batch.action,
                 batch.reward, batch.discount, eps)
         with torch.no_grad():
-            metrics = self._first_compiled_call(args) if self._first else self.step(*args)
+            metrics = self.step(*args)
         # Compiled kernels write the tensors without bumping their version counters, which the fused MLPs'
         # low-precision copies (used by autograd callers such as export) rely on.
         torch.autograd.graph.increment_version(actor + critic + target + [la])

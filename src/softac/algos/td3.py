@@ -9,7 +9,9 @@ import gymnasium as gym
 import torch
 
 from softac.algos.common import adam, frozen, gradient_step
+from softac.algos.compiled import should_compile
 from softac.algos.sac import FUSED_DTYPE
+from softac.algos.td3_fused import HandWrittenTD3Update, can_fuse
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
@@ -40,6 +42,16 @@ class TD3:
         self._loss_pi = torch.zeros((), device=self.device)  # reported between delayed actor steps
         self._online = [*self.actor.parameters(), *self.critic.parameters()]
         self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
+        self.hand_written_gradients = can_fuse(self)
+        self._hand_written = HandWrittenTD3Update(self) if self.hand_written_gradients else None
+
+    def compile_update(self, total_updates: int | None = None) -> bool:
+        """Compile the hand-written steps as ``algo.compile`` says (see ``softac.algos.compiled``)."""
+        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None):
+            return False
+        self._hand_written.compile(strict=self.cfg.compile == "on")
+        return True
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -57,30 +69,37 @@ class TD3:
     def update(self, batch) -> dict[str, torch.Tensor]:
         """One critic step; every ``policy_delay`` critic steps also an actor step and the Polyak step."""
         cfg = self.cfg
-        # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
-        # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
-        with torch.no_grad():
-            next_action = self.actor_target(batch.next_obs)
-            if cfg.target_noise > 0:
-                noise = cfg.target_noise * torch.randn_like(next_action)
-                next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
-            next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
-            y = clipped_double_q_target(batch.reward, batch.discount, next_q)
-        q = self.critic(batch.obs, batch.action)
-        loss_q = critic_loss(q, y)
-        gradient_step(self.critic_opt, loss_q)
+        if self.hand_written_gradients:
+            metrics = self._hand_written.critic(batch)
+        else:
+            # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
+            # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
+            with torch.no_grad():
+                next_action = self.actor_target(batch.next_obs)
+                if cfg.target_noise > 0:
+                    noise = cfg.target_noise * torch.randn_like(next_action)
+                    next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
+                next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
+                y = clipped_double_q_target(batch.reward, batch.discount, next_q)
+            q = self.critic(batch.obs, batch.action)
+            loss_q = critic_loss(q, y)
+            gradient_step(self.critic_opt, loss_q)
+            metrics = {"loss_q": loss_q.detach(), "q": q.detach().mean()}
         self.critic_updates += 1
 
         if self.critic_updates % cfg.policy_delay == 0:
-            # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
-            with frozen(self.critic):
-                q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
-            loss_pi = deterministic_policy_loss(q_pi)
-            gradient_step(self.actor_opt, loss_pi)
-            self._loss_pi = loss_pi.detach()
+            if self.hand_written_gradients:
+                self._loss_pi = self._hand_written.actor(batch)
+            else:
+                # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
+                with frozen(self.critic):
+                    q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
+                loss_pi = deterministic_policy_loss(q_pi)
+                gradient_step(self.actor_opt, loss_pi)
+                self._loss_pi = loss_pi.detach()
+                polyak_(self._target, self._online, cfg.tau)
             self.actor_updates += 1
-            polyak_(self._target, self._online, cfg.tau)
-        return {"loss_q": loss_q.detach(), "loss_pi": self._loss_pi, "q": q.detach().mean()}
+        return {**metrics, "loss_pi": self._loss_pi}
 
     # -- checkpoints: state dicts of tensors and plain numbers only (loaded with weights_only=True)
     def state_dict(self) -> dict:
