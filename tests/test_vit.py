@@ -67,6 +67,21 @@ def test_loads_from_a_local_directory_and_reports_missing_or_mismatched_weights(
         load_backbone(None, "vit-huge")
 
 
+def test_bf16_backbone_gives_the_fp32_tokens_within_rounding():
+    """vit_dtype bf16 (auto where the CPU has native bf16): the same weights in bf16, fp32 tokens out."""
+    fp32 = FrozenViT.build(None, "tiny", block=-1, pool=2, quiet=True)
+    bf16 = FrozenViT.build(None, "tiny", block=-1, pool=2, quiet=True, dtype=torch.bfloat16)
+    assert all(p.dtype == torch.bfloat16 for p in bf16.backbone.parameters())
+    frames = torch.randint(0, 256, (3, 64, 64), dtype=torch.uint8)
+    a, b = fp32(frames), bf16(frames)
+    assert b.dtype == torch.float32 and not torch.equal(a, b)
+    assert torch.nn.functional.cosine_similarity(a.flatten(1), b.flatten(1)).min() > 0.999
+    env = gym.make("softac/Racing-v0", size=64, features="vit", vit_arch="tiny", vit_dtype="bf16")
+    assert env.get_wrapper_attr("vit").dtype == torch.bfloat16
+    with pytest.raises(ValueError, match="vit_dtype must be one of bf16, fp32, auto, got 'fp16'"):
+        gym.make("softac/Racing-v0", size=64, features="vit", vit_arch="tiny", vit_dtype="fp16")
+
+
 def test_env_features_leaf_encodes_each_frame_once(tiny):
     env = gym.make("softac/Racing-v0", size=64)
     calls = []

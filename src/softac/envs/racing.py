@@ -281,20 +281,29 @@ class RacingEnv(CarRacing):
 
 
 def make_racing(features: str | None = None, vit_path: str | None = None, vit_arch: str = "dino-vits16",
-                vit_block: int = -1, vit_pool: int = 2, vit_size: int | None = None, **kwargs) -> gym.Env:
+                vit_block: int = -1, vit_pool: int = 2, vit_size: int | None = None, vit_dtype: str = "auto",
+                **kwargs) -> gym.Env:
     """The racing env; with ``features="vit"`` also a ``features`` leaf of frozen ViT (DINO) embeddings.
 
     ``vit_path``: a local Hugging Face model directory (``facebook/dino-vits16`` or
     ``facebook/dinov2-small``); null uses a randomly initialised ``vit_arch`` backbone and says so.
+    ``vit_dtype``: the backbone's weights and compute while collecting, ``bf16``, ``fp32``, or ``auto`` (bf16
+    where the CPU has native bf16 matmuls: about half the time per frame). Export and inspect run it in fp32.
     """
     env = RacingEnv(**kwargs)
     if features is None:
         return env
     if features != "vit":
         raise ValueError(f"{ENV_ID}: features must be null or 'vit', got {features!r}")
+    import torch
+
+    from softac.nets.fused import native_bf16
     from softac.nets.vit import FrozenViT, ViTFeatures
 
-    vit = FrozenViT.build(vit_path, vit_arch, block=vit_block, pool=vit_pool, image_size=vit_size)
+    dtypes = {"bf16": torch.bfloat16, "fp32": torch.float32, "auto": torch.bfloat16 if native_bf16("cpu") else torch.float32}
+    if vit_dtype not in dtypes:
+        raise ValueError(f"{ENV_ID}: vit_dtype must be one of {', '.join(dtypes)}, got {vit_dtype!r}")
+    vit = FrozenViT.build(vit_path, vit_arch, block=vit_block, pool=vit_pool, image_size=vit_size, dtype=dtypes[vit_dtype])
     return ViTFeatures(env, vit, keep_image=True)
 
 

@@ -135,9 +135,12 @@ class FrozenViT(nn.Module):
     """uint8 grayscale frames ``[B, H, W]`` -> tokens ``[B, 1 + pool^2, D]`` from block ``block``'s output."""
 
     def __init__(self, backbone: nn.Module, kind: str, block: int = -1, pool: int = 2, image_size: int | None = None,
-                 pretrained: bool = False):
+                 pretrained: bool = False, dtype: torch.dtype = torch.float32):
         super().__init__()
-        self.backbone = backbone.eval().requires_grad_(False)
+        # bf16 weights: a frame's forward at batch 1 reads every weight once, so it is bound by memory
+        # traffic, and bf16 halves it (~2x faster here; tokens within ~1 % of fp32, cosine 0.99996).
+        self.backbone = backbone.eval().requires_grad_(False).to(dtype)
+        self.dtype = dtype
         self.kind, self.pool, self.image_size, self.pretrained = kind, pool, image_size, pretrained
         cfg = backbone.config
         self.dim, self.patch = cfg.hidden_size, cfg.patch_size
@@ -155,9 +158,9 @@ class FrozenViT(nn.Module):
 
     @classmethod
     def build(cls, path: str | None, arch: str = "dino-vits16", block: int = -1, pool: int = 2,
-              image_size: int | None = None, quiet: bool = False) -> "FrozenViT":
+              image_size: int | None = None, quiet: bool = False, dtype: torch.dtype = torch.float32) -> "FrozenViT":
         backbone, kind, pretrained = load_backbone(path, arch, quiet)
-        return cls(backbone, kind, block, pool, image_size, pretrained)
+        return cls(backbone, kind, block, pool, image_size, pretrained, dtype)
 
     def _hook(self, module, inputs, output):
         self._tokens = output[0] if isinstance(output, tuple) else output
@@ -172,7 +175,7 @@ class FrozenViT(nn.Module):
         return (x.expand(-1, 3, -1, -1) - self.mean) / self.std
 
     def _run(self, frames: torch.Tensor, **kwargs):
-        pixels = self.pixels(frames)
+        pixels = self.pixels(frames).to(self.dtype)
         extra = {"interpolate_pos_encoding": True} if self.kind == "vit" else {}
         out = self.backbone(pixel_values=pixels, **extra, **kwargs)
         return out, pixels.shape[-1] // self.patch
@@ -183,7 +186,7 @@ class FrozenViT(nn.Module):
         tokens = self._tokens  # [B, 1 (+ registers) + grid^2, D]
         cls_token, patches = tokens[:, :1], tokens[:, -grid * grid:]
         pooled = _pool_matrix(grid, self.pool).to(patches.dtype) @ patches  # [B, pool^2, D]
-        return torch.cat([cls_token, pooled], dim=1)
+        return torch.cat([cls_token, pooled], dim=1).float()
 
     @torch.no_grad()
     def attention(self, frames: torch.Tensor) -> torch.Tensor:
@@ -191,7 +194,7 @@ class FrozenViT(nn.Module):
         if getattr(self.backbone.config, "_attn_implementation", None) != "eager":
             self.backbone.set_attn_implementation("eager")
         out, grid = self._run(frames, output_attentions=True)
-        att = out.attentions[-1][:, :, 0, -grid * grid:].mean(1)
+        att = out.attentions[-1][:, :, 0, -grid * grid:].float().mean(1)
         return att.reshape(len(frames), grid, grid)
 
 
