@@ -157,3 +157,29 @@ def test_racing_env_gets_the_frame_buffer_and_keeps_the_true_final_frame():
     assert torch.equal(got.obs["image"], naive.obs["image"][want])
     assert torch.equal(got.next_obs["image"], naive.next_obs["image"][want])
     assert torch.equal(got.obs["state"], naive.obs["state"][want])
+
+
+def test_batches_carry_only_the_leaves_the_learner_reads(tmp_path):
+    """A learner that reads no frames (the state-only agent) gets batches without them: the same transitions,
+    without the cost of rebuilding stacks; the Trainer passes the leaves its actor and critics read."""
+    full = FrameReplayBuffer(64, _space(), 1, 0.99, 8, seed=3, n_envs=2)
+    state_only = FrameReplayBuffer(64, _space(), 1, 0.99, 8, seed=3, n_envs=2, sample_keys=("state",))
+    _fill([full, state_only], 2, 40)
+    a, b = full.sample(), state_only.sample()
+    assert set(a.obs) == {"image", "state"} and set(b.obs) == set(b.next_obs) == {"state"}
+    for k in ("action", "reward", "discount"):
+        assert torch.equal(getattr(a, k), getattr(b, k))
+    assert torch.equal(a.obs["state"], b.obs["state"]) and torch.equal(a.next_obs["state"], b.next_obs["state"])
+
+    import softac  # noqa: F401
+    from softac.config import load_config
+    from softac.train.loop import Trainer, prepare_run_dir
+
+    for preset, leaves in (("racing-state", {"state"}), ("racing-asymmetric", {"image", "state"})):
+        cfg = load_config(preset, ["env.kwargs.size=40", "buffer.capacity=100", "run.progress=false"])
+        prepare_run_dir(tmp_path / preset, False, False)
+        trainer = Trainer(cfg, tmp_path / preset)
+        try:
+            assert set(trainer.buffer._alloc(1).obs) == leaves, preset
+        finally:
+            trainer.close()

@@ -30,11 +30,18 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
 
 
 def _frames_as_float(batch):
-    """``batch`` with its uint8 frame-stack leaves as the CNN's float input (see ``frames_to_float``)."""
-    if not any(v.dtype == torch.uint8 for v in batch.obs.values()):
+    """``batch`` with its uint8 frame-stack leaves as the CNN's float input (see ``frames_to_float``) and its
+    float16 leaves (stored ViT tokens) as float32: each converted once per update, not in each of the
+    encoders' 4-5 passes over the batch."""
+    def conv(v):
+        if v.dtype == torch.uint8 and v.dim() == 4:
+            return frames_to_float(v)
+        return v.float() if v.dtype == torch.float16 else v
+
+    if not any(v.dtype in (torch.uint8, torch.float16) for v in batch.obs.values()):
         return batch
-    conv = lambda obs: {k: frames_to_float(v) if v.dtype == torch.uint8 and v.dim() == 4 else v for k, v in obs.items()}
-    return dataclasses.replace(batch, obs=conv(batch.obs), next_obs=conv(batch.next_obs))
+    leaves = lambda obs: {k: conv(v) for k, v in obs.items()}
+    return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
 
 class SAC:

@@ -37,8 +37,9 @@ def frame_stack_keys(envs) -> tuple[str, ...]:
     return tuple(keys) if keys else ()
 
 
-def frame_replay(cfg, envs, action_dim: int, device="cpu") -> "FrameReplayBuffer | None":
-    """The Trainer's replay for an env that declares frame stacks (``cfg`` a :class:`Config`); else None."""
+def frame_replay(cfg, envs, action_dim: int, device="cpu", sample_keys=None) -> "FrameReplayBuffer | None":
+    """The Trainer's replay for an env that declares frame stacks (``cfg`` a :class:`Config`); else None.
+    ``sample_keys``: the leaves the learner reads (None: all), the only ones its batches are built with."""
     if hasattr(envs, "envs"):
         keys = frame_stack_keys(envs)
     else:
@@ -53,14 +54,15 @@ def frame_replay(cfg, envs, action_dim: int, device="cpu") -> "FrameReplayBuffer
     if not keys:
         return None
     return FrameReplayBuffer(cfg.buffer.capacity, envs.single_observation_space, action_dim, cfg.algo.gamma,
-                             cfg.algo.batch_size, device, cfg.run.seed, keys, n_envs=envs.num_envs)
+                             cfg.algo.batch_size, device, cfg.run.seed, keys, n_envs=envs.num_envs,
+                             sample_keys=sample_keys)
 
 
 class FrameReplayBuffer:
     """Replay of ``(s, a, r, s', terminated)`` with frame-stack leaves stored one frame per step."""
 
     def __init__(self, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float, batch_size: int,
-                 device="cpu", seed: int = 0, frame_keys=("image",), n_envs: int = 1):
+                 device="cpu", seed: int = 0, frame_keys=("image",), n_envs: int = 1, sample_keys=None):
         self.capacity, self.gamma, self.batch_size = capacity, gamma, batch_size
         self.device = torch.device(device)
         self.frame_keys = tuple(frame_keys)
@@ -96,6 +98,11 @@ class FrameReplayBuffer:
         self.frames_written = 0           # total frames ever written (slot = count mod n_frames)
         self._adds = 0
         self._last: list[dict | None] = [None] * n_envs  # per env: its last next_obs stacks and their frame slots
+        # Batches carry only the leaves the learner reads: a frame stack nobody reads (the images of the
+        # state-only and DINO agents) would cost more to rebuild and convert than the rest of the batch.
+        read = lambda k: sample_keys is None or k in sample_keys
+        self._sampled_vectors = tuple(k for k in self.vector_keys if read(k))
+        self._sampled_frames = tuple(k for k in self.frame_keys if read(k))
         self.generator = torch.Generator(device=dev).manual_seed(seed)
         self._out = self._alloc(batch_size)
         self._idx = torch.empty(batch_size, dtype=torch.long, device=dev)
@@ -117,9 +124,10 @@ class FrameReplayBuffer:
 
     def _alloc(self, n: int) -> Batch:
         def leaves():
-            out = {k: torch.empty((n, *v.shape[1:]), dtype=v.dtype, device=self.device) for k, v in self.obs.items()}
-            out.update({k: torch.empty((n, self.stack, *v.shape[1:]), dtype=v.dtype, device=self.device)
-                        for k, v in self.frames.items()})
+            out = {k: torch.empty((n, *self.obs[k].shape[1:]), dtype=self.obs[k].dtype, device=self.device)
+                   for k in self._sampled_vectors}
+            out.update({k: torch.empty((n, self.stack, *self.frames[k].shape[1:]), dtype=self.frames[k].dtype,
+                                       device=self.device) for k in self._sampled_frames})
             return out
 
         return Batch(obs=leaves(), action=torch.empty((n, self.action.shape[1]), device=self.device),
@@ -204,22 +212,23 @@ class FrameReplayBuffer:
     def gather(self, idx: torch.Tensor, out: Batch | None = None) -> Batch:
         """The transitions at storage indices ``idx``, stacks rebuilt."""
         out = self._alloc(len(idx)) if out is None else out
-        for k in self.vector_keys:
+        for k in self._sampled_vectors:
             torch.index_select(self.obs[k], 0, idx, out=out.obs[k])
             torch.index_select(self.next_obs[k], 0, idx, out=out.next_obs[k])
         # slots[j]: the frame j steps before the observation's newest one; s' = s shifted by the next frame.
         slot = self.obs_frame[idx]
         nxt = self.next_frame[idx]
         S = self.stack
+        sampled = {k: self.frames[k] for k in self._sampled_frames}
         for j in range(S):
-            for k, frames in self.frames.items():
+            for k, frames in sampled.items():
                 f = frames[slot]
                 out.obs[k][:, S - 1 - j] = f
                 if j < S - 1:
                     out.next_obs[k][:, S - 2 - j] = f
             if j < S - 1:
                 slot = self.prev[slot]
-        for k, frames in self.frames.items():
+        for k, frames in sampled.items():
             out.next_obs[k][:, S - 1] = frames[nxt]
         torch.index_select(self.action, 0, idx, out=out.action)
         torch.index_select(self.reward, 0, idx, out=out.reward)

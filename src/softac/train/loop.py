@@ -69,6 +69,16 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def read_keys(algo) -> tuple[str, ...] | None:
+    """The observation leaves the learner's actor and critic read (None where a net does not say: all)."""
+    keys: set = set()
+    for net in (getattr(algo, "actor", None), getattr(algo, "critic", None)):
+        if not hasattr(getattr(net, "encoder", None), "keys"):
+            return None
+        keys |= set(net.encoder.keys)
+    return tuple(sorted(keys))
+
+
 def config_diff(a: dict, b: dict) -> list[str]:
     fa, fb = _flatten(a), _flatten(b)
     return [f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in sorted(set(fa) | set(fb))
@@ -113,7 +123,8 @@ class Trainer:
             a = cfg.algo
             self.algo.compile_update(max(0, cfg.run.total_steps - a.learning_starts) // a.update_every * a.gradient_steps)
         # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
-        self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device) if self.off_policy else None
+        self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device, read_keys(self.algo)) \
+            if self.off_policy else None
         if self.off_policy and self.buffer is None:
             self.buffer = make_replay(cfg, space, self.action_dim, self.device)
         if hasattr(self.algo, "summary"):
