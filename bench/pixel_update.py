@@ -2,10 +2,12 @@
 
     .venv/bin/python bench/pixel_update.py                       # racing-asymmetric, fp32 and bf16, 1 thread
     .venv/bin/python bench/pixel_update.py --preset racing-symmetric --precision fp32 --rounds 3
+    .venv/bin/python bench/pixel_update.py --preset racing-dino-asymmetric     # stored ViT tokens, no CNN
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
-clock on a shared machine), the precisions alternating in rounds.
+clock on a shared machine), the precisions alternating in rounds. Batches carry the leaves the learner reads, as
+the Trainer's replay builds them (the DINO agent's: its stored ViT tokens, float16, and the car state).
 """
 
 from __future__ import annotations
@@ -23,19 +25,28 @@ from softac.buffers import Batch
 from softac.config import load_config
 
 
-def batch(cfg, space, action_dim: int) -> Batch:
+def batch(cfg, space, keys, action_dim: int) -> Batch:
     b = cfg.algo.batch_size
-    obs = lambda: {"image": torch.randint(0, 256, (b, *space["image"].shape), dtype=torch.uint8),
-                   "state": torch.randn(b, *space["state"].shape)}
+    leaf = {"image": lambda: torch.randint(0, 256, (b, *space["image"].shape), dtype=torch.uint8),
+            "state": lambda: torch.randn(b, *space["state"].shape),
+            "features": lambda: torch.randn(b, *space["features"].shape).half()}
+    obs = lambda: {k: leaf[k]() for k in keys}
     return Batch(obs(), torch.rand(b, action_dim) * 2 - 1, torch.randn(b), obs(), torch.full((b,), 0.99))
 
 
 def cpu_ms(preset: str, precision: str, n: int) -> float:
+    from softac.train.loop import read_keys
+
     cfg = load_config(preset, [f"algo.precision={precision}"])
-    size, stack = cfg.env.kwargs.get("size", 64), cfg.env.kwargs.get("frame_stack", 4)
-    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (stack, size, size), np.uint8),
-                             "state": gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)})
-    algo, b = make_algo(cfg.algo, space, 3), batch(cfg, space, 3)
+    kw = cfg.env.kwargs
+    size, stack = kw.get("size", 64), kw.get("frame_stack", 4)
+    leaves = {"image": gym.spaces.Box(0, 255, (stack, size, size), np.uint8),
+              "state": gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)}
+    if kw.get("features") == "vit":  # ViT-S/16 tokens: CLS + pool^2 patches of 384 per frame
+        leaves["features"] = gym.spaces.Box(-np.inf, np.inf, (stack, 1 + kw.get("vit_pool", 2) ** 2, 384), np.float16)
+    space = gym.spaces.Dict(leaves)
+    algo = make_algo(cfg.algo, space, 3)
+    b = batch(cfg, space, read_keys(algo), 3)
     for _ in range(3):
         algo.update(b)
     t = time.process_time()

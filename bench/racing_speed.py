@@ -35,6 +35,7 @@ def steps_per_second(env: gym.Env, steps: int, seed: int = 0) -> float:
 
 def encoder_ms(size: int, repeats: int = 20) -> dict:
     from softac.nets.cnn import NatureCNN
+    from softac.nets.fused import native_bf16
     from softac.nets.vit import FrozenViT
 
     out = {}
@@ -46,15 +47,19 @@ def encoder_ms(size: int, repeats: int = 20) -> dict:
         for _ in range(repeats):
             cnn(x)
     out["cnn (4-frame stack)"] = 1000 * (time.perf_counter() - t) / repeats
+    # fp32, and bf16 weights (env.kwargs.vit_dtype: auto picks bf16 where the CPU has native bf16 matmuls)
+    dtypes = {"fp32": torch.float32, **({"bf16": torch.bfloat16} if native_bf16("cpu") else {})}
     for vit_size in (size, 96, 224):
-        vit = FrozenViT.build(None, "dino-vits16", image_size=vit_size, quiet=True)
-        frame = torch.randint(0, 255, (1, size, size), dtype=torch.uint8)
-        with torch.inference_mode():
-            vit(frame)
-            t = time.perf_counter()
-            for _ in range(max(3, repeats // 4)):
+        for name, dtype in dtypes.items():
+            vit = FrozenViT.build(None, "dino-vits16", image_size=vit_size, quiet=True, dtype=dtype)
+            frame = torch.randint(0, 255, (1, size, size), dtype=torch.uint8)
+            with torch.inference_mode():
                 vit(frame)
-        out[f"vit-s/16 at {vit_size}x{vit_size} (1 frame)"] = 1000 * (time.perf_counter() - t) / max(3, repeats // 4)
+                t = time.perf_counter()
+                for _ in range(max(3, repeats // 4)):
+                    vit(frame)
+            out[f"vit-s/16 {name} at {vit_size}x{vit_size} (1 frame)"] = \
+                1000 * (time.perf_counter() - t) / max(3, repeats // 4)
     return out
 
 
