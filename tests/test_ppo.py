@@ -3,13 +3,15 @@ exact resume mid-rollout, several envs through the vector API, and learning Inve
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from softac.algos.ppo import RunningMeanStd
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import load_config
-from softac.losses.ppo import clipped_surrogate_loss, generalized_advantage_estimate, value_loss
+from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_log_prob, generalized_advantage_estimate,
+                               value_loss)
 from softac.policy import load_learner
 from softac.train import train
 
@@ -146,10 +148,86 @@ def test_several_envs_through_the_vector_api(tmp_path):
 
 
 def test_learns_inverted_pendulum(tmp_path):
-    # An untrained policy balances for about 5-10 steps (return 5-10); 1000 is the maximum.
+    # An untrained policy balances for about 5-10 steps (return 5-10); 1000 is the maximum. At 10k steps seeds
+    # 0-5 end anywhere between ~90 and 1000 (on either update path); by 16k they are at 700-1000.
     cfg = load_config("pendulum", ["env.id=InvertedPendulum-v5", "algo=ppo", "algo.hidden_sizes=[64,64]",
-                                   "algo.n_steps=1024", "algo.batch_size=64", "run.total_steps=10240",
+                                   "algo.n_steps=1024", "algo.batch_size=64", "run.total_steps=16384",
                                    "run.eval_every=100000", "run.eval_episodes=3", "run.progress=false",
                                    "run.threads=1", "run.seed=0"])
     res = train(cfg, run_dir=tmp_path / "ppo")
     assert res.final_eval["return_mean"] > 200, res.final_eval["return_mean"]
+
+
+def _ppo_pair(*extra):
+    """(reference, hand-written) PPOs with the same weights: plain fp32 autograd, and the hand-written step."""
+    import gymnasium as gym
+    from softac.algos.ppo import PPO
+
+    space = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
+    over = ["algo.hidden_sizes=[16,16]", "algo.n_steps=32", "algo.batch_size=16", "algo.n_epochs=2", "algo.lr=3e-3", *extra]
+    torch.manual_seed(0)
+    ref = PPO(_tiny(*over, "algo.precision=fp32").algo, space, 2)
+    torch.manual_seed(0)
+    fast = PPO(_tiny(*over).algo, space, 2)
+    fast.actor.load_state_dict(ref.actor.state_dict())
+    fast.value.load_state_dict(ref.value.state_dict())
+    assert fast._hand_written is not None and ref._hand_written is None
+    return ref, fast
+
+
+def _rollout(algo, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    rollout = algo._rollout(1)
+    for _ in range(rollout.n_steps):
+        x = {"obs": torch.randn(1, 3, generator=g).numpy()}
+        action = torch.randn(1, 2, generator=g).numpy()
+        mean, log_std = algo._policy_step(x)
+        log_prob = diagonal_gaussian_log_prob(mean, log_std, action) + 0.3 * torch.randn(1, generator=g).numpy()
+        rollout.add(x, action, log_prob, algo._value_step(x), torch.randn(1, generator=g).numpy(),
+                    np.zeros(1, bool), (torch.rand(1, generator=g) < 0.1).numpy(), np.zeros(1, np.float32))
+    return rollout
+
+
+@pytest.mark.parametrize("extra", [[], ["algo.tanh_mean=true", "algo.clip_range_vf=0.2", "algo.ent_coef=0.01"],
+                                   ["algo.max_grad_norm=null", "algo.normalize_advantage=false", "algo.clip_range=0.05"]],
+                         ids=["defaults", "tanh-vclip-entropy", "no-grad-clip-tight-clip"])
+def test_hand_written_minibatch_step_matches_autograd(extra):
+    """PPO's hand-written minibatch step (ratio clipping with min's tie rule, value clipping, entropy bonus,
+    the global gradient-norm clip, Adam) takes the autograd reference's steps in fp32."""
+    ref, fast = _ppo_pair(*extra)
+    metrics = []
+    for algo in (ref, fast):
+        rollout = _rollout(algo)
+        torch.manual_seed(1)  # the minibatch permutations
+        metrics.append(algo.update(rollout, torch.zeros(1)))
+    for k in metrics[0]:
+        torch.testing.assert_close(torch.as_tensor(metrics[1][k]), torch.as_tensor(metrics[0][k]), rtol=1e-4, atol=1e-6)
+    assert metrics[0]["clip_fraction"] > 0  # the clip was active in some rows
+    for part in ("actor", "value"):
+        a, b = getattr(ref, part).state_dict(), getattr(fast, part).state_dict()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-6)
+    s_ref, s_fast = ref.opt.state_dict()["state"], fast.opt.state_dict()["state"]
+    for k, v in s_ref.items():
+        torch.testing.assert_close(s_fast[k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
+
+
+@pytest.mark.skipif(not __import__("softac.algos.compiled", fromlist=["x"]).compiler_available(),
+                    reason="torch.compile needs a C++ compiler")
+def test_compiled_minibatch_step_matches_autograd():
+    from softac.algos.ppo import PPO_COMPILE_MIN_UPDATES
+
+    ref, fast = _ppo_pair("algo.compile=on", "algo.clip_range_vf=0.2")
+    assert fast.compile_update(None) and fast._hand_written.compiled  # on: whatever the run's length
+    auto = _ppo_pair()[1]
+    assert not auto.compile_update(PPO_COMPILE_MIN_UPDATES - 1) and auto.compile_update(PPO_COMPILE_MIN_UPDATES)
+    metrics = []
+    for algo in (ref, fast):
+        rollout = _rollout(algo)
+        torch.manual_seed(1)
+        metrics.append(algo.update(rollout, torch.zeros(1)))
+    for k in metrics[0]:
+        torch.testing.assert_close(torch.as_tensor(metrics[1][k]), torch.as_tensor(metrics[0][k]), rtol=1e-4, atol=1e-6)
+    for k, v in ref.actor.state_dict().items():
+        torch.testing.assert_close(fast.actor.state_dict()[k], v, rtol=1e-4, atol=1e-6)
+    assert fast._hand_written.compiled  # it did not fall back to eager

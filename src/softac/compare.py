@@ -361,8 +361,10 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
     exp = load_experiment(name_or_path, overrides, out_dir, seeds)
     chosen = select_learners(exp, learners)
     n = jobs or os.cpu_count() or 1
-    only = f" (learners {', '.join(learners)}: {len(chosen)} runs)" if learners is not None else ""
-    log(f"{exp.path}: {len(exp.labels)} learners x {len(exp.seeds)} seeds = {len(exp.jobs)} runs{only}, "
+    plural = lambda n, word: f"{n} {word}" + ("" if n == 1 else "s")
+    only = f" (learners {', '.join(learners)}: {plural(len(chosen), 'run')})" if learners is not None else ""
+    log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.seeds), 'seed')} = "
+        f"{plural(len(exp.jobs), 'run')}{only}, "
         f"{n} at a time, in {exp.out_dir}")
     failed = run_jobs(exp, n, log, learners)
     return write_report(exp), failed

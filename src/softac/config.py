@@ -303,6 +303,9 @@ class PPOConfig:
     precision: Literal["fp32-fused", "bf16", "fp32"] = "fp32-fused"
     """Matmuls of the minibatch updates: fused MLP kernels in fp32 or bf16, or plain fp32 autograd; rollouts
     always use the plain fp32 layers (so the stored log-probs and the update's agree to rounding in fp32)."""
+    compile: Literal["auto", "on", "off"] = "auto"
+    """As SAC's: compile the hand-written minibatch step (state-vector tasks, fp32-fused) with torch.compile.
+    ``auto``: when the run makes at least 50k minibatch steps; ``on`` always (it needs a C++ compiler); ``off``."""
 
 
 @dataclass(frozen=True)

@@ -28,11 +28,11 @@ def compiler_available() -> bool:
     return any(shutil.which(c) for c in ("g++", "c++", "clang++"))
 
 
-def should_compile(mode: str, total_updates: int | None, eligible: bool) -> bool:
-    """``algo.compile``'s rule: ``off`` never; ``auto`` when the run makes at least ``COMPILE_MIN_UPDATES``
-    updates, which pay back the one-off compile; ``on`` always. Only ``eligible`` updates (the hand-written
-    ones) compile; ``on`` without a C++ compiler is a one-line error."""
-    if not eligible or mode == "off" or (mode == "auto" and (total_updates or 0) < COMPILE_MIN_UPDATES):
+def should_compile(mode: str, total_updates: int | None, eligible: bool, min_updates: int = COMPILE_MIN_UPDATES) -> bool:
+    """``algo.compile``'s rule: ``off`` never; ``auto`` when the run makes at least ``min_updates`` updates, which
+    pay back the one-off compile; ``on`` always. Only ``eligible`` updates (the hand-written ones) compile; ``on``
+    without a C++ compiler is a one-line error."""
+    if not eligible or mode == "off" or (mode == "auto" and (total_updates or 0) < min_updates):
         return False
     if not compiler_available():
         if mode == "on":

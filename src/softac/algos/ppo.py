@@ -12,6 +12,8 @@ import torch
 from torch import nn
 
 from softac.algos.common import adam, gradient_step
+from softac.algos.compiled import should_compile
+from softac.algos.ppo_fused import HandWrittenPPOUpdate, can_fuse
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
@@ -19,6 +21,11 @@ from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy
 from softac.algos.sac import FUSED_DTYPE
 from softac.nets import make_encoder, mlp
 from softac.nets.fused import FusedMLP
+
+
+# A compiled minibatch step saves ~0.3 ms (of ~1 ms) here, so ``auto`` compiles runs of at least this many
+# minibatch steps (~330k env steps with SB3's defaults), which pay back a ~15 s compile.
+PPO_COMPILE_MIN_UPDATES = 50_000
 
 
 class RunningMeanStd(nn.Module):
@@ -199,6 +206,8 @@ class PPO:
         self.value.use_fused(FUSED_DTYPE[cfg.precision])
         self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
+        # State-vector tasks on the fp32 fused path take the minibatch step with hand-written gradients.
+        self._hand_written = HandWrittenPPOUpdate(self) if can_fuse(self) else None
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64
         self.rollout: RolloutBuffer | None = None             # sized on the first step (n_envs)
@@ -289,26 +298,38 @@ class PPO:
         steps = 0
         for _ in range(cfg.n_epochs):
             for mb in rollout.minibatches(cfg.batch_size, advantage, returns):
-                mean, log_std = self.actor.policy(mb.obs, fused=True)
-                log_prob = diagonal_gaussian_log_prob(mean, log_std, mb.action)
-                entropy = diagonal_gaussian_entropy(log_std).mean()
-                adv = normalize_advantage(mb.advantage) if cfg.normalize_advantage else mb.advantage
-                loss_pi = clipped_surrogate_loss(log_prob, mb.old_log_prob, adv, cfg.clip_range)
-                loss_v = value_loss(self.value(mb.obs, fused=True), mb.returns, mb.old_value, cfg.clip_range_vf)
-                gradient_step(self.opt, loss_pi + cfg.vf_coef * loss_v - cfg.ent_coef * entropy, cfg.max_grad_norm)
-                with torch.no_grad():
-                    log_ratio = log_prob - mb.old_log_prob
-                    sums["approx_kl"] += ((log_ratio.exp() - 1) - log_ratio).mean()  # k3 estimator of KL
-                    sums["clip_fraction"] += ((log_ratio.exp() - 1).abs() > cfg.clip_range).float().mean()
-                sums["loss_pi"] += loss_pi.detach()
-                sums["loss_v"] += loss_v.detach()
-                sums["entropy"] += entropy.detach()
+                step = self._hand_written(mb) if self._hand_written is not None else self._minibatch_step(mb)
+                for k in sums:
+                    sums[k] += step[k]
                 steps += 1
         metrics = {k: v / steps for k, v in sums.items()}
         var_r = returns.var()
         metrics["explained_variance"] = 1 - (returns - rollout.value).var() / var_r if var_r > 0 else var_r
         metrics["updates"] = steps
         return metrics
+
+    def _minibatch_step(self, mb) -> dict[str, torch.Tensor]:
+        """One gradient step of L = -L^CLIP + c1 L^VF - c2 H[pi] through autograd (the reference path)."""
+        cfg = self.cfg
+        mean, log_std = self.actor.policy(mb.obs, fused=True)
+        log_prob = diagonal_gaussian_log_prob(mean, log_std, mb.action)
+        entropy = diagonal_gaussian_entropy(log_std).mean()
+        adv = normalize_advantage(mb.advantage) if cfg.normalize_advantage else mb.advantage
+        loss_pi = clipped_surrogate_loss(log_prob, mb.old_log_prob, adv, cfg.clip_range)
+        loss_v = value_loss(self.value(mb.obs, fused=True), mb.returns, mb.old_value, cfg.clip_range_vf)
+        gradient_step(self.opt, loss_pi + cfg.vf_coef * loss_v - cfg.ent_coef * entropy, cfg.max_grad_norm)
+        with torch.no_grad():
+            log_ratio = log_prob - mb.old_log_prob
+            return {"loss_pi": loss_pi.detach(), "loss_v": loss_v.detach(), "entropy": entropy.detach(),
+                    "approx_kl": ((log_ratio.exp() - 1) - log_ratio).mean(),  # k3 estimator of KL
+                    "clip_fraction": ((log_ratio.exp() - 1).abs() > cfg.clip_range).float().mean()}
+
+    def compile_update(self, total_updates: int | None = None) -> bool:
+        """Compile the hand-written minibatch step as ``algo.compile`` says (see ``softac.algos.compiled``)."""
+        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None, PPO_COMPILE_MIN_UPDATES):
+            return False
+        self._hand_written.compile(strict=self.cfg.compile == "on")
+        return True
 
     # -- checkpoints: the normaliser statistics travel inside the actor's state dict
     def state_dict(self) -> dict:

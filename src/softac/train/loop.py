@@ -69,6 +69,15 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def planned_updates(cfg: Config) -> int:
+    """The gradient steps a run of ``cfg.run.total_steps`` env steps makes (PPO: its minibatch steps)."""
+    a, total = cfg.algo, cfg.run.total_steps
+    if a.name == "ppo":
+        per_rollout = a.n_steps * cfg.env.n_envs
+        return total // per_rollout * a.n_epochs * -(-per_rollout // a.batch_size)
+    return max(0, total - a.learning_starts) // a.update_every * a.gradient_steps
+
+
 def read_keys(algo) -> tuple[str, ...] | None:
     """The observation leaves the learner's actor and critic read (None where a net does not say: all)."""
     keys: set = set()
@@ -120,8 +129,7 @@ class Trainer:
         self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
         if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
-            a = cfg.algo
-            self.algo.compile_update(max(0, cfg.run.total_steps - a.learning_starts) // a.update_every * a.gradient_steps)
+            self.algo.compile_update(planned_updates(cfg))
         # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
         self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device, read_keys(self.algo)) \
             if self.off_policy else None
