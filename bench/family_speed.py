@@ -6,14 +6,14 @@ Both sides: BipedalWalker-v3, one torch thread, the same settings per learner, o
   Steps/s are measured once learning has started (the random warm-up is excluded on both sides).
 * PPO: SB3's defaults (n_steps 2048, batch 64, 10 epochs, [64, 64] tanh, GAE 0.95); ours adds obs and
   reward normalisation (SB3 without VecNormalize does neither, which only makes ours slower).
-  Steps/s over whole rollouts + updates.
+  Steps/s over whole rollouts + updates, after the first rollout and update.
 * SARSA has no SB3 counterpart; its figure stands alone (discretising BipedalWalker would not fit in
   memory, so it runs on MountainCarContinuous-v0, the task of its test).
 Evaluation is excluded everywhere. The main figure is steps per second of process CPU time (this
 process, one thread, one env in-process), which a busy shared machine disturbs far less than wall
 time; wall-time figures are printed beside it.
 
-    .venv/bin/python bench/family_speed.py --steps 2000 --ppo-steps 8192
+    .venv/bin/python bench/family_speed.py --steps 2000 --ppo-steps 10240
 """
 
 from __future__ import annotations
@@ -69,6 +69,9 @@ PPO_OURS = ["algo=ppo", f"env.id={ENV}", "algo.hidden_sizes=[64,64]", "algo.n_st
             "algo.n_epochs=10", "algo.lr=3e-4"]
 
 
+PPO_START = 2048 + 100  # PPO's clock starts after its first rollout and update (which holds softac's compile)
+
+
 def sb3_steps_per_s(name: str, steps: int, seed: int) -> float:
     import gymnasium as gym
     import numpy as np
@@ -88,7 +91,7 @@ def sb3_steps_per_s(name: str, steps: int, seed: int) -> float:
 
     env = gym.make(ENV)
     if name == "ppo":
-        model, start = PPO("MlpPolicy", env, seed=seed, device="cpu"), 100
+        model, start = PPO("MlpPolicy", env, seed=seed, device="cpu"), PPO_START
     else:
         noise = NormalActionNoise(np.zeros(4), 0.1 * np.ones(4))
         cls = TD3 if name == "td3" else DDPG
@@ -104,12 +107,13 @@ def sb3_steps_per_s(name: str, steps: int, seed: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=2000, help="off-policy env steps measured after the warm-up")
-    p.add_argument("--ppo-steps", type=int, default=8192, help="PPO env steps (whole rollouts of 2048)")
+    p.add_argument("--ppo-steps", type=int, default=10240, help="PPO env steps (whole rollouts of 2048; the first "
+                   "is not timed)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sb3", action="store_true", help="softac only")
     p.add_argument("--compile", choices=["on", "off", "auto"], default="on",
-                   help="softac's algo.compile for TD3 / DDPG (default on: a long run's auto compiles, this short "
-                        "one would not; the compile falls in the untimed warm-up)")
+                   help="softac's algo.compile for TD3 / DDPG / PPO (default on: a long run's auto compiles, this "
+                        "short one would not; the compile falls in the untimed warm-up)")
     p.add_argument("--learners", nargs="+", default=["td3", "ddpg", "ppo", "sarsa"],
                    choices=["td3", "ddpg", "ppo", "sarsa"])
     args = p.parse_args()
@@ -119,7 +123,7 @@ def main() -> None:
     compiled = [f"algo.compile={args.compile}"]
     for name, preset, over, n, start in (("td3", "pendulum", TD3_OURS + compiled, total, WARMUP + 100),
                                          ("ddpg", "pendulum", DDPG_OURS + compiled, total, WARMUP + 100),
-                                         ("ppo", "pendulum", PPO_OURS, args.ppo_steps, 100)):
+                                         ("ppo", "pendulum", PPO_OURS + compiled, args.ppo_steps, PPO_START)):
         if name not in args.learners:
             continue
         (ours, ours_wall) = softac_steps_per_s(preset, over, n, start, args.seed)
