@@ -79,3 +79,27 @@ class CompiledStep:
         warnings.warn(f"torch.compile of the {self.name} failed ({why}); running it eagerly", stacklevel=3)
         self.compiled = False
         return self.step(*args)
+
+
+class HandWritten:
+    """Base of the hand-written updates: the ``CompiledStep`` s in ``steps`` compile together."""
+
+    steps: tuple[CompiledStep, ...] = ()
+
+    @property
+    def compiled(self) -> bool:
+        return bool(self.steps) and all(s.compiled for s in self.steps)
+
+    def compile(self, strict: bool = False) -> None:
+        for s in self.steps:
+            s.compile(strict)
+
+
+def compile_update(hand_written: HandWritten | None, mode: str, total_updates: int | None,
+                   min_updates: int = COMPILE_MIN_UPDATES) -> bool:
+    """A learner's ``compile_update``: compile its hand-written update as ``algo.compile`` says (``should_compile``);
+    returns whether it is compiled."""
+    if not should_compile(mode, total_updates, hand_written is not None, min_updates):
+        return False
+    hand_written.compile(strict=mode == "on")
+    return True

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from softac.algos.common import adam, gradient_step
-from softac.algos.compiled import should_compile
+from softac.algos.compiled import compile_update
 from softac.algos.ppo_fused import HandWrittenPPOUpdate, can_fuse
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
@@ -326,10 +326,7 @@ class PPO:
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written minibatch step as ``algo.compile`` says (see ``softac.algos.compiled``)."""
-        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None, PPO_COMPILE_MIN_UPDATES):
-            return False
-        self._hand_written.compile(strict=self.cfg.compile == "on")
-        return True
+        return compile_update(self._hand_written, self.cfg.compile, total_updates, PPO_COMPILE_MIN_UPDATES)
 
     # -- checkpoints: the normaliser statistics travel inside the actor's state dict
     def state_dict(self) -> dict:

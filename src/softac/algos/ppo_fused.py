@@ -20,7 +20,7 @@ from functools import partial
 import torch
 
 from softac.algos.common import adam_hyper, is_plain_fused_adam
-from softac.algos.compiled import CompiledStep
+from softac.algos.compiled import CompiledStep, HandWritten
 from softac.algos.sac_fused import adam_, adam_tensors
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                normalize_advantage, value_loss)
@@ -126,7 +126,7 @@ def _ordered(ppo) -> list[torch.Tensor]:
     return [policy.log_std, *layers(policy), *layers(value)]  # (a module's own parameters come first)
 
 
-class HandWrittenPPOUpdate:
+class HandWrittenPPOUpdate(HandWritten):
     """PPO's minibatch step through ``ppo_step``, eager or compiled."""
 
     def __init__(self, ppo):
@@ -136,13 +136,8 @@ class HandWrittenPPOUpdate:
                             cfg.clip_range_vf, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm, cfg.normalize_advantage,
                             adam_hyper(ppo.opt))
         self.step = CompiledStep(partial(ppo_step, self.spec), "PPO minibatch step")
+        self.steps = (self.step,)
 
-    @property
-    def compiled(self) -> bool:
-        return self.step.compiled
-
-    def compile(self, strict: bool = False) -> None:
-        self.step.compile(strict)
 
     def __call__(self, mb) -> dict[str, torch.Tensor]:
         ppo = self.ppo

@@ -10,7 +10,7 @@ import gymnasium as gym
 import torch
 
 from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
-from softac.algos.compiled import COMPILE_MIN_UPDATES, compiler_available, should_compile  # noqa: F401 (re-exported)
+from softac.algos.compiled import COMPILE_MIN_UPDATES, compile_update, compiler_available  # noqa: F401 (re-exported)
 from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
 from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
@@ -83,10 +83,7 @@ class SAC:
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes at least
         ``COMPILE_MIN_UPDATES`` updates, which pay back the one-off compile); returns whether it is compiled."""
-        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None):
-            return False
-        self._hand_written.compile(strict=self.cfg.compile == "on")
-        return True
+        return compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:

@@ -28,7 +28,7 @@ from functools import partial
 import torch
 
 from softac.algos.common import adam_hyper, fused_adam_, is_plain_fused_adam
-from softac.algos.compiled import CompiledStep
+from softac.algos.compiled import CompiledStep, HandWritten
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
 from softac.nets.fused import mlp_backward, mlp_forward
@@ -199,7 +199,7 @@ def adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
     return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
 
 
-class HandWrittenUpdate:
+class HandWrittenUpdate(HandWritten):
     """``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
     turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, BENCHMARKS.md)."""
 
@@ -212,13 +212,8 @@ class HandWrittenUpdate:
                              cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
                              (adam_hyper(sac.actor_opt), adam_hyper(sac.critic_opt), alpha_hyper))
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update")
+        self.steps = (self.step,)
 
-    @property
-    def compiled(self) -> bool:
-        return self.step.compiled
-
-    def compile(self, strict: bool = False) -> None:
-        self.step.compile(strict)
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
         sac = self.sac

@@ -9,7 +9,7 @@ import gymnasium as gym
 import torch
 
 from softac.algos.common import adam, frozen, gradient_step
-from softac.algos.compiled import should_compile
+from softac.algos.compiled import compile_update
 from softac.algos.sac import FUSED_DTYPE
 from softac.algos.td3_fused import HandWrittenTD3Update, can_fuse
 from softac.config import TD3Config
@@ -48,10 +48,7 @@ class TD3:
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written steps as ``algo.compile`` says (see ``softac.algos.compiled``)."""
-        if not should_compile(self.cfg.compile, total_updates, self._hand_written is not None):
-            return False
-        self._hand_written.compile(strict=self.cfg.compile == "on")
-        return True
+        return compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:

@@ -19,7 +19,7 @@ from functools import partial
 import torch
 
 from softac.algos.common import adam_hyper
-from softac.algos.compiled import CompiledStep
+from softac.algos.compiled import CompiledStep, HandWritten
 from softac.algos.sac_fused import adam_, adam_tensors, can_fuse_nets
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
@@ -99,7 +99,7 @@ def can_fuse(td3) -> bool:
     return can_fuse_nets([(td3.actor, td3.actor_opt), (td3.critic, td3.critic_opt)])
 
 
-class HandWrittenTD3Update:
+class HandWrittenTD3Update(HandWritten):
     """TD3's critic and actor steps through ``td3_critic_step`` / ``td3_actor_step``, eager or compiled."""
 
     def __init__(self, td3):
@@ -110,14 +110,8 @@ class HandWrittenTD3Update:
                             (adam_hyper(td3.actor_opt), adam_hyper(td3.critic_opt)))
         self.critic_step = CompiledStep(partial(td3_critic_step, self.spec), "TD3 critic step")
         self.actor_step = CompiledStep(partial(td3_actor_step, self.spec), "TD3 actor step")
+        self.steps = (self.critic_step, self.actor_step)
 
-    @property
-    def compiled(self) -> bool:
-        return self.critic_step.compiled and self.actor_step.compiled
-
-    def compile(self, strict: bool = False) -> None:
-        self.critic_step.compile(strict)
-        self.actor_step.compile(strict)
 
     def critic(self, batch) -> dict[str, torch.Tensor]:
         td3 = self.td3
