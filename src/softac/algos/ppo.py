@@ -17,7 +17,7 @@ from softac.algos.ppo_fused import HandWrittenPPOUpdate, can_fuse
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
-                               generalized_advantage_estimate, normalize_advantage, value_loss)
+                               generalized_advantage_estimate, normalize_advantage, ratio_diagnostics, value_loss)
 from softac.algos.sac import FUSED_DTYPE
 from softac.nets import make_encoder, mlp
 from softac.nets.fused import FusedMLP
@@ -38,7 +38,7 @@ class RunningMeanStd(nn.Module):
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
 
     def update(self, x) -> None:
-        """Fold in a batch ``[B, *shape]`` (a tensor or an array). (No grad mode needed: buffers need no grad.)"""
+        """Fold in a batch ``[B, *shape]`` (a tensor or an array)."""
         if self.mean.device.type == "cpu":
             # Per env step this runs on a handful of numbers: numpy on views of the buffers costs a few
             # microseconds, where the same dozen torch ops cost ~0.3 ms.
@@ -319,10 +319,8 @@ class PPO:
         loss_v = value_loss(self.value(mb.obs, fused=True), mb.returns, mb.old_value, cfg.clip_range_vf)
         gradient_step(self.opt, loss_pi + cfg.vf_coef * loss_v - cfg.ent_coef * entropy, cfg.max_grad_norm)
         with torch.no_grad():
-            log_ratio = log_prob - mb.old_log_prob
             return {"loss_pi": loss_pi.detach(), "loss_v": loss_v.detach(), "entropy": entropy.detach(),
-                    "approx_kl": ((log_ratio.exp() - 1) - log_ratio).mean(),  # k3 estimator of KL
-                    "clip_fraction": ((log_ratio.exp() - 1).abs() > cfg.clip_range).float().mean()}
+                    **ratio_diagnostics(log_prob - mb.old_log_prob, cfg.clip_range)}
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written minibatch step as ``algo.compile`` says (see ``softac.algos.compiled``)."""

@@ -23,7 +23,7 @@ from softac.algos.common import adam_hyper, is_plain_fused_adam
 from softac.algos.compiled import CompiledStep, HandWritten
 from softac.algos.sac_fused import adam_, adam_tensors
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
-                               normalize_advantage, value_loss)
+                               normalize_advantage, ratio_diagnostics, value_loss)
 from softac.nets.fused import mlp_backward, mlp_forward
 
 
@@ -96,10 +96,8 @@ def ppo_step(spec: PPOSpec, params, exp_avgs, exp_avg_sqs, steps, x_pi, x_v, act
         scale = (spec.max_grad_norm / (norm + 1e-6)).clamp(max=1.0)
         grads = [g * scale for g in grads]
     adam_(params, grads, exp_avgs, exp_avg_sqs, steps, *spec.adam)
-    log_ratio = log_prob - old_log_prob
     return {"loss_pi": loss_pi, "loss_v": loss_v, "entropy": entropy,
-            "approx_kl": ((log_ratio.exp() - 1) - log_ratio).mean(),
-            "clip_fraction": ((log_ratio.exp() - 1).abs() > spec.clip_range).float().mean()}
+            **ratio_diagnostics(log_prob - old_log_prob, spec.clip_range)}
 
 
 def _linears(net) -> list:

@@ -49,6 +49,13 @@ def clipped_surrogate_loss(log_prob: torch.Tensor, old_log_prob: torch.Tensor, a
     return -torch.min(unclipped, clipped).mean()
 
 
+def ratio_diagnostics(log_ratio: torch.Tensor, clip_range: float) -> dict[str, torch.Tensor]:
+    """How far the policy moved: KL(pi_old || pi) by the k3 estimator E[(r - 1) - log r], and the fraction of
+    rows whose ratio r left [1 - eps, 1 + eps]."""
+    ratio = log_ratio.exp()
+    return {"approx_kl": ((ratio - 1) - log_ratio).mean(), "clip_fraction": ((ratio - 1).abs() > clip_range).float().mean()}
+
+
 def value_loss(value: torch.Tensor, returns: torch.Tensor, old_value: torch.Tensor | None = None,
                clip_range_vf: float | None = None) -> torch.Tensor:
     """L^VF = 1/2 E[(V(s) - R)^2]; with clipping 1/2 E[max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2)]."""
