@@ -108,8 +108,9 @@ class HandWrittenTD3Update(HandWritten):
         self.spec = TD3Spec(cfg.activation, cfg.aggregation, td3.actor.fused.weights[-1].shape[0], td3.actor.fused.dtype,
                             cfg.tau, cfg.target_noise, cfg.target_noise_clip,
                             (adam_hyper(td3.actor_opt), adam_hyper(td3.critic_opt)))
-        self.critic_step = CompiledStep(partial(td3_critic_step, self.spec), "TD3 critic step")
-        self.actor_step = CompiledStep(partial(td3_actor_step, self.spec), "TD3 actor step")
+        name = "DDPG" if (cfg.n_critics, cfg.policy_delay, cfg.target_noise) == (1, 1, 0.0) else "TD3"
+        self.critic_step = CompiledStep(partial(td3_critic_step, self.spec), f"{name} critic step")
+        self.actor_step = CompiledStep(partial(td3_actor_step, self.spec), f"{name} actor step")
         self.steps = (self.critic_step, self.actor_step)
 
 
