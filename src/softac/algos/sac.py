@@ -29,13 +29,13 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     return FUSED_DTYPE[precision]
 
 
-def _frames_as_float(batch):
-    """``batch`` with its uint8 frame-stack leaves as the CNN's float input (see ``frames_to_float``) and its
-    float16 leaves (stored ViT tokens) as float32: each converted once per update, not in each of the
+def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
+    """``batch`` with its uint8 frame-stack leaves as the CNN's input in its compute dtype (see ``frames_to_float``)
+    and its float16 leaves (stored ViT tokens) as float32: each converted once per update, not in each of the
     encoders' 4-5 passes over the batch."""
     def conv(v):
         if v.dtype == torch.uint8 and v.dim() == 4:
-            return frames_to_float(v)
+            return frames_to_float(v, frame_dtype)
         return v.float() if v.dtype == torch.float16 else v
 
     if not any(v.dtype in (torch.uint8, torch.float16) for v in batch.obs.values()):
@@ -60,9 +60,10 @@ class SAC:
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
         dtype = fused_dtype(cfg.precision, self.device)
+        # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
+        self._frame_dtype = torch.bfloat16 if dtype == torch.bfloat16 else torch.float32
         for net in (self.actor, self.critic):
             net.use_fused(dtype)
-            # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
             set_compute_dtype(net, torch.bfloat16 if dtype == torch.bfloat16 else None)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
@@ -100,7 +101,7 @@ class SAC:
         """
         if self.hand_written_gradients:
             return self._hand_written(batch)
-        batch = _frames_as_float(batch)  # each image batch converted once, not in each of the CNN's 4-5 passes
+        batch = _frames_as_float(batch, self._frame_dtype)  # once, not in each of the CNN's 4-5 passes
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,

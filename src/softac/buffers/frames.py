@@ -126,8 +126,13 @@ class FrameReplayBuffer:
         def leaves():
             out = {k: torch.empty((n, *self.obs[k].shape[1:]), dtype=self.obs[k].dtype, device=self.device)
                    for k in self._sampled_vectors}
-            out.update({k: torch.empty((n, self.stack, *self.frames[k].shape[1:]), dtype=self.frames[k].dtype,
-                                       device=self.device) for k in self._sampled_frames})
+            for k in self._sampled_frames:
+                stack = torch.empty((n, self.stack, *self.frames[k].shape[1:]), dtype=self.frames[k].dtype,
+                                    device=self.device)
+                # Image stacks [B, S, H, W] are built channels_last (S innermost), the layout the CNN reads:
+                # converting a gathered stack to float in place of layout is ~3x cheaper than with a transpose.
+                out[k] = stack.contiguous(memory_format=torch.channels_last) if stack.dtype == torch.uint8 and \
+                    stack.dim() == 4 else stack
             return out
 
         return Batch(obs=leaves(), action=torch.empty((n, self.action.shape[1]), device=self.device),

@@ -19,10 +19,11 @@ def conv_out(size: int) -> int:
     return size
 
 
-def frames_to_float(x: torch.Tensor) -> torch.Tensor:
-    """uint8 frame stacks ``[B, S, H, W]`` -> float in [0, 1], channels_last: what the CNN reads. An update that
-    reads a batch several times converts it once (``softac.algos.sac``), not in every encoder call."""
-    return x.to(torch.float32, memory_format=torch.channels_last).mul_(1.0 / 255.0)
+def frames_to_float(x: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """uint8 frame stacks ``[B, S, H, W]`` -> ``dtype`` in [0, 1], channels_last: what the CNN reads. An update that
+    reads a batch several times converts it once (``softac.algos.sac``), not in every encoder call; in the CNN's
+    compute dtype, so that autocast does not cast it again in each of them (uint8 values are exact in bf16)."""
+    return x.to(dtype, memory_format=torch.channels_last).mul_(1.0 / 255.0)
 
 
 class NatureCNN(nn.Module):
@@ -48,9 +49,10 @@ class NatureCNN(nn.Module):
         # weights and gradients, bf16 products on AMX, ~2x faster forward + backward here; the projection stays fp32.
         self.compute_dtype: torch.dtype | None = None
 
-    @staticmethod
-    def _input(x: torch.Tensor) -> torch.Tensor:
-        return frames_to_float(x) if x.dtype == torch.uint8 else x.contiguous(memory_format=torch.channels_last)
+    def _input(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.uint8:
+            return frames_to_float(x, self.compute_dtype or torch.float32)
+        return x.contiguous(memory_format=torch.channels_last)
 
     def _convs(self, x: torch.Tensor) -> torch.Tensor:
         if self.compute_dtype is None or self.compute_dtype == torch.float32:
@@ -64,8 +66,8 @@ class NatureCNN(nn.Module):
 
     @torch.no_grad()
     def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees."""
-        x = self._input(x)
+        """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees (in fp32)."""
+        x = self._input(x).float()
         maps = []
         for layer in self.convs:
             x = layer(x)
