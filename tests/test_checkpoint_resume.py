@@ -67,6 +67,17 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path, tiny_cfg, beside):
     assert len(rows) == len((tmp_path / "full" / "train.csv").read_text().splitlines())
 
 
+def test_resume_without_the_replay_refills_it_before_updating(tmp_path, tiny_cfg, capsys):
+    """Without the replay in the checkpoint the resumed run collects learning_starts steps with its policy before
+    it updates again, rather than training on the same few fresh transitions (tiny_cfg: learning_starts 200)."""
+    train(tiny_cfg("run.total_steps=300"), run_dir=tmp_path / "r")
+    _, _, before = load_learner(tmp_path / "r")
+    train(tiny_cfg("run.total_steps=600"), resume=True, run_dir=tmp_path / "r")
+    _, _, after = load_learner(tmp_path / "r")
+    assert "resumed without the replay buffer" in capsys.readouterr().out
+    assert before["updates"] == 101 and after["updates"] == 101 + 101  # steps 200..300, then 500..600
+
+
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, tiny_cfg):
     cfg = tiny_cfg("algo.reward_scale=1e39", "run.checkpoint_every=100", "run.log_every=50")
     with pytest.raises(NonFiniteLoss, match="NaN or inf"):

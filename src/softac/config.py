@@ -152,7 +152,8 @@ class BufferConfig:
     capacity: int = bounded(1_000_000, 1)
     """Replay capacity in transitions (FIFO ring, preallocated)."""
     save_with_checkpoint: bool = False
-    """Also write the replay buffer into the checkpoint (needed for an exact --resume)."""
+    """Also write the replay buffer into the checkpoint (needed for an exact --resume). Without it a resumed run
+    first refills the empty buffer with ``learning_starts`` steps of its current policy, then updates again."""
     her_strategy: Literal["none", "future", "final", "episode"] = "none"
     """Hindsight experience replay on goal envs: where relabelled goals come from in the transition's episode
     (later steps, the last step, any step); ``none`` replays the original goals only."""

@@ -141,6 +141,7 @@ class Trainer:
         # Report 002 VII: a clip every video_every training episodes, compiled at the end.
         self.videos = TrainingVideos(cfg.env, cfg.run.video_every, run_dir) if cfg.run.video_every else None
         self.step, self.updates, self.elapsed = 0, 0, 0.0
+        self.updates_from = 0  # no updates before this env step (besides learning_starts)
         self.evals: list[tuple[int, float]] = []
         self.loss_sum = torch.zeros((), device=self.device)  # non-finite once any loss was; checked without syncs
 
@@ -159,6 +160,12 @@ class Trainer:
         self.algo.load_state_dict(state["algo"])
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
+        elif self.off_policy and self.step >= self.cfg.algo.learning_starts:
+            # No replay in the checkpoint (buffer.save_with_checkpoint: false): updating at once would sample
+            # the same few new transitions over and over, so the policy first refills learning_starts of them.
+            self.updates_from = self.step + self.cfg.algo.learning_starts
+            print(f"resumed without the replay buffer (buffer.save_with_checkpoint is false): refilling it with "
+                  f"{self.cfg.algo.learning_starts} steps of the current policy before the updates go on", flush=True)
         self.collector.load_state_dict(state["collector"])
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
@@ -201,6 +208,7 @@ class Trainer:
         recent: list = []
         metrics: dict = {}
         learning_starts = cfg.algo.learning_starts if self.off_policy else 0
+        updates_from = max(learning_starts, self.updates_from)
         updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
         observe = getattr(algo, "observe", None)
         beside = self.off_policy and cfg.env.step_beside_update
@@ -213,7 +221,7 @@ class Trainer:
                     action = algo.act(obs_to_tensor(self.collector.obs, self.device)).cpu().numpy()
                 # With env.step_beside_update the update runs while the env processes step; else after the step.
                 self.collector.step_async(action)
-                if beside and self._update_due(self.step + n, learning_starts) and len(self.buffer):
+                if beside and self._update_due(self.step + n, updates_from) and len(self.buffer):
                     self._run_updates(updates_per_call)
                 for ep in self.collector.step_wait():
                     recent.append(ep)
@@ -228,7 +236,7 @@ class Trainer:
                         metrics = dict(observed)
                         self.updates += int(metrics.pop("updates", 1))
                         self.loss_sum += _loss_total(metrics)
-                if not beside and self._update_due(self.step, learning_starts):
+                if not beside and self._update_due(self.step, updates_from):
                     self._run_updates(updates_per_call)
                 metrics = self._metrics or metrics
                 crossed = lambda every: self.step // every > prev // every or self.step >= cfg.run.total_steps
