@@ -65,8 +65,11 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
 
     # One learner at a time: only its runs start, and the table still has both learners.
     lines.clear()
-    out, failed = compare(str(path), ["run.total_steps=600"], jobs=2, seeds=[0], log=lines.append, learners=["td3"])
+    out, failed = compare(str(path), ["run.total_steps=600"], jobs=2, seeds=[0], log=lines.append, learners=["td3"],
+                          status_every=0.0)
     assert not failed and [m for m in lines if m.startswith("start")] == ["start td3__seed0 (resume)"]
+    # With status_every=0 every poll says where the running job is.
+    assert any(m.startswith("running: td3__seed0: ") and " / 600 steps" in m for m in lines), lines
     assert {r["learner"]: r["env_steps"] for r in csv.DictReader(open(out["csv"]))} == {"sarsa": "450", "td3": "600"}
 
 

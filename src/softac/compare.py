@@ -164,9 +164,18 @@ def select_learners(exp: Experiment, learners) -> list[Job]:
     return [j for j in exp.jobs if j.learner in learners]
 
 
-def run_jobs(exp: Experiment, jobs: int, log=print, learners=None) -> list[Job]:
+def _progress(job: Job) -> str:
+    """``label__seedK: step / total steps, last eval R`` from the run's eval log."""
+    rows = read_csv(job.run_dir / "eval.csv") if (job.run_dir / "eval.csv").exists() else []
+    last = f", last eval {rows[-1]['return_mean']:.1f}" if rows else ""
+    step = int(rows[-1]["step"]) if rows else 0
+    return f"{job.label}__seed{job.seed}: {step:,} / {job.cfg.run.total_steps:,} steps{last}"
+
+
+def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every: float = 600.0) -> list[Job]:
     """Run the unfinished jobs (of ``learners`` only, if given), at most ``jobs`` at a time, each a
-    ``softac train`` process on one thread. Returns the jobs that failed (their logs say why)."""
+    ``softac train`` process on one thread; every ``status_every`` seconds one line says where each running job
+    is (its last evaluation). Returns the jobs that failed (their logs say why)."""
     chosen = select_learners(exp, learners)
     pending = [j for j in chosen if not is_finished(j)]
     skipped = len(chosen) - len(pending)
@@ -182,6 +191,7 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None) -> list[Job]:
     # instead of running on orphaned. (Background jobs of a non-interactive shell ignore SIGINT.)
     on_main = threading.current_thread() is threading.main_thread()
     old_term = signal.signal(signal.SIGTERM, _interrupt) if on_main else None
+    last_status = time.perf_counter()
     try:
         while pending or running:
             while pending and len(running) < jobs:
@@ -195,6 +205,9 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None) -> list[Job]:
                 running.append((job, subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env),
                                 time.perf_counter(), out))
             time.sleep(0.5)
+            if running and time.perf_counter() - last_status >= status_every:
+                last_status = time.perf_counter()
+                log("running: " + "; ".join(_progress(job) for job, *_ in running))
             for item in list(running):
                 job, proc, t0, out = item
                 if proc.poll() is None:
@@ -353,7 +366,7 @@ def write_report(exp: Experiment) -> dict[str, Path]:
 
 
 def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: str | None = None, seeds=None,
-            log=print, learners=None) -> tuple[dict[str, Path], list[Job]]:
+            log=print, learners=None, status_every: float = 600.0) -> tuple[dict[str, Path], list[Job]]:
     """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs).
 
     ``learners`` restricts which runs start; the table and plot still cover every run of the experiment
@@ -366,5 +379,5 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
     log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.seeds), 'seed')} = "
         f"{plural(len(exp.jobs), 'run')}{only}, "
         f"{n} at a time, in {exp.out_dir}")
-    failed = run_jobs(exp, n, log, learners)
+    failed = run_jobs(exp, n, log, learners, status_every)
     return write_report(exp), failed
