@@ -3,7 +3,8 @@ extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
   out_dir: runs/report000-racing
-  overrides: {run.total_steps: 250000}
+  # the replay goes into each checkpoint (~1-1.7 GB), so a run resumes exactly in a later session
+  overrides: {run.total_steps: 250000, buffer.save_with_checkpoint: true}
   learners:
     symmetric: {preset: racing-symmetric}
     asymmetric: {preset: racing-asymmetric}

@@ -76,6 +76,10 @@ def test_resume_without_the_replay_refills_it_before_updating(tmp_path, tiny_cfg
     _, _, after = load_learner(tmp_path / "r")
     assert "resumed without the replay buffer" in capsys.readouterr().out
     assert before["updates"] == 101 and after["updates"] == 101 + 101  # steps 200..300, then 500..600
+    # Keeping the replay from now on is a change a resumed run may make; its checkpoints then hold the buffer.
+    train(tiny_cfg("run.total_steps=900", "buffer.save_with_checkpoint=true"), resume=True, run_dir=tmp_path / "r")
+    _, _, kept = load_learner(tmp_path / "r")
+    assert kept["buffer"] is not None and kept["updates"] == 202 + 101  # refilled once more: 800..900
 
 
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path, tiny_cfg):
