@@ -1,7 +1,7 @@
 """torch.compile for the hand-written updates: when to compile, and a compiled step that falls back to eager.
 
-The hand-written updates (``sac_fused``, ``td3_fused``) are pure functions of tensors that write their
-results in place. Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the
+The hand-written updates (``sac_fused``, ``td3_fused``, ``ppo_fused``) are pure functions of tensors that
+write their results in place. Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the
 matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
 function can take over the same call.
 """
@@ -15,7 +15,8 @@ import warnings
 import torch
 
 # Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
-# (~3 s from the on-disk cache) and saves ~1.5 ms per update, so it pays back after ~10k updates.
+# (~3 s from the on-disk cache) and saves ~1.5 ms per SAC update, so it pays back after ~10k updates.
+# (PPO's minibatch step saves less per call and sets its own threshold.)
 COMPILE_MIN_UPDATES = 10_000
 
 # Inductor options tried in turn at the first compiled call: its C++ wrapper (~5 % faster than its Python
