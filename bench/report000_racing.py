@@ -71,6 +71,7 @@ def main() -> None:
     p.add_argument("spec", help="experiment file, e.g. experiments/report000-racing.yaml")
     p.add_argument("overrides", nargs="*", help="key=value for every run, e.g. run.total_steps=20000")
     p.add_argument("--seeds", nargs="+", type=int, help="a subset of seeds")
+    p.add_argument("--learners", nargs="+", help="train only these learners' runs (the tables cover every run)")
     p.add_argument("--jobs", type=int, help="runs at a time (default: one per CPU core)")
     p.add_argument("--out", help="folder of the runs and tables (default: the file's out_dir)")
     p.add_argument("--score-only", action="store_true", help="no training: the figure, table and scores of the runs as they are")
@@ -81,7 +82,7 @@ def main() -> None:
         if args.score_only:  # the figure and table of the runs as they stand (partial runs are marked so)
             outputs, failed = write_report(load_experiment(args.spec, args.overrides, args.out, args.seeds)), []
         else:
-            outputs, failed = compare(args.spec, args.overrides, args.jobs, args.out, args.seeds)
+            outputs, failed = compare(args.spec, args.overrides, args.jobs, args.out, args.seeds, learners=args.learners)
         print(f"wrote {', '.join(str(v) for v in outputs.values())}" + (f"; {len(failed)} runs failed" if failed else ""))
         print(f"wrote {score_runs(args.spec, args.overrides, args.out, args.seeds, args.score_episodes)}")
     except ConfigError as e:
