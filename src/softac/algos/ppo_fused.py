@@ -133,13 +133,13 @@ class HandWrittenPPOUpdate(HandWritten):
         self.spec = PPOSpec(cfg.activation, ppo.actor.policy.tanh_mean, len(_linears(ppo.value)), cfg.clip_range,
                             cfg.clip_range_vf, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm, cfg.normalize_advantage,
                             adam_hyper(ppo.opt))
+        self.params = _ordered(ppo)  # (load_state_dict copies into these tensors: the list stays valid)
         self.step = CompiledStep(partial(ppo_step, self.spec), "PPO minibatch step")
         self.steps = (self.step,)
 
 
     def __call__(self, mb) -> dict[str, torch.Tensor]:
-        ppo = self.ppo
-        params = _ordered(ppo)
+        ppo, params = self.ppo, self.params
         with torch.no_grad():
             metrics = self.step(params, *adam_tensors(ppo.opt, params), ppo.actor.policy.encoder(mb.obs),
                                 ppo.value.encoder(mb.obs), mb.action, mb.old_log_prob, mb.old_value, mb.advantage,

@@ -60,11 +60,13 @@ class SAC:
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
         dtype = fused_dtype(cfg.precision, self.device)
-        # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN).
-        self._frame_dtype = torch.bfloat16 if dtype == torch.bfloat16 else torch.float32
+        # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN), and the
+        # update converts each frame batch once, straight to that dtype.
+        cnn_dtype = torch.bfloat16 if dtype == torch.bfloat16 else None
+        self._frame_dtype = cnn_dtype or torch.float32
         for net in (self.actor, self.critic):
             net.use_fused(dtype)
-            set_compute_dtype(net, torch.bfloat16 if dtype == torch.bfloat16 else None)
+            set_compute_dtype(net, cnn_dtype)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)

@@ -67,7 +67,7 @@ class NatureCNN(nn.Module):
     @torch.no_grad()
     def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees (in fp32)."""
-        x = self._input(x).float()
+        x = frames_to_float(x) if x.dtype == torch.uint8 else x.float().contiguous(memory_format=torch.channels_last)
         maps = []
         for layer in self.convs:
             x = layer(x)
