@@ -340,3 +340,18 @@ def test_auto_precision_is_the_fast_path_for_this_device(monkeypatch):
     assert not native_bf16("cpu")
     assert SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused.dtype == torch.float32
     assert SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).critic.fused is None
+
+
+def test_planned_updates_counts_gradient_steps_per_env_step():
+    """update_every batches the updates without changing how many there are: gradient_steps per env step."""
+    from softac.config import from_dict
+    from softac.train.loop import planned_updates
+
+    def planned(**algo):
+        return planned_updates(from_dict({"algo": {"name": "sac", "learning_starts": 1000, **algo},
+                                          "run": {"total_steps": 11000}}))
+
+    assert planned() == 10000
+    assert planned(update_every=2) == 10000
+    assert planned(update_every=4, gradient_steps=2) == 20000
+    assert planned(learning_starts=20000) == 0

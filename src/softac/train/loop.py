@@ -77,7 +77,9 @@ def planned_updates(cfg: Config) -> int:
     if a.name == "ppo":
         per_rollout = a.n_steps * cfg.env.n_envs
         return total // per_rollout * a.n_epochs * -(-per_rollout // a.batch_size)
-    return max(0, total - a.learning_starts) // a.update_every * a.gradient_steps
+    # Every update_every vector steps the loop runs update_every * gradient_steps * n_envs updates:
+    # gradient_steps per env step, whatever update_every and n_envs are.
+    return max(0, total - a.learning_starts) * a.gradient_steps
 
 
 def read_keys(algo) -> tuple[str, ...] | None:
