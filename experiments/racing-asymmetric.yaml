@@ -16,7 +16,7 @@ algo:
   lr_alpha: 3.0e-4
   learning_starts: 2000
   update_every: 2
-  precision: fp32
+  precision: auto  # bf16 convolutions and MLP matmuls where the CPU has them (fp32 masters): ~1.6x a pixel update
 buffer:
   capacity: 200000
 run:

@@ -6,3 +6,4 @@ env:
 algo:
   actor_keys: [features]
   critic_keys: [features, state]
+  precision: fp32  # the token head's update gains nothing from bf16 (17.0 against 18.0 ms, bench/pixel_update.py)
