@@ -88,3 +88,33 @@ def test_inspect_writes_feature_and_attention_pictures(cnn_run, dino_run, capsys
     for p in pngs:
         assert Image.open(p).size[0] > 200
     assert main(["inspect", str(cnn_run), "--frames", "0"]) == 2
+
+
+STATE_TINY = ["run.total_steps=60", "run.eval_every=60", "run.eval_episodes=1", "run.progress=false",
+              "run.checkpoint_every=60"]
+LEARNERS = {
+    "sac": ["algo.learning_starts=20", "algo.batch_size=8", "algo.hidden_sizes=[16]"],
+    "td3": ["algo=td3", "algo.learning_starts=20", "algo.batch_size=8", "algo.hidden_sizes=[16]"],
+    "ppo": ["algo=ppo", "algo.n_steps=20", "algo.batch_size=10", "algo.hidden_sizes=[16]"],
+    "sarsa": ["algo=sarsa", "algo.bins=3", "algo.action_bins=3"],
+}
+
+
+@pytest.mark.parametrize("learner", sorted(LEARNERS))
+def test_every_learner_exports_its_deterministic_actor(learner, tmp_path):
+    """SAC's tanh(mu), TD3's mu(s), PPO's normalised mean and SARSA's greedy control, each as the trained
+    actor computes it, from the observation alone."""
+    from softac.policy import load_learner
+
+    train(load_config("pendulum", LEARNERS[learner] + STATE_TINY), run_dir=tmp_path, force=True)
+    assert main(["export", str(tmp_path)]) == 0
+    session = ort.InferenceSession(str(tmp_path / "actor.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["obs"]
+    obs = np.random.default_rng(0).uniform(-1, 1, (6, 3)).astype(np.float32)
+    _, normalized = session.run(None, {"obs": obs})
+    _, algo, _ = load_learner(tmp_path)
+    with torch.no_grad():
+        want = algo.actor.act({"obs": torch.as_tensor(obs)}, deterministic=True).numpy()
+    assert np.allclose(normalized, want, atol=1e-5)
+    # A state-vector actor has no image to picture: one line says so.
+    assert main(["inspect", str(tmp_path), "--frames", "1"]) == 2

@@ -1,7 +1,8 @@
 """Deployment: the actor alone with its encoder, as ONNX, checked against PyTorch with onnxruntime.
 
 What is exported is what drives the car: the actor's own observation leaves in, the
-deterministic action out (``tanh(mu)``, and the same action in the env's units). No critic and no
+deterministic action out (SAC's ``tanh(mu)``, TD3's and DDPG's ``mu(s)``, PPO's normalised mean,
+SARSA's greedy control; and the same action in the env's units). No critic and no
 privileged leaf is in the graph. An actor that reads frozen ViT features gets the backbone inside
 the graph, so the exported actor still takes camera frames (``image``), not features.
 """
@@ -17,6 +18,7 @@ from torch import nn
 
 from softac.config import ConfigError
 from softac.envs import make_env
+from softac.policy import actor_encoder
 
 
 class DeployedActor(nn.Module):
@@ -41,8 +43,7 @@ class DeployedActor(nn.Module):
             frames = obs[self.vit_image_key]  # [B, S, H, W] uint8
             b, s = frames.shape[:2]
             obs["features"] = self.vit(frames.reshape(b * s, *frames.shape[2:])).reshape(b, s, self.vit.n_tokens, -1)
-        mean, _ = self.actor({k: obs[k] for k in self.keys})
-        a = torch.tanh(mean)
+        a = self.actor.act({k: obs[k] for k in self.keys}, deterministic=True)
         return self.low + (a + 1) * (self.high - self.low) / 2, a
 
 
@@ -58,9 +59,10 @@ def deployed_actor(run: str | Path):
     finally:
         env.close()
     actor = copy.deepcopy(algo.actor).eval()
-    if hasattr(actor, "use_fused"):
-        actor.use_fused(None)  # the plain modules (same weights) trace to standard ONNX ops
-    keys = tuple(getattr(actor.encoder, "keys", ()))
+    for m in actor.modules():
+        if hasattr(m, "use_fused"):
+            m.use_fused(None)  # the plain modules (same weights) trace to standard ONNX ops
+    keys = tuple(getattr(actor_encoder(actor), "keys", ()))
     if not keys:
         raise ConfigError(f"{run}: the actor's encoder does not say which leaves it reads")
     vit = None

@@ -16,6 +16,7 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import ConfigError
 from softac.envs import make_env
+from softac.policy import actor_encoder
 
 CHANNELS = 6  # channels shown per convolution: the most active ones on that frame
 
@@ -24,7 +25,7 @@ def _leaf_cnns(actor) -> dict:
     from softac.nets.cnn import NatureCNN
 
     out = {}
-    for key, m in getattr(actor.encoder, "leaf", {}).items():
+    for key, m in getattr(actor_encoder(actor), "leaf", {}).items():
         m = getattr(m, "module", m)  # a shared encoder read through Detached
         if isinstance(m, NatureCNN):
             out[key] = m
@@ -85,7 +86,7 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
     cnns, vit = _leaf_cnns(algo.actor), _vit_for(cfg)
     if not cnns and vit is None:
         raise ConfigError(f"{run}: the actor reads no image through a CNN or a ViT (its leaves: "
-                          f"{', '.join(getattr(algo.actor.encoder, 'keys', ()))}); nothing to picture")
+                          f"{', '.join(getattr(actor_encoder(algo.actor), 'keys', ()))}); nothing to picture")
     run = Path(run)
     out = Path(out) if out else (run if run.is_dir() else run.parent) / "inspect"
     out.mkdir(parents=True, exist_ok=True)

@@ -3,11 +3,22 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from softac.algos import make_algo
 from softac.config import Config, ConfigError, from_dict
 from softac.envs import make_env
 from softac.train.checkpoint import CheckpointError, load_checkpoint
+
+
+def actor_encoder(actor: torch.nn.Module) -> torch.nn.Module | None:
+    """The encoder of a learner's actor: its own (SAC, TD3 / DDPG), its policy's (PPO, behind the observation
+    normaliser) or its discretiser's (SARSA); None where it has none."""
+    for owner in (actor, getattr(actor, "policy", None), getattr(actor, "discretizer", None)):
+        encoder = getattr(owner, "encoder", None)
+        if encoder is not None:
+            return encoder
+    return None
 
 
 def load_learner(run_or_file, device="cpu"):
