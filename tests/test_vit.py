@@ -67,6 +67,25 @@ def test_loads_from_a_local_directory_and_reports_missing_or_mismatched_weights(
         load_backbone(None, "vit-huge")
 
 
+def test_loads_from_a_weights_file_and_refuses_another_backbones_in_one_line(tiny, tmp_path):
+    from safetensors.torch import save_file
+
+    weights = tmp_path / "tiny.safetensors"
+    save_file({f"vit.{k}": v.contiguous() for k, v in tiny.backbone.state_dict().items()}, str(weights))
+    loaded = FrozenViT.build(str(weights), "tiny", block=0, pool=2)
+    frames = torch.randint(0, 256, (2, 64, 64), dtype=torch.uint8)
+    assert loaded.pretrained and torch.allclose(loaded(frames), tiny(frames), atol=1e-6)
+    torch.save(tiny.backbone.state_dict(), tmp_path / "tiny.pt")
+    assert FrozenViT.build(str(tmp_path / "tiny.pt"), "tiny", block=0, pool=2).pretrained
+    # The tiny ViT's tensors given as ViT-S/16 weights: every shape differs.
+    with pytest.raises(ViTWeightsError) as e:
+        load_backbone(str(weights), "dino-vits16")
+    assert "\n" not in str(e.value) and "does not hold dino-vits16 weights" in str(e.value)
+    (tmp_path / "broken.safetensors").write_bytes(b"not a weights file")
+    with pytest.raises(ViTWeightsError, match="is not a readable weights file"):
+        load_backbone(str(tmp_path / "broken.safetensors"), "tiny")
+
+
 def test_bf16_backbone_gives_the_fp32_tokens_within_rounding():
     """vit_dtype bf16 (auto where the CPU has native bf16): the same weights in bf16, fp32 tokens out."""
     fp32 = FrozenViT.build(None, "tiny", block=-1, pool=2, quiet=True)
@@ -80,6 +99,11 @@ def test_bf16_backbone_gives_the_fp32_tokens_within_rounding():
     assert env.get_wrapper_attr("vit").dtype == torch.bfloat16
     with pytest.raises(ValueError, match="vit_dtype must be one of bf16, fp32, auto, got 'fp16'"):
         gym.make("softac/Racing-v0", size=64, features="vit", vit_arch="tiny", vit_dtype="fp16")
+    for bad, match in (({"vit_pool": 0}, "vit_pool: .* must be an integer >= 1, got 0"),
+                       ({"vit_pool": 5}, "vit_pool: 5 is more than the 4 patches a side of 64-pixel frames"),
+                       ({"vit_size": 8}, "vit_size: .* >= the patch size 16, got 8")):
+        with pytest.raises(ValueError, match=match):
+            gym.make("softac/Racing-v0", size=64, features="vit", vit_arch="tiny", **bad)
 
 
 def test_env_features_leaf_encodes_each_frame_once(tiny):

@@ -108,11 +108,15 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
             raise ViTWeightsError(f"{p} is not a readable weights file ({type(e).__name__}): {_where(arch)}") from None
         prefix = f"{kind}."
         state = {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in state.items()}
-        result = model.load_state_dict({k: v for k, v in state.items() if "pooler" not in k}, strict=False)
         mine = model.state_dict()
+        state = {k: v for k, v in state.items() if "pooler" not in k}
+        # Shapes first: load_state_dict raises (many lines) on a size mismatch even when not strict.
         bad = [k for k, v in state.items() if k in mine and mine[k].shape != v.shape]
-        if result.missing_keys or bad:
-            raise ViTWeightsError(f"{p} does not hold {arch} weights ({len(result.missing_keys)} tensors missing, "
+        missing = [k for k in mine if k not in state]
+        if not bad:
+            model.load_state_dict(state, strict=False)
+        if missing or bad:
+            raise ViTWeightsError(f"{p} does not hold {arch} weights ({len(missing)} tensors missing, "
                                   f"{len(bad)} of another shape): {_where(arch)}")
         return model, kind, True
     raise ViTWeightsError(f"no ViT weights at {p}: {_where(arch)}")
@@ -149,6 +153,13 @@ class FrozenViT(nn.Module):
         if not -len(layers) <= block < len(layers):
             raise ValueError(f"vit_block: {block} is not a block of this {len(layers)}-block backbone")
         self.block = block % len(layers)
+        if isinstance(pool, bool) or not isinstance(pool, int) or pool < 1:
+            raise ValueError(f"vit_pool: the patch grid is pooled to pool x pool tokens, so it must be an integer "
+                             f">= 1, got {pool!r}")
+        if image_size is not None and (isinstance(image_size, bool) or not isinstance(image_size, int)
+                                       or image_size < self.patch):
+            raise ValueError(f"vit_size: frames are resized to it before the ViT, so it must be null (the frame's "
+                             f"size) or an integer >= the patch size {self.patch}, got {image_size!r}")
         self._tokens: torch.Tensor | None = None
         # Report 000 takes the patch embeddings with a forward hook on a block.
         layers[self.block].register_forward_hook(self._hook)
@@ -164,6 +175,10 @@ class FrozenViT(nn.Module):
 
     def _hook(self, module, inputs, output):
         self._tokens = output[0] if isinstance(output, tuple) else output
+
+    def grid(self, frame_size: int) -> int:
+        """Patches per side for frames of ``frame_size`` pixels (resized to ``image_size`` first, if given)."""
+        return max(self.patch, (self.image_size or frame_size) // self.patch * self.patch) // self.patch
 
     def pixels(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 ``[B, H, W]`` -> normalised RGB ``[B, 3, h, w]`` (h, w a multiple of the patch size)."""
@@ -229,6 +244,9 @@ class ViTFeatures(gym.Wrapper):
         self.vit, self.image_key, self.keep_image = vit, image_key, keep_image
         space = env.observation_space[image_key]
         self.stack = space.shape[0]
+        if vit.pool > vit.grid(space.shape[-1]):
+            raise ValueError(f"vit_pool: {vit.pool} is more than the {vit.grid(space.shape[-1])} patches a side of "
+                             f"{space.shape[-1]}-pixel frames; lower vit_pool or raise vit_size")
         leaves = dict(env.observation_space.spaces)
         if not keep_image:
             leaves.pop(image_key)
