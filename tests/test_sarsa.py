@@ -69,6 +69,10 @@ def test_memory_is_stated_and_a_too_large_table_is_refused_in_one_line(capsys, t
     cfg = load_config("pendulum", ["algo=sarsa"]).algo
     with pytest.raises(ConfigError, match="unbounded.*give algo.obs_low and algo.obs_high"):
         SARSA(cfg, space, 1)
+    # A frame stack's 16k pixels: bins^dims has ~7,800 digits, past Python's int-to-str limit.
+    pixels = gym.spaces.Dict({"obs": gym.spaces.Box(0, 255, (4, 64, 64), np.uint8)})
+    with pytest.raises(ConfigError, match=r"3\^16384 = 1\.42e\+7817 features .* over algo.max_memory_mb"):
+        SARSA(load_config("pendulum", ["algo=sarsa", "algo.bins=3"]).algo, pixels, 3)
 
 
 def _tiny(*extra):

@@ -175,9 +175,14 @@ class SARSA:
 
 
 def _sci(n: int) -> str:
-    """An exact integer, briefly: 1000 stays 1000, 10**24 becomes 1e+24 (works past float's range)."""
-    digits = str(n)
-    return digits if len(digits) <= 9 else f"{digits[0]}.{digits[1:3]}e+{len(digits) - 1}"
+    """An exact integer, briefly: 1000 stays 1000, 10**24 becomes 1.00e+24. Works past float's range and past
+    Python's 4,300-digit limit on int-to-str (3 bins over a 64x64 frame's 16k dims is 3^16384)."""
+    if n < 10 ** 9:
+        return str(n)
+    e = int(math.log10(n))
+    e += n >= 10 ** (e + 1)  # log10's float rounding, either way
+    e -= n < 10 ** e
+    return f"{n // 10 ** (e - 2) / 100:.2f}e+{e}"
 
 
 def _size(n_bytes: int) -> str:
