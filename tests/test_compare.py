@@ -157,6 +157,25 @@ def test_bad_experiments_are_refused_in_one_line(tmp_path, capsys):
     assert cli.main(["compare", str(_experiment(tmp_path)), "--learners", "sac"]) == 2
     err = capsys.readouterr().err.strip()
     assert "no learner 'sac'; the learners are sarsa, td3" in err and "\n" not in err
+    for args, message in ((["--jobs", "0"], "--jobs: runs at a time, an integer >= 1"),
+                          (["--jobs", "-2"], "--jobs: runs at a time, an integer >= 1"),
+                          (["--seeds", "0", "0"], "seeds must differ, got [0, 0]")):
+        assert cli.main(["compare", str(_experiment(tmp_path)), *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err
+    assert not (tmp_path / "out").exists()  # nothing started
+
+
+def test_settings_cross_every_learner_and_seed(tmp_path):
+    """compare.settings: each learner x each setting x each seed, labelled learner__setting, the setting's
+    overrides applied after the learner's."""
+    path = _experiment(tmp_path, settings={"lr-small": {"algo.lr_actor": 1e-4}, "lr-big": ["algo.lr_actor=1e-2"]},
+                       learners={"td3": {"preset": "pendulum-td3", "overrides": {"algo.lr_actor": 5e-4}}})
+    exp = load_experiment(str(path))
+    assert sorted(exp.labels) == ["td3__lr-big", "td3__lr-small"]  # (the file is written with sorted keys)
+    assert sorted((j.label, j.seed, j.cfg.algo.lr_actor) for j in exp.jobs) == [
+        ("td3__lr-big", 0, 1e-2), ("td3__lr-big", 1, 1e-2), ("td3__lr-small", 0, 1e-4), ("td3__lr-small", 1, 1e-4)]
+    assert {j.run_dir for j in exp.jobs} == {tmp_path / "out" / l / f"seed{s}" for l in exp.labels for s in (0, 1)}
 
 
 def test_the_report001_grid_builds():

@@ -112,6 +112,9 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
     seeds = list(seeds) if seeds is not None else spec.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise C.ConfigError(f"{path}: compare.seeds must be a non-empty list of integers, got {seeds!r}")
+    if len(set(seeds)) < len(seeds):
+        # Two runs of one seed would train into the same run directory at once.
+        raise C.ConfigError(f"{path}: seeds must differ, got {seeds!r}")
     threshold = spec.get("threshold")
     if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))):
         raise C.ConfigError(f"{path}: compare.threshold must be a number (eval return), got {threshold!r}")
@@ -371,6 +374,8 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
 
     ``learners`` restricts which runs start; the table and plot still cover every run of the experiment
     that has an evaluation, so a grid can be run a few learners at a time."""
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise C.ConfigError(f"--jobs: runs at a time, an integer >= 1 (or leave it out for one per core), got {jobs!r}")
     exp = load_experiment(name_or_path, overrides, out_dir, seeds)
     chosen = select_learners(exp, learners)
     n = jobs or os.cpu_count() or 1
