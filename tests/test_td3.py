@@ -183,3 +183,28 @@ def test_compiled_update_matches_the_reference():
     assert fast.compile_update() and fast._hand_written.compiled
     _assert_same_td3_steps(ref, fast)
     assert fast._hand_written.compiled  # it did not fall back to eager
+
+
+def test_the_loop_restarts_ou_noise_at_every_episode_end_truncations_included(tmp_path, monkeypatch):
+    """Through the collector: with 50-step episodes (time-limit truncations) the OU state of an env is
+    back at mu right after each of its episode ends, and carries over every other step."""
+    from softac.noise import OrnsteinUhlenbeckNoise
+
+    seen = []
+    reset = OrnsteinUhlenbeckNoise.reset
+
+    def spy(self, done=None):
+        before = None if self.x is None else self.x.clone()
+        reset(self, done)
+        seen.append((torch.as_tensor(done).clone(), before, None if self.x is None else self.x.clone()))
+
+    monkeypatch.setattr(OrnsteinUhlenbeckNoise, "reset", spy)
+    cfg = _tiny("env.max_episode_steps=50", "env.n_envs=2", "run.total_steps=240", "algo.learning_starts=20",
+                "algo.ou_mu=0.25")
+    train(cfg, run_dir=tmp_path)
+    ends = [i for i, (done, _, _) in enumerate(seen) if done.any()]
+    assert ends == [49, 99]  # vector step 50 and 100 of each env (2 envs: 240 steps = 120 vector steps)
+    for i, (done, before, after) in enumerate(seen):
+        if before is None:
+            continue  # random warm-up actions: no noise drawn yet
+        assert torch.all(after[done] == 0.25) and torch.equal(after[~done], before[~done]), i
