@@ -100,9 +100,11 @@ def test_the_table_gives_success_episode_length_and_losses(tmp_path):
     for r in rows.values():
         assert float(r["final_return_mean"]) == -15.0 and float(r["final_success_rate"]) == 0.75
         assert float(r["final_length_mean"]) == 25.0 and abs(float(r["final_loss_q"]) - 0.3) < 1e-12
+        # The mean of each seed's last (up to 5) evaluations: -30 and -35.
+        assert float(r["recent_return_mean"]) == -32.5 and float(r["recent_return_std"]) == 2.5
     md = out["md"].read_text()
     assert "success (final eval)" in md and "episode length (final eval)" in md
-    assert "| -15.0 ± 5.0 | 75 % | 25.0 |" in md and "loss_q 0.3" in md
+    assert "| -15.0 ± 5.0 | -32.5 ± 2.5 | 75 % | 25.0 |" in md and "loss_q 0.3" in md
     assert out["training_png"].read_bytes()[:4] == b"\x89PNG"
 
 

@@ -43,6 +43,7 @@ from softac.log import read_csv
 COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings"}
 LEARNER_KEYS = {"preset", "overrides"}
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+RECENT_EVALS = 5  # the table's steadier figure: each run's mean over its last 5 evaluations
 
 
 @dataclass
@@ -290,6 +291,9 @@ def summarize(exp: Experiment) -> list[dict]:
         row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
                "env_steps": min(steps), "planned_steps": first.cfg.run.total_steps,
                "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals))}
+        # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
+        recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
+        row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
         for key in ("success_rate", "crash_rate", "length_mean"):
             if any(key in e for e in last_eval):
                 row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
@@ -308,7 +312,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     thr = exp.threshold is not None
     has = lambda key: any(key in r for r in table)
     pct = lambda v: "—" if math.isnan(v) else f"{100 * v:.0f} %"
-    head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)"]
+    head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)",
+            f"mean of the last {RECENT_EVALS} evals (± std over seeds)"]
     head += ["success (final eval)"] if has("final_success_rate") else []
     head += ["crashes (final eval)"] if has("final_crash_rate") else []
     head += ["episode length (final eval)"] if has("final_length_mean") else []
@@ -325,7 +330,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{r['env_steps']}{partial}",
-                 f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}"]
+                 f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}",
+                 f"{r['recent_return_mean']:.1f} ± {r['recent_return_std']:.1f}"]
         for key in ("final_success_rate", "final_crash_rate"):
             if has(key):
                 cells.append(pct(r.get(key, math.nan)))
