@@ -135,3 +135,31 @@ def test_bf16_precision_runs_the_cnn_in_bf16_with_fp32_masters(space):
     for p in fast.critic.parameters():
         assert p.dtype == torch.float32 and (p.grad is None or p.grad.dtype == torch.float32)
     assert all(t.dtype == torch.float32 for s in fast.critic_opt.state.values() for t in s.values())
+
+
+@pytest.mark.parametrize("keys, grad", [(("image",), False), (("image", "state"), False), (("image",), True)])
+def test_the_actor_step_encodes_s_once_for_pi_and_q(space, monkeypatch, keys, grad):
+    """After the critics' step pi(.|s) and Q(s, a~) read the shared CNN's features of s once (it is read
+    detached), and the update is the one that encodes s twice; an actor that trains the CNN keeps both passes."""
+    import contextlib
+
+    import softac.algos.sac as sac_module
+
+    def run(reuse: bool):
+        algo = _sac(space, actor_keys=keys, critic_keys=("image", "state"), actor_encoder_grad=grad)
+        cnn = algo.critic.encoder.leaf["image"]
+        calls = []
+        cnn.register_forward_hook(lambda *a: calls.append(1))
+        if not reuse:
+            monkeypatch.setattr(sac_module, "reused_features", contextlib.nullcontext)
+        torch.manual_seed(1)
+        for seed in range(3):
+            algo.update(_batch(space, seed=seed))
+        monkeypatch.undo()
+        return algo, len(calls) // 3
+
+    (fast, passes), (ref, ref_passes) = run(True), run(False)
+    assert (passes, ref_passes) == ((4, 4) if grad else (3, 4))
+    for a, b in ((fast.actor, ref.actor), (fast.critic, ref.critic), (fast.critic_target, ref.critic_target)):
+        for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(p, q), name

@@ -16,6 +16,7 @@ from softac.config import SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.cnn import frames_to_float, set_compute_dtype
+from softac.nets.encoders import reused_features
 from softac.nets.fused import native_bf16
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
@@ -128,9 +129,12 @@ class SAC:
             q = self.critic(batch.obs, batch.action)
             loss_q = critic_loss(q, y)
             gradient_step(self.critic_opt, loss_q)
-            action, log_prob = self.actor.sample(batch.obs, noise=noise)
-            with frozen(self.critic):
-                q_pi = self.critic(batch.obs, action)
+            # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
+            # one encoder pass (a CNN's on pixels) instead of two.
+            with reused_features():
+                action, log_prob = self.actor.sample(batch.obs, noise=noise)
+                with frozen(self.critic):
+                    q_pi = self.critic(batch.obs, action)
         loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}

@@ -96,9 +96,38 @@ class LeafEncoder(nn.Module):
         self.out_dim = sum(dims)
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        parts = [self.leaf[k](obs[k]) if k in self.leaf else obs[k].reshape(obs[k].shape[0], -1).float()
-                 for k in self.keys]
+        parts = [_leaf_features(self.leaf[k], obs[k]) if k in self.leaf
+                 else obs[k].reshape(obs[k].shape[0], -1).float() for k in self.keys]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+_REUSED: dict | None = None  # (leaf encoder, input) -> features, inside ``reused_features``
+
+
+def _leaf_features(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    if _REUSED is None:
+        return module(x)
+    owner = module.module if isinstance(module, Detached) else module  # the actor's view of a shared encoder
+    key = (id(owner), id(x))
+    if key in _REUSED:
+        return _REUSED[key][1]
+    out = module(x)
+    if not out.requires_grad:  # only features that carry no graph are interchangeable between networks
+        _REUSED[key] = (x, out)  # (x held, so that its id stays its own)
+    return out
+
+
+@contextlib.contextmanager
+def reused_features():
+    """Within the block each leaf encoder computes its features of an input tensor once, for every network that
+    reads it without gradients (a shared encoder read detached, or frozen): e.g. pi(.|s) and Q(s, a~) after the
+    critics' step read the same CNN features of s. The encoders' weights must not change inside the block."""
+    global _REUSED
+    outer, _REUSED = _REUSED, {}
+    try:
+        yield
+    finally:
+        _REUSED = outer
 
 
 def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | None = None,
