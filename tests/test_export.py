@@ -48,9 +48,12 @@ def test_exported_actor_runs_on_image_alone_and_matches_pytorch(cnn_run, capsys)
     assert actor <= _initializer_count(cnn_run / "actor.onnx") < actor + critic
     image = np.random.default_rng(0).integers(0, 256, (5, 4, 40, 40), dtype=np.uint8)
     action, normalized = session.run(None, {"image": image})
-    with torch.no_grad():
-        mean, _ = algo.actor({"image": torch.as_tensor(image)})
-    assert np.allclose(normalized, torch.tanh(mean).numpy(), atol=1e-5)
+    from softac.nets.cnn import set_compute_dtype
+
+    set_compute_dtype(algo.actor, None)  # the exported CNN runs in fp32 whatever the run trained in
+    with torch.no_grad():  # the deployed policy: tanh(mu) of the plain fp32 layers
+        want = algo.actor.act({"image": torch.as_tensor(image)}, deterministic=True)
+    assert np.allclose(normalized, want.numpy(), atol=1e-5)
     # Env units: steer in [-1, 1], gas and brake in [0, 1].
     assert np.allclose(action[:, 0], normalized[:, 0], atol=1e-6)
     assert np.allclose(action[:, 1:], (normalized[:, 1:] + 1) / 2, atol=1e-6)

@@ -18,6 +18,7 @@ from torch import nn
 
 from softac.config import ConfigError
 from softac.envs import make_env
+from softac.nets.cnn import set_compute_dtype
 from softac.policy import actor_encoder
 
 
@@ -62,6 +63,7 @@ def deployed_actor(run: str | Path):
     for m in actor.modules():
         if hasattr(m, "use_fused"):
             m.use_fused(None)  # the plain modules (same weights) trace to standard ONNX ops
+    set_compute_dtype(actor, None)  # fp32 convolutions: ONNX Runtime's CPU Conv has no bf16 kernel
     keys = tuple(getattr(actor_encoder(actor), "keys", ()))
     if not keys:
         raise ConfigError(f"{run}: the actor's encoder does not say which leaves it reads")
