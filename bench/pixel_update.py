@@ -3,6 +3,7 @@
     .venv/bin/python bench/pixel_update.py                       # racing-asymmetric, fp32 and bf16, 1 thread
     .venv/bin/python bench/pixel_update.py --preset racing-symmetric --precision fp32 --rounds 3
     .venv/bin/python bench/pixel_update.py --preset racing-dino-asymmetric     # stored ViT tokens, no CNN
+    .venv/bin/python bench/pixel_update.py --precision bf16 --reuse on off --rounds 3   # one encoder pass fewer
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
@@ -34,8 +35,15 @@ def batch(cfg, space, keys, action_dim: int) -> Batch:
     return Batch(obs(), torch.rand(b, action_dim) * 2 - 1, torch.randn(b), obs(), torch.full((b,), 0.99))
 
 
-def cpu_ms(preset: str, precision: str, n: int) -> float:
+def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True) -> float:
+    """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before ``reused_features``."""
+    import contextlib
+
+    import softac.algos.sac as sac_module
+    from softac.nets.encoders import reused_features
     from softac.train.loop import read_keys
+
+    sac_module.reused_features = reused_features if reuse else contextlib.nullcontext
 
     cfg = load_config(preset, [f"algo.precision={precision}"])
     kw = cfg.env.kwargs
@@ -62,15 +70,19 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=10)
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--reuse", nargs="+", choices=["on", "off"], default=["on"],
+                   help="the actor step's encoder features of s computed once (on, the default) or twice (off)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    res: dict[str, list[float]] = {pr: [] for pr in args.precision}
-    for r in range(args.rounds):
-        for pr in args.precision:
-            res[pr].append(cpu_ms(args.preset, pr, args.updates))
-            print(f"round {r + 1}: {args.preset} precision={pr}: {res[pr][-1]:.1f} CPU ms per update", flush=True)
-    for pr, v in res.items():
-        print(f"{pr}: median {statistics.median(v):.1f} CPU ms per update over {len(v)} rounds")
+    variants = [(pr, r) for pr in args.precision for r in args.reuse]
+    name = lambda pr, r: f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
+    res: dict[tuple, list[float]] = {v: [] for v in variants}
+    for k in range(args.rounds):
+        for pr, r in variants:
+            res[pr, r].append(cpu_ms(args.preset, pr, args.updates, r == "on"))
+            print(f"round {k + 1}: {args.preset} {name(pr, r)}: {res[pr, r][-1]:.1f} CPU ms per update", flush=True)
+    for (pr, r), v in res.items():
+        print(f"{name(pr, r)}: median {statistics.median(v):.1f} CPU ms per update over {len(v)} rounds")
 
 
 if __name__ == "__main__":
