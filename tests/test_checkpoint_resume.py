@@ -1,4 +1,5 @@
 """Checkpoints: round trip, refusal of bad files, exact resume, no silent overwrite, NaN stop."""
+import csv
 
 import pytest
 import torch
@@ -65,6 +66,10 @@ def test_resume_reproduces_the_uninterrupted_run(tmp_path, tiny_cfg, beside):
     assert full.final_eval["returns"] == resumed.final_eval["returns"]
     rows = (tmp_path / "half" / "train.csv").read_text().splitlines()
     assert len(rows) == len((tmp_path / "full" / "train.csv").read_text().splitlines())
+    # The resumed process's rate counts its own steps over its own time, not over the earlier process's too.
+    log = {int(r["step"]): r for r in csv.DictReader(rows)}
+    own_time = float(log[400]["time"]) - float(log[300]["time"])  # the checkpoint at 300 comes after its row
+    assert float(log[400]["steps_per_s"]) >= 100 / own_time * (1 - 1e-6)
 
 
 def test_resume_without_the_replay_refills_it_before_updating(tmp_path, tiny_cfg, capsys):

@@ -207,7 +207,8 @@ class Trainer:
         if self.collector.obs is None:
             self.collector.reset(cfg.run.seed)
         progress = Progress(cfg.run.total_steps, self.step, cfg.run.progress, f"{cfg.env.id} {cfg.algo.name}")
-        t_start, step_start = time.perf_counter() - self.elapsed, self.step
+        # A resumed run's elapsed time carries the earlier processes' time; its rate counts this process alone.
+        t_start, step_start, elapsed_start = time.perf_counter() - self.elapsed, self.step, self.elapsed
         last_eval = self.evals[-1][1] if self.evals else None
         recent: list = []
         metrics: dict = {}
@@ -251,7 +252,8 @@ class Trainer:
                     if recent:
                         row["episode_return"] = float(np.mean([e.ret for e in recent]))
                         row["episode_length"] = float(np.mean([e.length for e in recent]))
-                    row.update(time=self.elapsed, steps_per_s=(self.step - step_start) / max(self.elapsed, 1e-9))
+                    row.update(time=self.elapsed, steps_per_s=(self.step - step_start)
+                               / max(self.elapsed - elapsed_start, 1e-9))
                     log.log("train", self.step, row)
                     recent = []
                 if crossed(cfg.run.eval_every):
