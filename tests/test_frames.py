@@ -183,3 +183,46 @@ def test_batches_carry_only_the_leaves_the_learner_reads(tmp_path):
             assert set(trainer.buffer._alloc(1).obs) == leaves, preset
         finally:
             trainer.close()
+
+
+def _same_contents(a, b):
+    k = len(a)
+    assert len(b) == k and a.start == b.start
+    got, want = b.gather(b.index(torch.arange(k))), a.gather(a.index(torch.arange(k)))
+    for key in ("image", "state"):
+        assert torch.equal(got.obs[key], want.obs[key]) and torch.equal(got.next_obs[key], want.next_obs[key])
+    assert torch.equal(got.action, want.action) and torch.equal(got.reward, want.reward)
+    assert torch.equal(b.sample().obs["image"], a.sample().obs["image"])  # the sampler's state too
+
+
+@pytest.mark.parametrize("adds", [30, 300], ids=["partly-filled", "wrapped"])
+def test_checkpoint_holds_only_the_written_part_and_round_trips(adds):
+    make = lambda: FrameReplayBuffer(100, _space(), 1, 0.9, 8, frame_keys=("image",), n_envs=2)
+    a = make()
+    _fill([a], 2, adds)
+    state = a.state_dict()
+    written = min(a.frames_written, a.n_frames)
+    assert state["prev"].shape[0] == written and state["action"].shape[0] == min(2 * adds, 100)
+    b = make()
+    b.load_state_dict(state)
+    _same_contents(a, b)
+    # Both go on identically: the next adds land in the same slots and read the same stacks.
+    _fill([a, b], 2, 20, seed=5)
+    _same_contents(a, b)
+
+
+def test_a_checkpoint_of_the_whole_allocation_still_loads():
+    """Checkpoints written before the prefix format held every slot and no sizes."""
+    make = lambda: FrameReplayBuffer(100, _space(), 1, 0.9, 8, frame_keys=("image",))
+    a = make()
+    _fill([a], 1, 30)
+    old = {**a.state_dict(), "frames": {k: v.clone() for k, v in a.frames.items()}, "prev": a.prev.clone(),
+           "frame_step": torch.as_tensor(a._frame_step.copy()), "oldest_frame": torch.as_tensor(a._oldest_frame.copy()),
+           **{n: getattr(a, n).clone() for n in ("obs_frame", "next_frame", "action", "reward", "terminated")},
+           "obs": {k: v.clone() for k, v in a.obs.items()}, "next_obs": {k: v.clone() for k, v in a.next_obs.items()}}
+    del old["n_frames"], old["capacity"]
+    b = make()
+    b.load_state_dict(old)
+    _same_contents(a, b)
+    with pytest.raises(ValueError, match="capacity is 50"):
+        FrameReplayBuffer(50, _space(), 1, 0.9, 8, frame_keys=("image",)).load_state_dict(a.state_dict())

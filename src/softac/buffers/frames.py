@@ -242,27 +242,43 @@ class FrameReplayBuffer:
         return out
 
     # ------------------------------------------------------------------ checkpoints
+    def _filled(self) -> tuple[int, int]:
+        """Frame slots and transition slots ever written: slots are written in order, so these are prefixes."""
+        return min(self.frames_written, self.n_frames), min(self._adds, self.capacity)
+
     def state_dict(self) -> dict:
-        return {"frames": {k: v.clone() for k, v in self.frames.items()}, "prev": self.prev.clone(),
-                "frame_step": torch.as_tensor(self._frame_step), "obs": {k: v.clone() for k, v in self.obs.items()},
-                "next_obs": {k: v.clone() for k, v in self.next_obs.items()}, "obs_frame": self.obs_frame.clone(),
-                "next_frame": self.next_frame.clone(), "oldest_frame": torch.as_tensor(self._oldest_frame),
-                "action": self.action.clone(), "reward": self.reward.clone(), "terminated": self.terminated.clone(),
+        # Only the written prefix: until the rings wrap, the rest of the allocation (most of it, early in a
+        # run) is uninitialised memory that no transition reads.
+        nf, nt = self._filled()
+        frame_part = lambda v: v[:nf].clone()
+        part = lambda v: v[:nt].clone()
+        return {"n_frames": self.n_frames, "capacity": self.capacity,
+                "frames": {k: frame_part(v) for k, v in self.frames.items()}, "prev": frame_part(self.prev),
+                "frame_step": torch.as_tensor(self._frame_step[:nf].copy()),
+                "obs": {k: part(v) for k, v in self.obs.items()}, "next_obs": {k: part(v) for k, v in self.next_obs.items()},
+                "obs_frame": part(self.obs_frame), "next_frame": part(self.next_frame),
+                "oldest_frame": torch.as_tensor(self._oldest_frame[:nt].copy()), "action": part(self.action),
+                "reward": part(self.reward), "terminated": part(self.terminated),
                 "start": self.start, "size": self.size, "frames_written": self.frames_written, "adds": self._adds,
                 "generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
-        if state["prev"].shape[0] != self.n_frames or state["action"].shape[0] != self.capacity:
-            raise ValueError(f"saved frame buffer has {state['action'].shape[0]} transitions, capacity is {self.capacity}")
+        # Checkpoints before the prefix format held the whole allocation and no sizes: the same load reads them.
+        n_frames, capacity = state.get("n_frames", state["prev"].shape[0]), state.get("capacity", state["action"].shape[0])
+        if n_frames != self.n_frames or capacity != self.capacity:
+            raise ValueError(f"saved frame buffer has {capacity} transitions, capacity is {self.capacity}")
+        nf, nt = state["prev"].shape[0], state["action"].shape[0]
         for k in self.frames:
-            self.frames[k].copy_(state["frames"][k])
+            self.frames[k][:nf].copy_(state["frames"][k])
         for k in self.obs:
-            self.obs[k].copy_(state["obs"][k])
-            self.next_obs[k].copy_(state["next_obs"][k])
-        for name in ("prev", "obs_frame", "next_frame", "action", "reward", "terminated"):
-            getattr(self, name).copy_(state[name])
-        self._frame_step[:] = state["frame_step"].numpy()
-        self._oldest_frame[:] = state["oldest_frame"].numpy()
+            self.obs[k][:nt].copy_(state["obs"][k])
+            self.next_obs[k][:nt].copy_(state["next_obs"][k])
+        self.prev[:nf].copy_(state["prev"])
+        for name in ("obs_frame", "next_frame", "action", "reward", "terminated"):
+            getattr(self, name)[:nt].copy_(state[name])
+        self._frame_step[:] = -1
+        self._frame_step[:nf] = state["frame_step"].numpy()
+        self._oldest_frame[:nt] = state["oldest_frame"].numpy()
         self.start, self.size, self.frames_written = state["start"], state["size"], state["frames_written"]
         self._adds = state["adds"]
         self._last = [None] * len(self._last)  # the next add of each env starts a fresh chain
