@@ -28,7 +28,9 @@ from softac.config import load_config
 
 def batch(cfg, space, keys, action_dim: int) -> Batch:
     b = cfg.algo.batch_size
-    leaf = {"image": lambda: torch.randint(0, 256, (b, *space["image"].shape), dtype=torch.uint8),
+    # Image stacks channels_last, as the frame replay gathers them (a contiguous stack costs a transpose more).
+    leaf = {"image": lambda: torch.randint(0, 256, (b, *space["image"].shape), dtype=torch.uint8)
+            .contiguous(memory_format=torch.channels_last),
             "state": lambda: torch.randn(b, *space["state"].shape),
             "features": lambda: torch.randn(b, *space["features"].shape).half()}
     obs = lambda: {k: leaf[k]() for k in keys}
