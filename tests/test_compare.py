@@ -91,7 +91,7 @@ def test_the_table_gives_success_episode_length_and_losses(tmp_path):
             {"step": 100, "return_mean": -50.0, "return_std": 1.0, "length_mean": 90.0, "time": 1.0,
              "success_rate": 0.0},
             {"step": 200, "return_mean": -10.0 - 10 * s, "return_std": 1.0, "length_mean": 20.0 + 10 * s,
-             "time": 2.0, "success_rate": 0.5 + 0.5 * s}])
+             "time": 2.0, "success_rate": 0.5 + 0.5 * s, "carracing_score": 600.0 + 100 * s}])
         _write(job.run_dir / "train.csv", [
             {"step": 100, "episode_return": -60.0, "episode_length": 100.0, "time": 1.0, "loss_q": ""},
             {"step": 200, "episode_return": -20.0, "episode_length": 30.0, "time": 2.0, "loss_q": 0.2 + 0.2 * s}])
@@ -100,11 +100,13 @@ def test_the_table_gives_success_episode_length_and_losses(tmp_path):
     for r in rows.values():
         assert float(r["final_return_mean"]) == -15.0 and float(r["final_success_rate"]) == 0.75
         assert float(r["final_length_mean"]) == 25.0 and abs(float(r["final_loss_q"]) - 0.3) < 1e-12
+        assert float(r["final_carracing_score"]) == 650.0
         # The mean of each seed's last (up to 5) evaluations: -30 and -35.
         assert float(r["recent_return_mean"]) == -32.5 and float(r["recent_return_std"]) == 2.5
     md = out["md"].read_text()
     assert "success (final eval)" in md and "episode length (final eval)" in md
-    assert "| -15.0 ± 5.0 | -32.5 ± 2.5 | 75 % | 25.0 |" in md and "loss_q 0.3" in md
+    assert "| -15.0 ± 5.0 | -32.5 ± 2.5 | 75 % | 25.0 | 650.0 |" in md and "loss_q 0.3" in md
+    assert "CarRacing-v3 score (final eval" in md
     assert out["training_png"].read_bytes()[:4] == b"\x89PNG"
 
 

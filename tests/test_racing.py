@@ -138,3 +138,28 @@ def test_bad_settings_are_one_line_errors():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="3 finite numbers"):
         env.step(np.array([np.nan, 0, 0]))
+
+
+def test_evaluation_reports_the_carracing_score_of_its_episodes():
+    import torch
+
+    from softac.config import EnvConfig
+    from softac.envs import make_env
+    from softac.train.evaluate import evaluate
+
+    class Throttle:  # straight ahead at half throttle: some tiles, then the no-progress or frame limit
+        def act(self, obs, deterministic=True):
+            return torch.tensor([[0.0, 0.5, 0.0]]).expand(len(next(iter(obs.values()))), 3)
+
+    cfg = EnvConfig(id="softac/Racing-v0", kwargs={"max_frames": 120, "size": 32})
+    res = evaluate(Throttle(), cfg, episodes=2, seed=3)
+    want = []
+    for seed in (3, 4):
+        env = make_env(cfg)
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(np.array([0.0, 0.5, 0.0]))
+            done = terminated or truncated
+        want.append(info["carracing_score"])
+    assert res["carracing_score"] == pytest.approx(np.mean(want)) and max(want) > 0

@@ -294,7 +294,7 @@ def summarize(exp: Experiment) -> list[dict]:
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
         row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
-        for key in ("success_rate", "crash_rate", "length_mean"):
+        for key in ("success_rate", "crash_rate", "length_mean", "carracing_score"):
             if any(key in e for e in last_eval):
                 row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
         row.update(wall_time_s=float(np.mean(times)), steps_per_s=float(np.mean(rates)))
@@ -317,6 +317,7 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     head += ["success (final eval)"] if has("final_success_rate") else []
     head += ["crashes (final eval)"] if has("final_crash_rate") else []
     head += ["episode length (final eval)"] if has("final_length_mean") else []
+    head += ["CarRacing-v3 score (final eval, the task's endings)"] if has("final_carracing_score") else []
     head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
     head += ["wall time per run", "steps/s", "last training losses"]
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
@@ -338,6 +339,9 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         if has("final_length_mean"):
             length = r.get("final_length_mean", math.nan)
             cells.append("—" if math.isnan(length) else f"{length:.1f}")
+        if has("final_carracing_score"):
+            score = r.get("final_carracing_score", math.nan)
+            cells.append("—" if math.isnan(score) else f"{score:.1f}")
         if thr:
             s = r["steps_to_threshold"]
             cells.append(("—" if math.isnan(s) else f"{s:,.0f}") + f" ({r['reached']})")

@@ -119,8 +119,11 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     train_cols = _columns(dirs, "train.csv")
     panels = [("train.csv", "episode_return", "training episode return"),
               ("train.csv", "episode_length", "training episode length")]
-    if "success_rate" in _columns(dirs, "eval.csv"):
+    eval_cols = _columns(dirs, "eval.csv")
+    if "success_rate" in eval_cols:
         panels.append(("eval.csv", "success_rate", "eval success rate"))
+    if "carracing_score" in eval_cols:
+        panels.append(("eval.csv", "carracing_score", "eval CarRacing-v3 score (the task's endings)"))
     panels += [("train.csv", c, c) for c in sorted(train_cols) if c.startswith("loss_")]
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)

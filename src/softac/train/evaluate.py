@@ -21,6 +21,9 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     env = make_env(dataclasses.replace(env_cfg, refined_reward=False))
     returns, lengths, successes = [], [], []
     crashes = []  # info["crashed"] at an episode's end, where the task reports collisions (highway-env)
+    # info["carracing_score"] at an episode's end (the racing env): CarRacing-v3's own score of the episode, under
+    # the episode's endings (run with env.kwargs.rules=carracing for CarRacing-v3's endings too).
+    scores = []
     device = torch.device(device)
     try:
         for ep in range(episodes):
@@ -40,6 +43,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
                 successes.append(bool(info["is_success"]))
             if "crashed" in info:
                 crashes.append(bool(info["crashed"]))
+            if "carracing_score" in info:
+                scores.append(float(info["carracing_score"]))
     finally:
         env.close()
     r = np.asarray(returns)
@@ -50,6 +55,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
         out["success_rate"] = float(np.mean(successes))
     if crashes:
         out["crash_rate"] = float(np.mean(crashes))
+    if scores:
+        out["carracing_score"] = float(np.mean(scores))
     return out
 
 
@@ -60,4 +67,6 @@ def format_eval(res: dict) -> str:
         line += f", success rate {100 * res['success_rate']:.0f}%"
     if "crash_rate" in res:
         line += f", crash rate {100 * res['crash_rate']:.0f}%"
+    if "carracing_score" in res:
+        line += f", CarRacing-v3 score {res['carracing_score']:.1f}"
     return line
