@@ -8,7 +8,10 @@ training wall time, mean ± std over seeds: report 000's figure 10) are ``softac
 every run with a checkpoint (finished or not: a partial run is scored where it stands) has its
 deterministic policy scored with CarRacing-v3's own rules (``env.kwargs.rules=carracing``: its
 reward and its endings) on tracks no run trained or evaluated on, so results compare with
-published CarRacing-v3 scores; ``carracing.md`` is that table.
+published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issue's two learning goals as
+the runs stand: the asymmetric agent's return within 10 % of the symmetric one's at equal steps (the mean of
+each seed's last 5 evaluations up to the last step both reached), and >= 800 CarRacing-v3 score by 500k env
+frames (agent steps x action repeat).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from softac.policy import load_learner
 from softac.train.evaluate import evaluate
 
 SCORE_SEED = 20_000_000  # CarRacing-v3 scoring tracks never overlap training or evaluation seeds
+RECENT = 5  # evaluations averaged for the equal-steps comparison: one evaluation of 3 episodes swings a lot
 
 
 def carracing_score(run_dir: Path, episodes: int) -> dict:
@@ -44,6 +48,7 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
              f"(scored {datetime.now(timezone.utc).isoformat(timespec='minutes')}).", "",
              "| agent | seeds | env steps (of planned) | CarRacing-v3 score (mean ± std over seeds) | "
              "last eval return | wall time per run | note |", "|---|---|---|---|---|---|---|"]
+    scored = {}
     for label in exp.labels:
         jobs = [j for j in exp.jobs if j.label == label and (j.run_dir / "checkpoint.pt").exists()]
         if not jobs:
@@ -60,9 +65,46 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
                      f"(of {jobs[0].cfg.run.total_steps}) | {value.mean():.1f} ± {value.std():.1f} | "
                      f"{np.mean([e['return_mean'] for e in evals]):.1f} | "
                      f"{np.mean([e['time'] for e in evals]):.0f} s | {note} |")
+        scored[label] = (jobs, scores)
+    lines += goals(exp, scored)
     out = exp.out_dir / "carracing.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    return out
+
+
+def _evals(job) -> dict[int, float]:
+    path = job.run_dir / "eval.csv"
+    return {int(r["step"]): r["return_mean"] for r in read_csv(path)} if path.exists() else {}
+
+
+def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 800.0,
+          frames: int = 500_000) -> list[str]:
+    """Issue 5's two learning goals, from the runs as they stand."""
+    out = ["", "## The goals", ""]
+    a, b = pair
+    seeds = sorted({j.seed for j in exp.jobs if j.label == a} & {j.seed for j in exp.jobs if j.label == b})
+    curves = {(lab, s): _evals(j) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
+    common = [s for s in seeds if curves[(a, s)] and curves[(b, s)]]
+    if common:
+        # The last step every common seed of both agents evaluated at; the mean of the last RECENT evals up to it.
+        step = min(max(set(curves[(a, s)]) & set(curves[(b, s)]), default=0) for s in common)
+        recent = lambda lab: np.mean([np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:])
+                                      for s in common])
+        ra, rb = recent(a), recent(b)
+        ok = ra >= 0.9 * rb
+        out.append(f"- {a} against {b} at equal steps ({step} env steps, seeds {', '.join(map(str, common))}, mean of "
+                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ra / rb if rb else float('nan'):.2f}; "
+                   f"goal (within 10 %) {'met' if ok else 'not met'}.")
+    else:
+        out.append(f"- {a} against {b}: no seed has runs of both yet.")
+    for label, (jobs, scores) in scored.items():
+        repeat = jobs[0].cfg.env.kwargs.get("action_repeat", 1)
+        seen = min(s["step"] for s in scores) * repeat
+        value = float(np.mean([s["return_mean"] for s in scores]))
+        verdict = "met" if value >= target and seen <= frames else "not met" if seen >= frames else "not decided yet (fewer frames so far)"
+        out.append(f"- {label}: CarRacing-v3 score {value:.1f} after {seen:,} env frames (action repeat {repeat}); "
+                   f"goal (>= {target:g} by {frames:,}) {verdict}.")
     return out
 
 
