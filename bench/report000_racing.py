@@ -93,8 +93,9 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
                                       for s in common])
         ra, rb = recent(a), recent(b)
         ok = ra >= 0.9 * rb
+        ratio = ra / rb if rb else float("nan")
         out.append(f"- {a} against {b} at equal steps ({step} env steps, seeds {', '.join(map(str, common))}, mean of "
-                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ra / rb if rb else float('nan'):.2f}; "
+                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ratio:.2f}; "
                    f"goal (within 10 %) {'met' if ok else 'not met'}.")
     else:
         out.append(f"- {a} against {b}: no seed has runs of both yet.")
@@ -102,7 +103,8 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
         repeat = jobs[0].cfg.env.kwargs.get("action_repeat", 1)
         seen = min(s["step"] for s in scores) * repeat
         value = float(np.mean([s["return_mean"] for s in scores]))
-        verdict = "met" if value >= target and seen <= frames else "not met" if seen >= frames else "not decided yet (fewer frames so far)"
+        verdict = ("met" if value >= target and seen <= frames else "not met" if seen >= frames
+                   else "not decided yet (fewer frames so far)")
         out.append(f"- {label}: CarRacing-v3 score {value:.1f} after {seen:,} env frames (action repeat {repeat}); "
                    f"goal (>= {target:g} by {frames:,}) {verdict}.")
     return out
