@@ -24,10 +24,11 @@ def test_tokens_are_the_hooked_blocks_cls_and_pooled_patches(tiny):
     with torch.no_grad():
         hidden = tiny.backbone(pixel_values=tiny.pixels(frames), interpolate_pos_encoding=True,
                                output_hidden_states=True).hidden_states[1]  # output of block 0
-    assert torch.allclose(tokens[:, 0], hidden[:, 0], atol=1e-5)
+    standardised = lambda t: torch.nn.functional.layer_norm(t, (32,), eps=1e-5)  # each token over its features
+    assert torch.allclose(tokens[:, 0], standardised(hidden[:, 0]), atol=1e-5)
     patches = hidden[:, 1:].reshape(3, 4, 4, 32)  # 64 / 16 = 4 x 4 patches
     top_left = patches[:, :2, :2].mean((1, 2))
-    assert torch.allclose(tokens[:, 1], top_left, atol=1e-5)
+    assert torch.allclose(tokens[:, 1], standardised(top_left), atol=1e-5)
     assert not any(p.requires_grad for p in tiny.parameters())
     assert tiny.attention(frames).shape == (3, 4, 4)
 
@@ -137,3 +138,25 @@ def test_dino_asymmetric_agent_reads_stored_features_through_a_trainable_head():
     obs, _ = env.reset(seed=0)
     a = algo.act({"features": torch.as_tensor(obs["features"])[None]}, deterministic=True)
     assert a.shape == (1, 3) and torch.all(a.abs() <= 1)
+
+
+def test_head_over_standardised_tokens_is_layernorm_then_linear_on_the_raw_ones():
+    """The env stores tokens standardised once per frame; the head folds its LayerNorm's affine part into the
+    projection. Same outputs and same gradients as LayerNorm + Linear on the raw tokens, same parameters."""
+    from torch.nn import functional as F
+
+    from softac.nets.vit import TOKEN_EPS
+
+    torch.manual_seed(0)
+    head = FeatureHead(4, 5, 32, out_dim=8, token_dim=6)
+    with torch.no_grad():  # a trained LayerNorm is not the identity
+        head.tokens[0].weight.uniform_(0.5, 1.5)
+        head.tokens[0].bias.normal_()
+    reference = lambda raw: head.project(head.tokens(raw).flatten(1))
+    raw = torch.randn(3, 4, 5, 32) * 7 + 2
+    standardised = F.layer_norm(raw, (32,), eps=TOKEN_EPS)
+    a, b = head(standardised), reference(raw)
+    assert torch.allclose(a, b, atol=1e-5)
+    ga = torch.autograd.grad(a.square().sum(), list(head.parameters()))
+    gb = torch.autograd.grad(b.square().sum(), list(head.parameters()))
+    assert all(torch.allclose(x, y, atol=1e-4) for x, y in zip(ga, gb))

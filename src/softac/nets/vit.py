@@ -20,6 +20,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+TOKEN_EPS = 1e-5  # nn.LayerNorm's: the stored tokens are what the head's LayerNorm would normalise them to
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
@@ -197,11 +198,13 @@ class FrozenViT(nn.Module):
 
     @torch.no_grad()
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """Each token standardised over its D features (a LayerNorm without its affine part): the head's
+        per-token LayerNorm, computed once per frame here instead of in every pass of every update."""
         _, grid = self._run(frames)
         tokens = self._tokens  # [B, 1 (+ registers) + grid^2, D]
         cls_token, patches = tokens[:, :1], tokens[:, -grid * grid:]
         pooled = _pool_matrix(grid, self.pool).to(patches.dtype) @ patches  # [B, pool^2, D]
-        return torch.cat([cls_token, pooled], dim=1).float()
+        return F.layer_norm(torch.cat([cls_token, pooled], dim=1).float(), (self.dim,), eps=TOKEN_EPS)
 
     @torch.no_grad()
     def attention(self, frames: torch.Tensor) -> torch.Tensor:
@@ -217,7 +220,10 @@ class FeatureHead(nn.Module):
     """Trainable head over stored ViT tokens: ``[B, S, T, D]`` -> ``[B, out_dim]``.
 
     Per token LayerNorm and a linear projection to ``token_dim``, then one linear layer over the
-    stack with LayerNorm and tanh, like the CNN's projection.
+    stack with LayerNorm and tanh, like the CNN's projection. The tokens arrive standardised
+    (:meth:`FrozenViT.forward`), so the per-token LayerNorm is only its affine part, and that folds
+    into the projection: ``W (g * x + b) + c = (W g) x + (W b + c)``, the same function and gradients
+    as LayerNorm then Linear, with the same parameters (checkpoints load either way).
     """
 
     def __init__(self, stack: int, tokens: int, dim: int, out_dim: int = 256, token_dim: int = 32):
@@ -227,7 +233,10 @@ class FeatureHead(nn.Module):
         self.out_dim = out_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.project(self.tokens(x.float()).flatten(1))
+        norm, linear = self.tokens[0], self.tokens[1]
+        weight = linear.weight * norm.weight                    # [token_dim, D]
+        bias = linear.bias + linear.weight @ norm.bias
+        return self.project(F.relu(F.linear(x.float(), weight, bias)).flatten(1))
 
 
 class ViTFeatures(gym.Wrapper):
