@@ -110,7 +110,7 @@ def test_endings_offroad_no_progress_and_frames():
     env = RacingEnv(no_progress_limit=10)
     env.reset(seed=2)
     ends = [env.step(np.zeros(3))[2:4] for _ in range(10)]
-    assert ends[-1] == (False, True) and not any(any(e) for e in ends[:-1])
+    assert ends[-1] == (True, False) and not any(any(e) for e in ends[:-1])  # a stall is a failure, as in tmrl
 
     env = RacingEnv(max_frames=12, action_repeat=4)
     env.reset(seed=2)

@@ -14,8 +14,12 @@ Observation leaves (report 000's split between what the actor may see and the cr
 Reward (report 000 §3.3, as tmrl does in Trackmania): ``tile_reward`` per track tile (checkpoint)
 passed since the previous step, minus ``time_penalty`` per step, minus ``offroad_penalty`` per step
 with all four wheels off the road. The episode terminates on a completed lap, after
-``offroad_limit`` steps off the road in a row, or on leaving the playfield; it is truncated after
-``no_progress_limit`` steps without a new tile or after ``max_frames`` physics frames.
+``offroad_limit`` steps off the road in a row, after ``no_progress_limit`` steps without a new tile
+(a failure, as tmrl ends it), or on leaving the playfield; it is truncated after ``max_frames``
+physics frames (the time limit). Ending a stall as a truncation instead would bootstrap it from the
+stalled state's value, which the critic learns from the stationary car at every start, so a stall
+would never be learned as a failure (the first asymmetric pixel run, with stalls truncated, came to
+stall at 90k steps while its critic's Q rose from 15 to 130).
 ``info["carracing_score"]`` is CarRacing-v3's own score of the episode so far (1000/N per tile,
 -0.1 per frame, -100 for leaving the playfield), so results compare with published ones;
 ``rules="carracing"`` makes that score the reward and keeps only CarRacing-v3's endings (lap,
@@ -266,7 +270,7 @@ class RacingEnv(CarRacing):
             reward = score  # CarRacing-v3's reward and endings, to score a policy as published results are
         else:
             terminated = terminated or self._offroad >= self.offroad_limit
-            truncated = truncated or self._no_progress >= self.no_progress_limit
+            terminated = terminated or self._no_progress >= self.no_progress_limit
         truncated = truncated and not terminated
         self._stack[:-1] = self._stack[1:]
         self._stack[-1] = self._frame(self.size)
