@@ -1,8 +1,12 @@
-description: Report 000's asymmetric agent - which encoder setting keeps its critic from diverging past ~100k steps (seed 0, 150k steps)
+description: Report 000's asymmetric agent - which setting keeps its critic from diverging past ~100k steps (seed 0, 150k steps)
 # The first two seed-0 runs of `racing-asymmetric` drove from pixels by 40k-70k steps and then, at ~85k-105k, lost
 # their returns while the critics' Q rose (BENCHMARKS.md, "Both asymmetric agents collapsed"). The symmetric agent,
-# whose actor also reads the car state, did not. Its actor reads only features of a CNN that the critic alone
-# trains, so every critic step moves the actor's input. These learners change that one thing.
+# whose actor also reads the car state, held out to ~130k and then began to go the same way. At 130k the asymmetric
+# critic's Q on replayed batches reached 239-300 (0.1 % quantile / max; rewards lie in [-0.55, 2.95], a lap's
+# discounted return is ~25) and its median |TD error| was 1.1 against a mean reward of 0.18. Two suspects, one
+# learner each: the actor reads only features of a CNN that the critic alone trains, so every critic step moves the
+# actor's input (own-encoders, shared-actor-grad); and bf16, whose Q resolution at Q ~ 30 (0.125) is coarser than
+# the time penalty (0.05) (fp32; the DINO run, in fp32 without a CNN, collapsed too, so it is the lesser suspect).
 compare:
   seeds: [0]
   out_dir: runs/report000-asymmetric-ablation
@@ -11,3 +15,4 @@ compare:
     shared-detached: {preset: racing-asymmetric}   # the default: the critic trains the shared CNN
     shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.actor_encoder_grad: true}}   # both losses train it
     own-encoders: {preset: racing-asymmetric, overrides: {algo.share_encoder: false}}   # the actor trains its own CNN
+    fp32: {preset: racing-asymmetric, overrides: {algo.precision: fp32}}
