@@ -18,8 +18,7 @@ with all four wheels off the road. The episode terminates on a completed lap, af
 (a failure, as tmrl ends it), or on leaving the playfield; it is truncated after ``max_frames``
 physics frames (the time limit). Ending a stall as a truncation instead would bootstrap it from the
 stalled state's value, which the critic learns from the stationary car at every start, so a stall
-would never be learned as a failure (the first asymmetric pixel run, with stalls truncated, came to
-stall at 90k steps while its critic's Q rose from 15 to 130).
+would never be learned as a failure.
 ``info["carracing_score"]`` is CarRacing-v3's own score of the episode so far (1000/N per tile,
 -0.1 per frame, -100 for leaving the playfield), so results compare with published ones;
 ``rules="carracing"`` makes that score the reward and keeps only CarRacing-v3's endings (lap,
