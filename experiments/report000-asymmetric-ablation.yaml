@@ -16,3 +16,5 @@ compare:
     shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.actor_encoder_grad: true}}   # both losses train it
     own-encoders: {preset: racing-asymmetric, overrides: {algo.share_encoder: false}}   # the actor trains its own CNN
     fp32: {preset: racing-asymmetric, overrides: {algo.precision: fp32}}
+    # DrQ's remedy for pixel critics that overfit and diverge: random shifts of the sampled frames (+ ~2 ms a batch)
+    drq-shift: {preset: racing-asymmetric, overrides: {algo.image_shift: 4}}

@@ -1,5 +1,6 @@
 """Report 000's agents by observation keys: symmetric, asymmetric, state-only; the shared encoder's gradients."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -163,3 +164,52 @@ def test_the_actor_step_encodes_s_once_for_pi_and_q(space, monkeypatch, keys, gr
     for a, b in ((fast.actor, ref.actor), (fast.critic, ref.critic), (fast.critic_target, ref.critic_target)):
         for (name, p), q in zip(a.state_dict().items(), b.state_dict().values()):
             assert torch.equal(p, q), name
+
+
+def test_image_shift_moves_each_stack_by_its_own_offset_with_edges_repeated():
+    """algo.image_shift (DrQ): each sampled stack is a copy of itself moved by (dy, dx) in [-pad, pad]^2, its edge
+    pixels repeated, layout kept; 0 leaves the update as it was."""
+    from softac.nets.cnn import random_shift
+
+    torch.manual_seed(0)
+    x = torch.randint(0, 256, (64, 4, 16, 16), dtype=torch.uint8).contiguous(memory_format=torch.channels_last)
+    out = random_shift(x, 2)
+    assert out.shape == x.shape and out.dtype == torch.uint8
+    assert out.is_contiguous(memory_format=torch.channels_last)
+    idx = torch.arange(16)
+    seen = set()
+    for b in range(64):
+        match = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                 if torch.equal(out[b], x[b][:, (idx + dy).clamp(0, 15)][:, :, (idx + dx).clamp(0, 15)])]
+        assert len(match) == 1
+        seen.add(match[0])
+    assert len(seen) > 10  # offsets drawn per stack, not one for the batch
+
+
+def test_a_sac_update_with_image_shift_trains_from_shifted_frames():
+    from softac.algos.sac import SAC, _shifted
+    from softac.buffers import Batch
+    from softac.config import SACConfig
+
+    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 40, 40), np.uint8),
+                             "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
+    obs = lambda: {"image": torch.randint(0, 256, (8, 4, 40, 40), dtype=torch.uint8), "state": torch.randn(8, 3)}
+    batch = Batch(obs(), torch.rand(8, 3) * 2 - 1, torch.randn(8), obs(), torch.full((8,), 0.99))
+    torch.manual_seed(1)
+    shifted = _shifted(batch, 4)
+    assert torch.equal(shifted.obs["state"], batch.obs["state"]) and not torch.equal(shifted.obs["image"], batch.obs["image"])
+    assert not torch.equal(shifted.next_obs["image"], batch.next_obs["image"])
+    algo = SAC(SACConfig(actor_keys=("image",), critic_keys=("image", "state"), hidden_sizes=(16,), encoder_features=8,
+                         cnn_channels=(4, 8, 8), precision="fp32", image_shift=4), space, 3)
+    before = [p.clone() for p in algo.critic.parameters()]
+    metrics = algo.update(batch)
+    assert torch.isfinite(metrics["loss_q"]) and any(not torch.equal(a, b) for a, b in zip(before, algo.critic.parameters()))
+
+
+def test_image_shift_without_image_leaves_is_refused_in_one_line():
+    from softac.config import ConfigError
+
+    space = gym.spaces.Dict({"features": gym.spaces.Box(-np.inf, np.inf, (4, 5, 8), np.float16),
+                             "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
+    with pytest.raises(ConfigError, match="image_shift=4 shifts image frame stacks, and the critics read none"):
+        SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), image_shift=4), space, 3)

@@ -135,6 +135,9 @@ class SACConfig:
     """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
     encoder_features: int = bounded(256, 1)
     """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
+    image_shift: int = bounded(0, 0, 16)
+    """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
+    each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""
     precision: Literal["auto", "bf16", "fp32-fused", "fp32"] = "auto"
     """The update's fast path or the reference: ``bf16`` (fused MLP kernels, bfloat16 matmuls on AMX/AVX-512-BF16,
     fp32 master weights, gradients and losses), ``fp32-fused`` (the same kernels in float32: the fastest choice

@@ -12,11 +12,11 @@ import torch
 from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
 from softac.algos.compiled import COMPILE_MIN_UPDATES, compile_update, compiler_available  # noqa: F401 (re-exported)
 from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
-from softac.config import SACConfig
+from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
-from softac.nets.cnn import frames_to_float, set_compute_dtype
-from softac.nets.encoders import reused_features
+from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
+from softac.nets.encoders import is_image_leaf, resolve_keys, reused_features
 from softac.nets.fused import native_bf16
 
 # The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
@@ -28,6 +28,13 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     if precision == "auto":
         precision = "bf16" if native_bf16(device) else "fp32-fused"
     return FUSED_DTYPE[precision]
+
+
+def _shifted(batch, pad: int):
+    """``batch`` with every uint8 frame-stack leaf of s and of s' randomly shifted (``algo.image_shift``)."""
+    leaves = lambda obs: {k: random_shift(v, pad) if v.dtype == torch.uint8 and v.dim() == 4 else v
+                          for k, v in obs.items()}
+    return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
 
 def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
@@ -52,6 +59,9 @@ class SAC:
 
     def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
+        if cfg.image_shift and not any(is_image_leaf(obs_space[k]) for k in resolve_keys(obs_space, cfg.critic_keys)):
+            raise ConfigError(f"algo.image_shift={cfg.image_shift} shifts image frame stacks, and the critics read none "
+                             f"(their leaves: {', '.join(resolve_keys(obs_space, cfg.critic_keys))}); set it to 0")
         # Image leaves: with share_encoder the critic's encoder is the actor's too (detached unless actor_encoder_grad).
         critic_encoder = make_encoder(obs_space, cfg.critic_keys, cfg)
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
@@ -104,6 +114,8 @@ class SAC:
         """
         if self.hand_written_gradients:
             return self._hand_written(batch)
+        if self.cfg.image_shift:
+            batch = _shifted(batch, self.cfg.image_shift)
         batch = _frames_as_float(batch, self._frame_dtype)  # once, not in each of the CNN's 4-5 passes
         cfg = self.cfg
         alpha = self.log_alpha.detach().exp()
