@@ -213,3 +213,16 @@ def test_image_shift_without_image_leaves_is_refused_in_one_line():
                              "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
     with pytest.raises(ConfigError, match="image_shift=4 shifts image frame stacks, and the critics read none"):
         SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), image_shift=4), space, 3)
+
+
+def test_a_refused_new_run_leaves_no_folder_behind(tmp_path):
+    """A setting refused when the learner is built: no run folder, nor the env id's folder above it."""
+    from softac.config import ConfigError
+    from softac.train import train
+
+    (tmp_path / "keep").mkdir()  # the user's own folders stay
+    cfg = load_config("racing-dino-asymmetric", ["algo.image_shift=4", "env.kwargs.vit_arch=tiny",
+                                                 f"run.out_dir={tmp_path}"])
+    with pytest.raises(ConfigError, match="image_shift"):
+        train(cfg)
+    assert [p.name for p in tmp_path.iterdir()] == ["keep"]

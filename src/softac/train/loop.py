@@ -117,6 +117,17 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
 
 
+def _remove_refused(run_dir: Path, out_dir: Path) -> None:
+    """Remove a refused new run's directory, and the folders its name made below ``out_dir`` if now empty
+    (a run named after an env id such as ``softac/Racing-v0`` sits in a folder of its own)."""
+    shutil.rmtree(run_dir)
+    out = out_dir.resolve()
+    for parent in run_dir.resolve().parents:
+        if parent == out or out not in parent.parents or any(parent.iterdir()):
+            break
+        parent.rmdir()
+
+
 class Trainer:
     """Holds one run's envs, buffer, learner and logs; ``run()`` trains to ``cfg.run.total_steps``."""
 
@@ -304,7 +315,7 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
         trainer = Trainer(cfg, run_dir)
     except (ConfigError, CheckpointError):
         if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
-            shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
+            _remove_refused(run_dir, Path(cfg.run.out_dir))  # a refused new run leaves no directory behind
         raise
     try:
         if state is not None:
