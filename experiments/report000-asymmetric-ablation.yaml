@@ -2,8 +2,9 @@ description: Report 000's asymmetric agent - which setting keeps its critic from
 # The first two seed-0 runs of `racing-asymmetric` drove from pixels by 40k-70k steps and then, at ~85k-105k, lost
 # their returns while the critics' Q rose (BENCHMARKS.md, "Both asymmetric agents collapsed"). The symmetric agent,
 # whose actor also reads the car state, held out to ~130k and then began to go the same way. At 130k the asymmetric
-# critic's Q on replayed batches reached 239-300 (0.1 % quantile / max; rewards lie in [-0.55, 2.95], a lap's
-# discounted return is ~25) and its median |TD error| was 1.1 against a mean reward of 0.18. Two suspects, one
+# critic's Q on replayed batches reached 239-300 (99.9 % quantile / max; rewards lie in [-0.55, 2.95], a lap's
+# discounted return is ~25) and its median |TD error| was 1.1 against a mean reward of 0.18 (491-528 and 1.26 at
+# 140k: bench/critic_check.py). Two suspects, one
 # learner each: the actor reads only features of a CNN that the critic alone trains, so every critic step moves the
 # actor's input (own-encoders, shared-actor-grad); and bf16, whose Q resolution at Q ~ 30 (0.125) is coarser than
 # the time penalty (0.05) (fp32; the DINO run, in fp32 without a CNN, collapsed too, so it is the lesser suspect).

@@ -39,6 +39,7 @@ import yaml
 
 from softac import config as C
 from softac.log import read_csv
+from softac.train.evaluate import EPISODE_END_INFO
 
 COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings"}
 LEARNER_KEYS = {"preset", "overrides"}
@@ -294,7 +295,7 @@ def summarize(exp: Experiment) -> list[dict]:
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
         row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
-        for key in ("success_rate", "crash_rate", "length_mean", "carracing_score"):
+        for key in ("length_mean", *EPISODE_END_INFO.values()):
             if any(key in e for e in last_eval):
                 row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
         row.update(wall_time_s=float(np.mean(times)), steps_per_s=float(np.mean(rates)))
@@ -336,12 +337,10 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         for key in ("final_success_rate", "final_crash_rate"):
             if has(key):
                 cells.append(pct(r.get(key, math.nan)))
-        if has("final_length_mean"):
-            length = r.get("final_length_mean", math.nan)
-            cells.append("—" if math.isnan(length) else f"{length:.1f}")
-        if has("final_carracing_score"):
-            score = r.get("final_carracing_score", math.nan)
-            cells.append("—" if math.isnan(score) else f"{score:.1f}")
+        for key in ("final_length_mean", "final_carracing_score"):
+            if has(key):
+                value = r.get(key, math.nan)
+                cells.append("—" if math.isnan(value) else f"{value:.1f}")
         if thr:
             s = r["steps_to_threshold"]
             cells.append(("—" if math.isnan(s) else f"{s:,.0f}") + f" ({r['reached']})")

@@ -12,6 +12,12 @@ from softac.config import EnvConfig
 from softac.envs import make_env
 
 
+# Figures a task reports in ``info`` at an episode's end, averaged over the episodes that report them: the success
+# rate (goal tasks), the crash rate (highway-env's collisions), CarRacing-v3's own score of the episode (the racing
+# env, under the episode's endings; env.kwargs.rules=carracing gives CarRacing-v3's endings too).
+EPISODE_END_INFO = {"is_success": "success_rate", "crashed": "crash_rate", "carracing_score": "carracing_score"}
+
+
 def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True) -> dict:
     """Run ``episodes`` episodes on fresh envs seeded ``seed, seed+1, ...``; returns summary figures.
 
@@ -19,11 +25,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     used here, so evaluations compare with published figures.
     """
     env = make_env(dataclasses.replace(env_cfg, refined_reward=False))
-    returns, lengths, successes = [], [], []
-    crashes = []  # info["crashed"] at an episode's end, where the task reports collisions (highway-env)
-    # info["carracing_score"] at an episode's end (the racing env): CarRacing-v3's own score of the episode, under
-    # the episode's endings (run with env.kwargs.rules=carracing for CarRacing-v3's endings too).
-    scores = []
+    returns, lengths = [], []
+    at_end = {key: [] for key in EPISODE_END_INFO}
     device = torch.device(device)
     try:
         for ep in range(episodes):
@@ -39,24 +42,16 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
                 done = terminated or truncated
             returns.append(total)
             lengths.append(n)
-            if "is_success" in info:
-                successes.append(bool(info["is_success"]))
-            if "crashed" in info:
-                crashes.append(bool(info["crashed"]))
-            if "carracing_score" in info:
-                scores.append(float(info["carracing_score"]))
+            for key, values in at_end.items():
+                if key in info:
+                    values.append(float(info[key]))
     finally:
         env.close()
     r = np.asarray(returns)
     out = {"return_mean": float(r.mean()), "return_std": float(r.std()), "return_min": float(r.min()),
            "return_max": float(r.max()), "length_mean": float(np.mean(lengths)), "episodes": episodes,
            "returns": returns}
-    if successes:
-        out["success_rate"] = float(np.mean(successes))
-    if crashes:
-        out["crash_rate"] = float(np.mean(crashes))
-    if scores:
-        out["carracing_score"] = float(np.mean(scores))
+    out.update({EPISODE_END_INFO[key]: float(np.mean(values)) for key, values in at_end.items() if values})
     return out
 
 

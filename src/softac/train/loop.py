@@ -99,7 +99,8 @@ def config_diff(a: dict, b: dict) -> list[str]:
 
 
 def run_dir_for(cfg: Config) -> Path:
-    name = cfg.run.name or (f"{cfg.env.id}__{cfg.algo.name}__{cfg.run.seed}__"
+    # One folder per run: an env id's namespace slash (softac/Racing-v0) would nest it in a folder of its own.
+    name = cfg.run.name or (f"{cfg.env.id.replace('/', '-')}__{cfg.algo.name}__{cfg.run.seed}__"
                             f"{datetime.now().strftime('%Y%m%d-%H%M%S')}")
     return Path(cfg.run.out_dir) / name
 
@@ -115,17 +116,6 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
                               f"or --force to overwrite it")
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-
-
-def _remove_refused(run_dir: Path, out_dir: Path) -> None:
-    """Remove a refused new run's directory, and the folders its name made below ``out_dir`` if now empty
-    (a run named after an env id such as ``softac/Racing-v0`` sits in a folder of its own)."""
-    shutil.rmtree(run_dir)
-    out = out_dir.resolve()
-    for parent in run_dir.resolve().parents:
-        if parent == out or out not in parent.parents or any(parent.iterdir()):
-            break
-        parent.rmdir()
 
 
 class Trainer:
@@ -315,7 +305,7 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
         trainer = Trainer(cfg, run_dir)
     except (ConfigError, CheckpointError):
         if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
-            _remove_refused(run_dir, Path(cfg.run.out_dir))  # a refused new run leaves no directory behind
+            shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
         raise
     try:
         if state is not None:
