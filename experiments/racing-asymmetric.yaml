@@ -15,6 +15,9 @@ algo:
   lr_critic: 3.0e-4
   lr_alpha: 3.0e-4
   learning_starts: 2000
+  # DrQ's random shift of the sampled frames: without it every pixel critic here diverged by 100k-130k steps
+  # (BENCHMARKS.md, report 000); with it the asymmetric agent drove at 30k
+  image_shift: 4
   update_every: 2
   precision: auto  # bf16 convolutions and MLP matmuls where the CPU has them (fp32 masters): ~1.6x a pixel update
 buffer:

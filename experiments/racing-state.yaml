@@ -3,4 +3,5 @@ extends: racing-asymmetric
 algo:
   actor_keys: [state]
   critic_keys: [state]
+  image_shift: 0  # no frames to shift
   precision: auto  # no image encoder: the hand-written (compiled) update, not the pixel agents' fp32 autograd

@@ -13,9 +13,10 @@ compare:
   out_dir: runs/report000-asymmetric-ablation
   overrides: {run.total_steps: 150000, buffer.save_with_checkpoint: true}
   learners:
-    shared-detached: {preset: racing-asymmetric}   # the default: the critic trains the shared CNN
-    shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.actor_encoder_grad: true}}   # both losses train it
-    own-encoders: {preset: racing-asymmetric, overrides: {algo.share_encoder: false}}   # the actor trains its own CNN
-    fp32: {preset: racing-asymmetric, overrides: {algo.precision: fp32}}
+    # the preset now shifts its frames (drq-shift, the remedy on trial); the other suspects run without it
+    shared-detached: {preset: racing-asymmetric, overrides: {algo.image_shift: 0}}   # the critic trains the shared CNN
+    shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.actor_encoder_grad: true}}
+    own-encoders: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.share_encoder: false}}
+    fp32: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.precision: fp32}}
     # DrQ's remedy for pixel critics that overfit and diverge: random shifts of the sampled frames (+ ~2 ms a batch)
-    drq-shift: {preset: racing-asymmetric, overrides: {algo.image_shift: 4}}
+    drq-shift: {preset: racing-asymmetric}
