@@ -4,6 +4,7 @@
     .venv/bin/python bench/pixel_update.py --preset racing-symmetric --precision fp32 --rounds 3
     .venv/bin/python bench/pixel_update.py --preset racing-dino-asymmetric     # stored ViT tokens, no CNN
     .venv/bin/python bench/pixel_update.py --precision bf16 --reuse on off --rounds 3   # one encoder pass fewer
+    .venv/bin/python bench/pixel_update.py --precision bf16 --image-shift 0 4 --rounds 3  # DrQ's shift's cost
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
@@ -37,8 +38,9 @@ def batch(cfg, space, keys, action_dim: int) -> Batch:
     return Batch(obs(), torch.rand(b, action_dim) * 2 - 1, torch.randn(b), obs(), torch.full((b,), 0.99))
 
 
-def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True) -> float:
-    """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before ``reused_features``."""
+def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True, image_shift: int | None = None) -> float:
+    """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before ``reused_features``;
+    ``image_shift``: ``algo.image_shift`` instead of the preset's."""
     import contextlib
 
     import softac.algos.sac as sac_module
@@ -47,7 +49,8 @@ def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True) -> float:
 
     sac_module.reused_features = reused_features if reuse else contextlib.nullcontext
 
-    cfg = load_config(preset, [f"algo.precision={precision}"])
+    cfg = load_config(preset, [f"algo.precision={precision}"]
+                      + ([] if image_shift is None else [f"algo.image_shift={image_shift}"]))
     kw = cfg.env.kwargs
     size, stack = kw.get("size", 64), kw.get("frame_stack", 4)
     leaves = {"image": gym.spaces.Box(0, 255, (stack, size, size), np.uint8),
@@ -74,17 +77,21 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--reuse", nargs="+", choices=["on", "off"], default=["on"],
                    help="the actor step's encoder features of s computed once (on, the default) or twice (off)")
+    p.add_argument("--image-shift", type=int, nargs="+", default=[None],
+                   help="algo.image_shift values to time (default: the preset's)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    variants = [(pr, r) for pr in args.precision for r in args.reuse]
-    name = lambda pr, r: f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
+    variants = [(pr, r, s) for pr in args.precision for r in args.reuse for s in args.image_shift]
+    name = lambda pr, r, s: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
+                             + (f" image_shift={s}" if s is not None else ""))
     res: dict[tuple, list[float]] = {v: [] for v in variants}
     for k in range(args.rounds):
-        for pr, r in variants:
-            res[pr, r].append(cpu_ms(args.preset, pr, args.updates, r == "on"))
-            print(f"round {k + 1}: {args.preset} {name(pr, r)}: {res[pr, r][-1]:.1f} CPU ms per update", flush=True)
-    for (pr, r), v in res.items():
-        print(f"{name(pr, r)}: median {statistics.median(v):.1f} CPU ms per update over {len(v)} rounds")
+        for v in variants:
+            pr, r, s = v
+            res[v].append(cpu_ms(args.preset, pr, args.updates, r == "on", s))
+            print(f"round {k + 1}: {args.preset} {name(*v)}: {res[v][-1]:.1f} CPU ms per update", flush=True)
+    for v, ms in res.items():
+        print(f"{name(*v)}: median {statistics.median(ms):.1f} CPU ms per update over {len(ms)} rounds")
 
 
 if __name__ == "__main__":

@@ -3,12 +3,14 @@ extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
   out_dir: runs/report000-racing
-  # the replay goes into each checkpoint (~1-1.7 GB), so a run resumes exactly in a later session
-  overrides: {run.total_steps: 250000, buffer.save_with_checkpoint: true}
+  # the replay goes into each checkpoint (~1-1.7 GB), so a run resumes exactly in a later session, or runs on
+  # (a longer run.total_steps). 150k steps = 300k frames (action repeat 2), inside the goal's 500k: with DrQ's
+  # shift the pixel agents drove by 30k, and their runs without it had collapsed by 100k-130k.
+  overrides: {run.total_steps: 150000, buffer.save_with_checkpoint: true}
   learners:
     symmetric: {preset: racing-symmetric}
     asymmetric: {preset: racing-asymmetric}
     # random-init ViT-S/16 unless the weights are given: overrides: {env.kwargs.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
     # the upper bound: no pixels at all, the privileged state only
-    state-only: {preset: racing-state}
+    state-only: {preset: racing-state, overrides: {run.total_steps: 250000}}
