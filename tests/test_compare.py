@@ -38,6 +38,9 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     assert not failed, lines
     # Two processes at a time: the second run starts before the first one is done.
     assert lines[1].startswith("start") and lines[2].startswith("start")
+    # Seed by seed: both learners' seed 0 first, so a comparison stopped part-way can already compare them.
+    assert [m.split()[1] for m in lines if m.startswith("start")] == ["sarsa__seed0", "td3__seed0",
+                                                                      "sarsa__seed1", "td3__seed1"]
     rows = list(csv.DictReader(open(out["csv"])))
     assert [r["learner"] for r in rows] == ["sarsa", "td3"]
     assert all(r["seeds"] == "2" and r["env_steps"] == "300" and float(r["steps_per_s"]) > 0 for r in rows)
