@@ -20,3 +20,6 @@ compare:
     fp32: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.precision: fp32}}
     # DrQ's remedy for pixel critics that overfit and diverge: random shifts of the sampled frames (+ ~2 ms a batch)
     drq-shift: {preset: racing-asymmetric}
+    # the input's sign: x in [0, 1] against DrQ's x - 0.5 (the shifted run's first convolution had 31 of 32 filters
+    # dead by 30k steps on replayed frames, 3-6 dead at initialisation; 0 with centred frames)
+    centred: {preset: racing-asymmetric, overrides: {algo.frames_centred: true}}

@@ -226,3 +226,32 @@ def test_a_refused_new_run_leaves_no_folder_behind(tmp_path):
     with pytest.raises(ConfigError, match="image_shift"):
         train(cfg)
     assert [p.name for p in tmp_path.iterdir()] == ["keep"]
+
+
+@pytest.mark.parametrize("dtype", [None, torch.bfloat16])
+def test_centred_frames_match_a_cnn_on_x_minus_half_in_outputs_and_gradients(dtype):
+    """algo.frames_centred: the first convolution's bias b - 0.5 * sum(w) makes conv(x) equal conv(x - 0.5), with the
+    same weight gradients as a CNN fed x - 0.5 (the centred input's learning dynamics, not only its outputs)."""
+    torch.manual_seed(0)
+    centred = NatureCNN(4, 40, 16, (4, 8, 8), centred=True)
+    plain = NatureCNN(4, 40, 16, (4, 8, 8))
+    plain.load_state_dict(centred.state_dict())
+    centred.compute_dtype = plain.compute_dtype = dtype
+    x = torch.randint(0, 256, (6, 4, 40, 40), dtype=torch.uint8)
+    from softac.nets.cnn import frames_to_float
+    ref = plain.project(plain._convs(frames_to_float(x) - 0.5).flatten(1))
+    out = centred(x)
+    tol = 1e-5 if dtype is None else 3e-2
+    assert torch.allclose(out, ref, atol=tol)
+    out.square().sum().backward()
+    ref.square().sum().backward()
+    for a, b in zip(centred.parameters(), plain.parameters()):
+        assert torch.allclose(a.grad, b.grad, atol=tol * 10, rtol=tol), (a.shape, (a.grad - b.grad).abs().max())
+    # feature maps (softac inspect) read the centred frames too
+    assert torch.allclose(centred.feature_maps(x)[0], plain.feature_maps(frames_to_float(x) - 0.5)[0], atol=1e-5)
+    # the setting reaches the CNN from the config, and is off by default (older runs keep their inputs)
+    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 40, 40), np.uint8),
+                             "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
+    cnns = lambda algo: [m for m in algo.critic.modules() if isinstance(m, NatureCNN)]
+    assert all(m.centred for m in cnns(_sac(space, frames_centred=True))) and cnns(_sac(space, frames_centred=True))
+    assert not any(m.centred for m in cnns(_sac(space)))

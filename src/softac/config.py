@@ -135,6 +135,8 @@ class SACConfig:
     """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
     encoder_features: int = bounded(256, 1)
     """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
+    frames_centred: bool = False
+    """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1]; off keeps older runs' behaviour."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""

@@ -8,6 +8,7 @@ the bounded, normalised features that SAC from pixels trains stably on (SAC-AE, 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 KERNELS = ((8, 4), (4, 2), (3, 1))  # (kernel, stride) of each convolution
@@ -29,7 +30,8 @@ def frames_to_float(x: torch.Tensor, dtype: torch.dtype = torch.float32) -> torc
 class NatureCNN(nn.Module):
     """uint8 ``[B, C, H, W]`` -> ``[B, out_dim]`` features in (-1, 1)."""
 
-    def __init__(self, in_channels: int, size: int, out_dim: int = 256, channels: tuple[int, ...] = (32, 64, 64)):
+    def __init__(self, in_channels: int, size: int, out_dim: int = 256, channels: tuple[int, ...] = (32, 64, 64),
+                 centred: bool = False):
         super().__init__()
         if len(channels) != len(KERNELS):
             raise ValueError(f"cnn_channels: expected {len(KERNELS)} widths (one per convolution), got {channels!r}")
@@ -48,17 +50,30 @@ class NatureCNN(nn.Module):
         # The convolutions' compute dtype (None: the weights' float32). bfloat16 runs them under autocast: fp32 master
         # weights and gradients, bf16 products on AMX, ~2x faster forward + backward here; the projection stays fp32.
         self.compute_dtype: torch.dtype | None = None
+        # Frames read as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1]. Every pixel is positive, so without it each
+        # first-layer filter sees inputs of one sign: its ReLU is on or off almost everywhere at once, and most
+        # filters die early in training (BENCHMARKS.md, racing). The convolutions have no padding, so
+        # conv(x - 0.5) = conv(x) with the bias b - 0.5 * sum(w): taken as a function of w, it gives the centred
+        # input's gradients too, without another pass over the batch.
+        self.centred = centred
 
     def _input(self, x: torch.Tensor) -> torch.Tensor:
         if x.dtype == torch.uint8:
             return frames_to_float(x, self.compute_dtype or torch.float32)
         return x.contiguous(memory_format=torch.channels_last)
 
+    def _layers(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.centred:
+            return self.convs(x)
+        first = self.convs[0]
+        x = F.conv2d(x, first.weight, first.bias - 0.5 * first.weight.sum((1, 2, 3)), first.stride)
+        return self.convs[1:](x)
+
     def _convs(self, x: torch.Tensor) -> torch.Tensor:
         if self.compute_dtype is None or self.compute_dtype == torch.float32:
-            return self.convs(x)
+            return self._layers(x)
         with torch.autocast(x.device.type, dtype=self.compute_dtype):
-            h = self.convs(x)
+            h = self._layers(x)
         return h.float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -68,6 +83,7 @@ class NatureCNN(nn.Module):
     def feature_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Each convolution's activations ``[B, C_l, H_l, W_l]``, for pictures of what the CNN sees (in fp32)."""
         x = frames_to_float(x) if x.dtype == torch.uint8 else x.float().contiguous(memory_format=torch.channels_last)
+        x = x - 0.5 if self.centred else x
         maps = []
         for layer in self.convs:
             x = layer(x)

@@ -75,7 +75,7 @@ class LeafEncoder(nn.Module):
     """Each leaf by its own encoder (image: CNN; ViT tokens: a head; vectors: flattened), concatenated."""
 
     def __init__(self, space: gym.spaces.Dict, keys: tuple[str, ...], cnn_channels=(32, 64, 64), features: int = 256,
-                 shared: "LeafEncoder | None" = None, detach_shared: bool = True):
+                 shared: "LeafEncoder | None" = None, detach_shared: bool = True, frames_centred: bool = False):
         super().__init__()
         from softac.nets.cnn import NatureCNN
         from softac.nets.vit import FeatureHead
@@ -89,7 +89,7 @@ class LeafEncoder(nn.Module):
                 module = shared.leaf[k]
                 self.leaf[k] = Detached(module) if detach_shared else module
             elif is_image_leaf(s):
-                self.leaf[k] = NatureCNN(s.shape[0], s.shape[-1], features, tuple(cnn_channels))
+                self.leaf[k] = NatureCNN(s.shape[0], s.shape[-1], features, tuple(cnn_channels), frames_centred)
             elif is_token_leaf(s):
                 self.leaf[k] = FeatureHead(*s.shape, out_dim=features)
             dims.append(self.leaf[k].out_dim if k in self.leaf else int(torch.Size(s.shape).numel()))
@@ -134,7 +134,7 @@ def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | Non
                  detach_shared: bool = True) -> nn.Module:
     """The encoder of the leaves ``keys``: flat when they are all vectors, else one encoder per leaf.
 
-    ``cfg`` (a learner config) may set ``cnn_channels`` and ``encoder_features``; ``shared`` is another
+    ``cfg`` (a learner config) may set ``cnn_channels``, ``encoder_features`` and ``frames_centred``; ``shared`` is another
     network's :class:`LeafEncoder` whose trainable leaf encoders are reused (``detach_shared``: without
     gradients from this network's loss).
     """
@@ -142,7 +142,8 @@ def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | Non
     if not any(is_image_leaf(space[k]) or is_token_leaf(space[k]) for k in keys):
         return FlatEncoder(space, keys)
     return LeafEncoder(space, keys, getattr(cfg, "cnn_channels", (32, 64, 64)), getattr(cfg, "encoder_features", 256),
-                       shared if isinstance(shared, LeafEncoder) else None, detach_shared)
+                       shared if isinstance(shared, LeafEncoder) else None, detach_shared,
+                       getattr(cfg, "frames_centred", False))
 
 
 @contextlib.contextmanager
