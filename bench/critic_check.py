@@ -6,7 +6,9 @@ terminated"; "Both asymmetric agents collapsed").
 For each run (its checkpoint must hold the replay: ``buffer.save_with_checkpoint``): the replayed rewards' range,
 the critics' Q on replayed (s, a) and its |TD error| against the run's own target
 r + gamma (1 - d)(agg Q_targ(s', a') - alpha log pi(a'|s')), as quantiles; and a linear probe: how well the critic's
-CNN features of the frames predict each privileged car-state feature (ridge regression, R^2 on a held-out half).
+CNN features of the frames predict each privileged car-state feature (ridge regression, R^2 on a held-out half);
+and each convolution's dead filters: channels whose ReLU is off at every position of every checked frame stack, for
+the trained CNN and for a freshly initialised one of the same config (seed 0) on the same frames.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import torch
 
 from softac.algos.sac import _frames_as_float
 from softac.buffers.frames import FrameReplayBuffer
+from softac.nets.cnn import NatureCNN
 from softac.envs import make_env
 from softac.envs.racing import STATE_NAMES
 from softac.losses.sac import aggregate, soft_target
@@ -38,6 +41,11 @@ def check(run: str, n: int, chunk: int = 256) -> None:
     idx = buf.index(torch.as_tensor(np.random.default_rng(0).choice(len(buf), n, replace=False)))
     rewards = buf.reward[buf.index(torch.arange(len(buf)))]
     q, td, feats, targets = [], [], [], []
+    cnn = algo.critic.encoder.leaf["image"]
+    torch.manual_seed(0)
+    fresh = NatureCNN(cnn.convs[0].in_channels, space["image"].shape[-1], cnn.out_dim,
+                      tuple(m.out_channels for m in cnn.convs if isinstance(m, torch.nn.Conv2d)), cnn.centred)
+    alive = {"trained": None, "initialised": None}
     alpha = algo.log_alpha.exp()
     with torch.no_grad():
         for i in range(0, n, chunk):
@@ -48,8 +56,11 @@ def check(run: str, n: int, chunk: int = 256) -> None:
             qi = algo.critic(b.obs, b.action)
             q.append(qi.flatten())
             td.append((qi - y).abs().flatten())
-            feats.append(algo.critic.encoder.leaf["image"](b.obs["image"]).double())
+            feats.append(cnn(b.obs["image"]).double())
             targets.append(b.obs["state"].double())
+            for name, net in (("trained", cnn), ("initialised", fresh)):
+                on = [(m > 0).any(0).any(-1).any(-1) for m in net.feature_maps(b.obs["image"])]
+                alive[name] = on if alive[name] is None else [a | o for a, o in zip(alive[name], on)]
     q, td = torch.cat(q).float().numpy(), torch.cat(td).float().numpy()
     print(f"{run}: step {state['step']}, {len(buf)} transitions replayed, {n} checked")
     print(f"  reward min / mean / max: {rewards.min():.2f} / {rewards.mean():.3f} / {rewards.max():.2f}")
@@ -63,6 +74,9 @@ def check(run: str, n: int, chunk: int = 256) -> None:
     err = ((x[half:] @ w - y[half:]) ** 2).sum(0)
     r2 = 1 - err / ((y[half:] - y[half:].mean(0)) ** 2).sum(0)
     print("  linear probe R^2 (CNN features -> car state): " + ", ".join(f"{k} {v:.2f}" for k, v in zip(STATE_NAMES, r2)))
+    for name, on in alive.items():
+        print(f"  dead filters, {name}: " + ", ".join(f"conv{i + 1} {int((~a).sum())}/{len(a)}" for i, a in enumerate(on))
+              + (" (frames centred)" if cnn.centred else ""))
 
 
 def main() -> None:
