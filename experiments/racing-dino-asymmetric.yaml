@@ -7,4 +7,5 @@ algo:
   actor_keys: [features]
   critic_keys: [features, state]
   image_shift: 0  # the frozen features are taken once per frame when collected: no frames to shift at sample time
+  frames_centred: false  # no CNN: the frozen ViT reads the frames
   precision: fp32  # the token head's update gains nothing from bf16 (17.0 against 18.0 ms, bench/pixel_update.py)

@@ -4,4 +4,5 @@ algo:
   actor_keys: [state]
   critic_keys: [state]
   image_shift: 0  # no frames to shift
+  frames_centred: false  # no frames
   precision: auto  # no image encoder: the hand-written (compiled) update, not the pixel agents' fp32 autograd

@@ -13,13 +13,13 @@ compare:
   out_dir: runs/report000-asymmetric-ablation
   overrides: {run.total_steps: 150000, buffer.save_with_checkpoint: true}
   learners:
-    # the preset now shifts its frames (drq-shift, the remedy on trial); the other suspects run without it
-    shared-detached: {preset: racing-asymmetric, overrides: {algo.image_shift: 0}}   # the critic trains the shared CNN
-    shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.actor_encoder_grad: true}}
-    own-encoders: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.share_encoder: false}}
-    fp32: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.precision: fp32}}
+    # the preset now shifts its frames (drq-shift) and centres them (centred); the other suspects run without either
+    shared-detached: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.frames_centred: false}}   # the critic trains the shared CNN
+    shared-actor-grad: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.frames_centred: false, algo.actor_encoder_grad: true}}
+    own-encoders: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.frames_centred: false, algo.share_encoder: false}}
+    fp32: {preset: racing-asymmetric, overrides: {algo.image_shift: 0, algo.frames_centred: false, algo.precision: fp32}}
     # DrQ's remedy for pixel critics that overfit and diverge: random shifts of the sampled frames (+ ~2 ms a batch)
-    drq-shift: {preset: racing-asymmetric}
+    drq-shift: {preset: racing-asymmetric, overrides: {algo.frames_centred: false}}
     # the input's sign: x in [0, 1] against DrQ's x - 0.5 (the shifted run's first convolution had 31 of 32 filters
     # dead by 30k steps on replayed frames, 3-6 dead at initialisation; 0 with centred frames)
-    centred: {preset: racing-asymmetric, overrides: {algo.frames_centred: true}}
+    centred: {preset: racing-asymmetric}   # the preset since 2026-12-14 06:20 UTC
