@@ -20,10 +20,10 @@ import torch
 
 from softac.algos.sac import _frames_as_float
 from softac.buffers.frames import FrameReplayBuffer
-from softac.nets.cnn import NatureCNN
 from softac.envs import make_env
 from softac.envs.racing import STATE_NAMES
 from softac.losses.sac import aggregate, soft_target
+from softac.nets.cnn import NatureCNN
 from softac.policy import load_learner
 
 

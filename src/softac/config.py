@@ -136,7 +136,9 @@ class SACConfig:
     encoder_features: int = bounded(256, 1)
     """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
     frames_centred: bool = False
-    """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1]; off keeps older runs' behaviour."""
+    """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1], so its first-layer filters see inputs of
+    both signs (on [0, 1] frames most of them died early in training); the pixel presets turn it on, off keeps older
+    runs' behaviour. Only the CNN reads it: ViT features and vector leaves are unaffected."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""

@@ -1,7 +1,7 @@
 """The CNN that reads a uint8 frame stack ``[B, S, H, W]`` (report 000, figure 7's role).
 
-Frames stay uint8 in the buffer and become float in [0, 1] only here. Three convolutions as in
-the DQN Nature network (8x8/4, 4x4/2, 3x3/1), then a linear projection with LayerNorm and tanh:
+Frames stay uint8 in the buffer and become float in [0, 1] only here (read as x - 0.5 when
+centred). Three convolutions as in the DQN Nature network (8x8/4, 4x4/2, 3x3/1), then a linear projection with LayerNorm and tanh:
 the bounded, normalised features that SAC from pixels trains stably on (SAC-AE, DrQ).
 """
 
