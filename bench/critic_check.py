@@ -23,7 +23,7 @@ from softac.buffers.frames import FrameReplayBuffer
 from softac.envs import make_env
 from softac.envs.racing import STATE_NAMES
 from softac.losses.sac import aggregate, soft_target
-from softac.nets.cnn import NatureCNN
+from softac.nets import make_encoder
 from softac.policy import load_learner
 
 
@@ -43,8 +43,7 @@ def check(run: str, n: int, chunk: int = 256) -> None:
     q, td, feats, targets = [], [], [], []
     cnn = algo.critic.encoder.leaf["image"]
     torch.manual_seed(0)
-    fresh = NatureCNN(cnn.convs[0].in_channels, space["image"].shape[-1], cnn.out_dim,
-                      tuple(m.out_channels for m in cnn.convs if isinstance(m, torch.nn.Conv2d)), cnn.centred)
+    fresh = make_encoder(space, cfg.algo.critic_keys, cfg.algo).leaf["image"]  # the run's CNN, as initialised
     alive = {"trained": None, "initialised": None}
     alpha = algo.log_alpha.exp()
     with torch.no_grad():

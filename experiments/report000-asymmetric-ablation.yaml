@@ -21,5 +21,5 @@ compare:
     # DrQ's remedy for pixel critics that overfit and diverge: random shifts of the sampled frames (+ ~2 ms a batch)
     drq-shift: {preset: racing-asymmetric, overrides: {algo.frames_centred: false}}
     # the input's sign: x in [0, 1] against DrQ's x - 0.5 (the shifted run's first convolution had 31 of 32 filters
-    # dead by 30k steps on replayed frames, 3-6 dead at initialisation; 0 with centred frames)
+    # dead by 30k steps on replayed frames, 1-3 at initialisation; 0 with centred frames: bench/critic_check.py)
     centred: {preset: racing-asymmetric}   # the preset since 2026-12-14 06:20 UTC

@@ -183,8 +183,7 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
     is (its last evaluation). Returns the jobs that failed (their logs say why)."""
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
-    seed_rank = {s: i for i, s in enumerate(dict.fromkeys(j.seed for j in exp.jobs))}
-    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: seed_rank[j.seed])
+    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.seeds.index(j.seed))
     skipped = len(chosen) - len(pending)
     if skipped:
         log(f"{skipped} of {len(chosen)} runs already finished, skipped")

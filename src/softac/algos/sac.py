@@ -30,10 +30,14 @@ def fused_dtype(precision: str, device) -> torch.dtype | None:
     return FUSED_DTYPE[precision]
 
 
+def _is_frame_stack(v: torch.Tensor) -> bool:
+    """A sampled uint8 frame-stack leaf ``[B, S, H, W]``, as the frame replay gathers it."""
+    return v.dtype == torch.uint8 and v.dim() == 4
+
+
 def _shifted(batch, pad: int):
     """``batch`` with every uint8 frame-stack leaf of s and of s' randomly shifted (``algo.image_shift``)."""
-    leaves = lambda obs: {k: random_shift(v, pad) if v.dtype == torch.uint8 and v.dim() == 4 else v
-                          for k, v in obs.items()}
+    leaves = lambda obs: {k: random_shift(v, pad) if _is_frame_stack(v) else v for k, v in obs.items()}
     return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
 
@@ -42,7 +46,7 @@ def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
     and its float16 leaves (stored ViT tokens) as float32: each converted once per update, not in each of the
     encoders' 4-5 passes over the batch."""
     def conv(v):
-        if v.dtype == torch.uint8 and v.dim() == 4:
+        if _is_frame_stack(v):
             return frames_to_float(v, frame_dtype)
         return v.float() if v.dtype == torch.float16 else v
 
