@@ -6,7 +6,8 @@
 The runs, ``comparison.md`` and ``comparison.png`` (eval return against env steps and against
 training wall time, mean ± std over seeds: report 000's figure 10) are ``softac compare``'s. Then
 every run with a checkpoint (finished or not: a partial run is scored where it stands) has its
-deterministic policy scored with CarRacing-v3's own rules (``env.kwargs.rules=carracing``: its
+deterministic policy scored (and the score kept in the run's ``carracing_score.json``, which stands in for a
+finished run kept without its checkpoint) with CarRacing-v3's own rules (``env.kwargs.rules=carracing``: its
 reward and its endings) on tracks no run trained or evaluated on, so results compare with
 published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issue's two learning goals as
 the runs stand: the asymmetric agent's return within 10 % of the symmetric one's at equal steps (the mean of
@@ -31,6 +32,7 @@ from softac.policy import load_learner
 from softac.train.evaluate import evaluate
 
 SCORE_SEED = 20_000_000  # CarRacing-v3 scoring tracks never overlap training or evaluation seeds
+SCORE_FILE = "carracing_score.json"
 RECENT = 5  # evaluations averaged for the equal-steps comparison: one evaluation of 3 episodes swings a lot
 
 
@@ -39,6 +41,16 @@ def carracing_score(run_dir: Path, episodes: int) -> dict:
     cfg, algo, state = load_learner(run_dir)
     scored = replace(cfg, **{"env.kwargs": {**cfg.env.kwargs, "rules": "carracing"}})
     return {**evaluate(algo.actor, scored.env, episodes, SCORE_SEED), "step": int(state["step"])}
+
+
+def stored_score(run_dir: Path) -> dict | None:
+    """The score a finished run was given while it had its checkpoint, if it is of the run's last step."""
+    path = run_dir / SCORE_FILE
+    if not (path.exists() and (run_dir / "final_eval.txt").exists()):
+        return None
+    score = json.loads(path.read_text())
+    evals = _evals_at(run_dir)
+    return score if evals and score["step"] == max(evals) else None
 
 
 def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, episodes: int) -> Path:
@@ -50,13 +62,19 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
              "last eval return | wall time per run | note |", "|---|---|---|---|---|---|---|"]
     scored = {}
     for label in exp.labels:
-        jobs = [j for j in exp.jobs if j.label == label and (j.run_dir / "checkpoint.pt").exists()]
+        jobs = [j for j in exp.jobs if j.label == label and
+                ((j.run_dir / "checkpoint.pt").exists() or stored_score(j.run_dir) is not None)]
         if not jobs:
             continue
-        scores = [carracing_score(j.run_dir, episodes) for j in jobs]
-        for j, s in zip(jobs, scores):
-            (j.run_dir / "carracing_score.json").write_text(json.dumps(
-                {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
+        scores = []
+        for j in jobs:
+            if (j.run_dir / "checkpoint.pt").exists():
+                s = carracing_score(j.run_dir, episodes)
+                (j.run_dir / SCORE_FILE).write_text(json.dumps(
+                    {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
+            else:  # a finished run kept without its checkpoint (results/ tracks the logs only)
+                s = stored_score(j.run_dir)
+            scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
         kw = jobs[0].cfg.env.kwargs
         note = "random-init ViT backbone (no vit_path given)" if kw.get("features") == "vit" and kw.get("vit_path") is None else ""
@@ -73,8 +91,8 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
     return out
 
 
-def _evals(job) -> dict[int, float]:
-    path = job.run_dir / "eval.csv"
+def _evals_at(run_dir: Path) -> dict[int, float]:
+    path = run_dir / "eval.csv"
     return {int(r["step"]): r["return_mean"] for r in read_csv(path)} if path.exists() else {}
 
 
@@ -84,7 +102,7 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
     out = ["", "## The goals", ""]
     a, b = pair
     seeds = sorted({j.seed for j in exp.jobs if j.label == a} & {j.seed for j in exp.jobs if j.label == b})
-    curves = {(lab, s): _evals(j) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
+    curves = {(lab, s): _evals_at(j.run_dir) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
     common = [s for s in seeds if curves[(a, s)] and curves[(b, s)]]
     if common:
         # The last step every common seed of both agents evaluated at; the mean of the last RECENT evals up to it.

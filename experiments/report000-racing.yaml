@@ -2,7 +2,11 @@ description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric and sta
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
-  out_dir: runs/report000-racing
+  # results/, not runs/: each finished run's logs (config, eval/train/episode CSVs, final_eval.txt, its
+  # CarRacing-v3 score) are tracked by git, its checkpoint and TensorBoard files are not (results/.gitignore).
+  # A pixel run takes ~1.8 h of one core, so the 3 seeds x 4 agents span several sittings: a later checkout holds
+  # the finished runs, `softac compare` skips them, and the tables and figure 10 still cover them.
+  out_dir: results/report000-racing
   # the replay goes into each checkpoint (~1-1.7 GB), so a run resumes exactly in a later session, or runs on
   # (a longer run.total_steps). 150k steps = 300k frames (action repeat 2), inside the goal's 500k: with DrQ's
   # shift the pixel agents drove by 30k, and their runs without it had collapsed by 100k-130k.

@@ -59,6 +59,13 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     lines.clear()
     compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
     assert lines[1] == "4 of 4 runs already finished, skipped" and not any(m.startswith("start") for m in lines)
+    # A finished run kept by its logs alone (results/ tracks no checkpoints) stays finished and in the table.
+    for job in load_experiment(str(path), ["run.total_steps=300"], seeds=[1]).jobs:
+        (job.run_dir / "checkpoint.pt").unlink()
+    lines.clear()
+    out, _ = compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
+    assert lines[1] == "4 of 4 runs already finished, skipped"
+    assert all(r["seeds"] == "2" for r in csv.DictReader(open(out["csv"])))
 
     # A longer comparison continues each run from its checkpoint instead of starting over.
     lines.clear()

@@ -255,3 +255,26 @@ def test_centred_frames_match_a_cnn_on_x_minus_half_in_outputs_and_gradients(dty
     cnns = lambda algo: [m for m in algo.critic.modules() if isinstance(m, NatureCNN)]
     assert all(m.centred for m in cnns(_sac(space, frames_centred=True))) and cnns(_sac(space, frames_centred=True))
     assert not any(m.centred for m in cnns(_sac(space)))
+
+
+def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tmp_path):
+    # results/ tracks a finished run's logs, not its checkpoint: the experiment's table then reads the score the run
+    # was given at its last step, and ignores one left from an earlier, shorter run.
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "bench" / "report000_racing.py"
+    spec = importlib.util.spec_from_file_location("report000_racing", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    run = tmp_path / "asymmetric" / "seed0"
+    run.mkdir(parents=True)
+    (run / "eval.csv").write_text("step,return_mean\n10,1.0\n20,2.0\n")
+    score = {"step": 20, "return_mean": 850.0, "returns": [800.0, 900.0]}
+    (run / bench.SCORE_FILE).write_text(json.dumps(score))
+    assert bench.stored_score(run) is None  # not finished: its checkpoint would be scored instead
+    (run / "final_eval.txt").write_text("return 2.0\n")
+    assert bench.stored_score(run) == score
+    (run / bench.SCORE_FILE).write_text(json.dumps({**score, "step": 10}))
+    assert bench.stored_score(run) is None
