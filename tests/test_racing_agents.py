@@ -206,13 +206,15 @@ def test_a_sac_update_with_image_shift_trains_from_shifted_frames():
     assert torch.isfinite(metrics["loss_q"]) and any(not torch.equal(a, b) for a, b in zip(before, algo.critic.parameters()))
 
 
-def test_image_shift_without_image_leaves_is_refused_in_one_line():
+def test_image_shift_or_centring_without_image_leaves_is_refused_in_one_line():
     from softac.config import ConfigError
 
     space = gym.spaces.Dict({"features": gym.spaces.Box(-np.inf, np.inf, (4, 5, 8), np.float16),
                              "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
     with pytest.raises(ConfigError, match="image_shift=4 shifts image frame stacks, and the critics read none"):
         SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), image_shift=4), space, 3)
+    with pytest.raises(ConfigError, match="frames_centred=true centres the frames a CNN reads, and no network reads"):
+        SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), frames_centred=True), space, 3)
 
 
 def test_a_refused_new_run_leaves_no_folder_behind(tmp_path):

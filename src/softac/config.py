@@ -138,7 +138,7 @@ class SACConfig:
     frames_centred: bool = False
     """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1], so its first-layer filters see inputs of
     both signs (on [0, 1] frames most of them died early in training); the pixel presets turn it on, off keeps older
-    runs' behaviour. Only the CNN reads it: ViT features and vector leaves are unaffected."""
+    runs' behaviour. Only the CNN reads it, so a learner that reads no image frame stack is refused."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""

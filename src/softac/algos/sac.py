@@ -66,6 +66,10 @@ class SAC:
         if cfg.image_shift and not any(is_image_leaf(obs_space[k]) for k in resolve_keys(obs_space, cfg.critic_keys)):
             raise ConfigError(f"algo.image_shift={cfg.image_shift} shifts image frame stacks, and the critics read none "
                              f"(their leaves: {', '.join(resolve_keys(obs_space, cfg.critic_keys))}); set it to 0")
+        read = dict.fromkeys(resolve_keys(obs_space, cfg.actor_keys) + resolve_keys(obs_space, cfg.critic_keys))
+        if cfg.frames_centred and not any(is_image_leaf(obs_space[k]) for k in read):
+            raise ConfigError(f"algo.frames_centred=true centres the frames a CNN reads, and no network reads an image "
+                             f"frame stack (their leaves: {', '.join(read)}); set it to false")
         # Image leaves: with share_encoder the critic's encoder is the actor's too (detached unless actor_encoder_grad).
         critic_encoder = make_encoder(obs_space, cfg.critic_keys, cfg)
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
