@@ -184,6 +184,15 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
     pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.seeds.index(j.seed))
+    # A finished run kept without its checkpoint (results/ tracks logs only) cannot go on to a longer total_steps,
+    # and starting it over would throw away a finished run: refused before anything starts.
+    stuck = [j for j in pending if (j.run_dir / "final_eval.txt").exists() and not (j.run_dir / "checkpoint.pt").exists()]
+    if stuck:
+        raise C.ConfigError(
+            f"{', '.join(f'{j.label}__seed{j.seed}' for j in stuck)} finished at {_last_step(stuck[0].run_dir):,} steps "
+            f"and kept no checkpoint to go on from to run.total_steps={stuck[0].cfg.run.total_steps:,}; delete "
+            f"{'their folders' if len(stuck) > 1 else 'its folder'} under {exp.out_dir} to rerun from scratch, or give "
+            f"another out_dir")
     skipped = len(chosen) - len(pending)
     if skipped:
         log(f"{skipped} of {len(chosen)} runs already finished, skipped")
