@@ -7,7 +7,7 @@ compare:
   # A pixel run takes ~1.8 h of one core, so the 3 seeds x 4 agents span several sittings: a later checkout holds
   # the finished runs, `softac compare` skips them, and the tables and figure 10 still cover them.
   out_dir: results/report000-racing
-  # the replay goes into each checkpoint (~1-1.7 GB), so a run resumes exactly in a later session, or runs on
+  # the replay goes into each checkpoint (~0.6-1.7 GB), so a run resumes exactly wherever its checkpoint is, or runs on
   # (a longer run.total_steps). 150k steps = 300k frames (action repeat 2), inside the goal's 500k: with DrQ's
   # shift the pixel agents drove by 30k, and their runs without it had collapsed by 100k-130k.
   overrides: {run.total_steps: 150000, buffer.save_with_checkpoint: true}
