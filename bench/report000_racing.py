@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softac.compare import compare, load_experiment, write_report
+from softac.compare import compare, last_step, load_experiment, write_report
 from softac.config import ConfigError, replace
 from softac.log import read_csv
 from softac.policy import load_learner
@@ -44,13 +44,10 @@ def carracing_score(run_dir: Path, episodes: int) -> dict:
 
 
 def stored_score(run_dir: Path) -> dict | None:
-    """The score a finished run was given while it had its checkpoint, if it is of the run's last step."""
+    """The score the run was given while it had its checkpoint, if it is of the run's last step (not stale)."""
     path = run_dir / SCORE_FILE
-    if not (path.exists() and (run_dir / "final_eval.txt").exists()):
-        return None
-    score = json.loads(path.read_text())
-    evals = _evals_at(run_dir)
-    return score if evals and score["step"] == max(evals) else None
+    score = json.loads(path.read_text()) if path.exists() else None
+    return score if score and score["step"] == last_step(run_dir) else None
 
 
 def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, episodes: int) -> Path:
@@ -72,7 +69,7 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
                 s = carracing_score(j.run_dir, episodes)
                 (j.run_dir / SCORE_FILE).write_text(json.dumps(
                     {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
-            else:  # a finished run kept without its checkpoint (results/ tracks the logs only)
+            else:  # a run kept without its checkpoint (results/ tracks the logs only)
                 s = stored_score(j.run_dir)
             scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
@@ -91,8 +88,8 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
     return out
 
 
-def _evals_at(run_dir: Path) -> dict[int, float]:
-    path = run_dir / "eval.csv"
+def _evals(job) -> dict[int, float]:
+    path = job.run_dir / "eval.csv"
     return {int(r["step"]): r["return_mean"] for r in read_csv(path)} if path.exists() else {}
 
 
@@ -102,7 +99,7 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
     out = ["", "## The goals", ""]
     a, b = pair
     seeds = sorted({j.seed for j in exp.jobs if j.label == a} & {j.seed for j in exp.jobs if j.label == b})
-    curves = {(lab, s): _evals_at(j.run_dir) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
+    curves = {(lab, s): _evals(j) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
     common = [s for s in seeds if curves[(a, s)] and curves[(b, s)]]
     if common:
         # The last step every common seed of both agents evaluated at; the mean of the last RECENT evals up to it.

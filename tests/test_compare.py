@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from softac import cli
-from softac.compare import _last_step, compare, load_experiment, write_report
+from softac.compare import compare, last_step, load_experiment, write_report
 from softac.config import ConfigError
 
 TINY = {"run.eval_every": 150, "run.eval_episodes": 1, "run.checkpoint_every": 150, "run.log_every": 150,
@@ -67,9 +67,9 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     assert lines[1] == "4 of 4 runs already finished, skipped"
     assert all(r["seeds"] == "2" for r in csv.DictReader(open(out["csv"])))
     # ... and a longer comparison refuses to start them over, before anything runs.
-    with pytest.raises(ConfigError, match=r"^sarsa__seed1, td3__seed1 finished at 300 steps and kept no checkpoint"):
+    with pytest.raises(ConfigError, match=r"^sarsa__seed1 \(300 steps\), td3__seed1 \(300 steps\) finished and kept no checkpoint"):
         compare(str(path), ["run.total_steps=450"], jobs=2, log=lines.append)
-    assert all(_last_step(j.run_dir) == 300 for j in load_experiment(str(path), ["run.total_steps=300"]).jobs)
+    assert all(last_step(j.run_dir) == 300 for j in load_experiment(str(path), ["run.total_steps=300"]).jobs)
 
     # A longer comparison continues each run from its checkpoint instead of starting over.
     lines.clear()

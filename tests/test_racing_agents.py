@@ -261,7 +261,7 @@ def test_centred_frames_match_a_cnn_on_x_minus_half_in_outputs_and_gradients(dty
 
 def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tmp_path):
     # results/ tracks a finished run's logs, not its checkpoint: the experiment's table then reads the score the run
-    # was given at its last step, and ignores one left from an earlier, shorter run.
+    # was given at its last step, and ignores one left from an earlier point of the run.
     import importlib.util
     import json
     from pathlib import Path
@@ -273,10 +273,9 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     run = tmp_path / "asymmetric" / "seed0"
     run.mkdir(parents=True)
     (run / "eval.csv").write_text("step,return_mean\n10,1.0\n20,2.0\n")
+    assert bench.stored_score(run) is None
     score = {"step": 20, "return_mean": 850.0, "returns": [800.0, 900.0]}
     (run / bench.SCORE_FILE).write_text(json.dumps(score))
-    assert bench.stored_score(run) is None  # not finished: its checkpoint would be scored instead
-    (run / "final_eval.txt").write_text("return 2.0\n")
     assert bench.stored_score(run) == score
     (run / bench.SCORE_FILE).write_text(json.dumps({**score, "step": 10}))
     assert bench.stored_score(run) is None

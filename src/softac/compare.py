@@ -143,14 +143,15 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
 
 
 # --------------------------------------------------------------------------- running
-def _last_step(run_dir: Path) -> int:
+def last_step(run_dir: Path) -> int:
+    """The step of the run's last evaluation (0 before any)."""
     rows = read_csv(run_dir / "eval.csv") if (run_dir / "eval.csv").exists() else []
     return int(rows[-1]["step"]) if rows else 0
 
 
 def is_finished(job: Job) -> bool:
     """``final_eval.txt`` is written when a run completes; a longer total_steps makes it unfinished again."""
-    return (job.run_dir / "final_eval.txt").exists() and _last_step(job.run_dir) >= job.cfg.run.total_steps
+    return (job.run_dir / "final_eval.txt").exists() and last_step(job.run_dir) >= job.cfg.run.total_steps
 
 
 def _command(job: Job, config_path: Path) -> list[str]:
@@ -189,8 +190,8 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
     stuck = [j for j in pending if (j.run_dir / "final_eval.txt").exists() and not (j.run_dir / "checkpoint.pt").exists()]
     if stuck:
         raise C.ConfigError(
-            f"{', '.join(f'{j.label}__seed{j.seed}' for j in stuck)} finished at {_last_step(stuck[0].run_dir):,} steps "
-            f"and kept no checkpoint to go on from to run.total_steps={stuck[0].cfg.run.total_steps:,}; delete "
+            f"{', '.join(f'{j.label}__seed{j.seed} ({last_step(j.run_dir):,} steps)' for j in stuck)} finished and "
+            f"kept no checkpoint to go on from to run.total_steps={stuck[0].cfg.run.total_steps:,}; delete "
             f"{'their folders' if len(stuck) > 1 else 'its folder'} under {exp.out_dir} to rerun from scratch, or give "
             f"another out_dir")
     skipped = len(chosen) - len(pending)
