@@ -81,10 +81,33 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
                      f"{np.mean([e['return_mean'] for e in evals]):.1f} | "
                      f"{np.mean([e['time'] for e in evals]):.0f} s | {note} |")
         scored[label] = (jobs, scores)
-    lines += goals(exp, scored)
+    lines += goals(exp, scored) + per_run(scored)
     out = exp.out_dir / "carracing.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    return out
+
+
+def per_run(scored: dict, since: int = 60_000) -> list[str]:
+    """Each scored run's tracks, its eval curve (return / CarRacing-v3 score of the same episodes, the critics' Q on
+    the training batch logged at that step), and its Q and loss_q range over every train.csv row from `since` on."""
+    out = ["", "## Per run", ""]
+    for label, (jobs, scores) in scored.items():
+        for j, sc in zip(jobs, scores):
+            ev = read_csv(j.run_dir / "eval.csv") if (j.run_dir / "eval.csv").exists() else []
+            tr = read_csv(j.run_dir / "train.csv") if (j.run_dir / "train.csv").exists() else []
+            q = {int(r["step"]): r["q"] for r in tr}
+            late = [r for r in tr if r["step"] >= since]
+            out.append(f"- {label} seed {j.seed}: tracks {', '.join(f'{r:.1f}' for r in sc['returns'])}" + (
+                f"; from {since // 1000}k steps Q {min(r['q'] for r in late):.1f}-{max(r['q'] for r in late):.1f}, "
+                f"loss_q {min(r['loss_q'] for r in late):.2f}-{max(r['loss_q'] for r in late):.2f}" if late else ""))
+            if ev:
+                steps = [int(r["step"]) for r in ev]
+                out += ["", "  | step | " + " | ".join(f"{k // 1000}k" for k in steps) + " |",
+                        "  " + "|---" * (len(steps) + 1) + "|",
+                        "  | return / score | " + " | ".join(
+                            f"{r['return_mean']:.1f} / {r.get('carracing_score', float('nan')):.0f}" for r in ev) + " |",
+                        "  | Q | " + " | ".join(f"{q[k]:.1f}" if k in q else "" for k in steps) + " |", ""]
     return out
 
 
@@ -104,13 +127,14 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
     if common:
         # The last step every common seed of both agents evaluated at; the mean of the last RECENT evals up to it.
         step = min(max(set(curves[(a, s)]) & set(curves[(b, s)]), default=0) for s in common)
-        recent = lambda lab: np.mean([np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:])
-                                      for s in common])
+        recent = lambda lab, among=common: np.mean([
+            np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:]) for s in among])
         ra, rb = recent(a), recent(b)
         ok = ra >= 0.9 * rb
         ratio = ra / rb if rb else float("nan")
+        each = "; ".join(f"seed {s} {recent(a, [s]) / recent(b, [s]):.2f}" for s in common)
         out.append(f"- {a} against {b} at equal steps ({step} env steps, seeds {', '.join(map(str, common))}, mean of "
-                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ratio:.2f}; "
+                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ratio:.2f} ({each}); "
                    f"goal (within 10 %) {'met' if ok else 'not met'}.")
     else:
         out.append(f"- {a} against {b}: no seed has runs of both yet.")
