@@ -8,7 +8,8 @@
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
-clock on a shared machine), the precisions alternating in rounds. Batches carry the leaves the learner reads, as
+clock on a shared machine), the precisions alternating in rounds, and the wall-clock ms beside it (what
+``--threads 2`` buys a run alone on the machine: its CPU time counts both threads). Batches carry the leaves the learner reads, as
 the Trainer's replay builds them (the DINO agent's: its stored ViT tokens, float16, and the car state).
 """
 
@@ -38,7 +39,8 @@ def batch(cfg, space, keys, action_dim: int) -> Batch:
     return Batch(obs(), torch.rand(b, action_dim) * 2 - 1, torch.randn(b), obs(), torch.full((b,), 0.99))
 
 
-def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True, image_shift: int | None = None) -> float:
+def update_ms(preset: str, precision: str, n: int, reuse: bool = True,
+              image_shift: int | None = None) -> tuple[float, float]:
     """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before ``reused_features``;
     ``image_shift``: ``algo.image_shift`` instead of the preset's."""
     import contextlib
@@ -62,10 +64,10 @@ def cpu_ms(preset: str, precision: str, n: int, reuse: bool = True, image_shift:
     b = batch(cfg, space, read_keys(algo), 3)
     for _ in range(3):
         algo.update(b)
-    t = time.process_time()
+    t, w = time.process_time(), time.perf_counter()
     for _ in range(n):
         algo.update(b)
-    return (time.process_time() - t) / n * 1e3
+    return (time.process_time() - t) / n * 1e3, (time.perf_counter() - w) / n * 1e3
 
 
 def main() -> None:
@@ -84,14 +86,16 @@ def main() -> None:
     variants = [(pr, r, s) for pr in args.precision for r in args.reuse for s in args.image_shift]
     name = lambda pr, r, s: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
                              + (f" image_shift={s}" if s is not None else ""))
-    res: dict[tuple, list[float]] = {v: [] for v in variants}
+    res: dict[tuple, list[tuple[float, float]]] = {v: [] for v in variants}
     for k in range(args.rounds):
         for v in variants:
             pr, r, s = v
-            res[v].append(cpu_ms(args.preset, pr, args.updates, r == "on", s))
-            print(f"round {k + 1}: {args.preset} {name(*v)}: {res[v][-1]:.1f} CPU ms per update", flush=True)
+            res[v].append(update_ms(args.preset, pr, args.updates, r == "on", s))
+            print(f"round {k + 1}: {args.preset} {name(*v)}: {res[v][-1][0]:.1f} CPU ms per update "
+                  f"({res[v][-1][1]:.1f} ms wall)", flush=True)
     for v, ms in res.items():
-        print(f"{name(*v)}: median {statistics.median(ms):.1f} CPU ms per update over {len(ms)} rounds")
+        cpu, wall = statistics.median(m[0] for m in ms), statistics.median(m[1] for m in ms)
+        print(f"{name(*v)}: median {cpu:.1f} CPU ms per update ({wall:.1f} ms wall) over {len(ms)} rounds")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""``softac compare``: learners x settings x seeds as parallel single-thread processes, then one table and one plot.
+"""``softac compare``: learners x settings x seeds as parallel single-thread processes (by default), then one table and one plot.
 
 An experiment file names the runs; every run is an ordinary ``softac train`` run directory under
 ``out_dir/<learner>[__<setting>]/seed<k>``, so an interrupted comparison resumes: finished runs are
@@ -131,9 +131,11 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
         for setting, s_over in settings.items():
             label = f"{name}__{setting}" if setting else str(name)
             for seed in seeds:
-                over = [*common, *_pairs(learner.get("overrides"), where),
+                # One thread per run, since runs share the cores; a file or command line that runs one at a
+                # time may give each run more (run.threads=2: the pixel update ~1.5x faster in wall time).
+                over = [("run.threads", 1), *common, *_pairs(learner.get("overrides"), where),
                         *_pairs(s_over, f"{path}: compare.settings.{setting}"), *overrides,
-                        ("run.seed", seed), ("run.progress", False), ("run.threads", 1)]
+                        ("run.seed", seed), ("run.progress", False)]
                 try:
                     cfg = C.load_config(str(learner["preset"]), over)
                 except C.ConfigError as e:

@@ -32,10 +32,10 @@ from softac.train.evaluate import evaluate, format_eval
 from softac.video import TrainingVideos
 
 # Keys a resumed run may change: how long it runs, how it reports and checkpoints, and whether its update is
-# compiled (the same step), not what it learns.
+# compiled or on more threads (the same step, up to the order of float sums), not what it learns.
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
                      "run.log_every", "run.flush_denormal", "description", "buffer.save_with_checkpoint",
-                     "algo.compile"}
+                     "algo.compile", "run.threads"}
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
 
 
