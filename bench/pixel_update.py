@@ -9,8 +9,9 @@
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
 clock on a shared machine), the precisions alternating in rounds, and the wall-clock ms beside it (what
-``--threads 2`` buys a run alone on the machine: its CPU time counts both threads). Batches carry the leaves the learner reads, as
-the Trainer's replay builds them (the DINO agent's: its stored ViT tokens, float16, and the car state).
+``--threads 2`` buys a run alone on the machine: its CPU time counts both threads). Batches carry the leaves the
+learner reads, as the Trainer's replay builds them (the DINO agent's: its stored ViT tokens, float16, and the car
+state).
 """
 
 from __future__ import annotations

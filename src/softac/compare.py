@@ -1,4 +1,6 @@
-"""``softac compare``: learners x settings x seeds as parallel single-thread processes (by default), then one table and one plot.
+"""``softac compare``: learners x settings x seeds as parallel processes, then one table and one plot.
+
+Each run has one thread unless the file or the command line sets ``run.threads`` (for runs one at a time).
 
 An experiment file names the runs; every run is an ordinary ``softac train`` run directory under
 ``out_dir/<learner>[__<setting>]/seed<k>``, so an interrupted comparison resumes: finished runs are
