@@ -65,3 +65,17 @@ def test_python_api_matches_cli():
     from softac import SAC, SACConfig, train  # noqa: F401  the public API
 
     assert SACConfig().aggregation == "min" and SACConfig().n_critics == 2
+
+
+def test_overrides_may_follow_the_flags(capsys):
+    from softac.cli import parse_args
+
+    args = parse_args(["compare", "experiments/report000-racing.yaml", "run.seed=1", "--jobs", "1",
+                       "run.total_steps=5000", "--seeds", "2"])
+    assert (args.overrides, args.jobs, args.seeds) == (["run.seed=1", "run.total_steps=5000"], 1, [2])
+    assert parse_args(["train", "pendulum", "--run-dir", "r", "algo.batch_size=64"]).overrides == ["algo.batch_size=64"]
+    for bad in (["compare", "x.yaml", "--jobs", "1", "--nope"], ["compare", "x.yaml", "--jobs", "1", "stray"],
+                ["presets", "run.seed=1"]):
+        with pytest.raises(SystemExit):
+            parse_args(bad)
+        assert "unrecognized arguments" in capsys.readouterr().err

@@ -190,8 +190,20 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command's arguments; key=value overrides may also follow the flags (`softac compare FILE --jobs 1
+    run.total_steps=5000`), which argparse alone refuses: it takes a positional list in one piece."""
+    p = build_parser()
+    args, extra = p.parse_known_args(argv)
+    if extra:
+        if not hasattr(args, "overrides") or any(x.startswith("-") or "=" not in x for x in extra):
+            p.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.overrides = [*args.overrides, *extra]
+    return args
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     try:
         args.fn(args)
     except (C.ConfigError, CheckpointError, ValueError) as e:
