@@ -5,13 +5,14 @@
     .venv/bin/python bench/pixel_update.py --preset racing-dino-asymmetric     # stored ViT tokens, no CNN
     .venv/bin/python bench/pixel_update.py --precision bf16 --reuse on off --rounds 3   # one encoder pass fewer
     .venv/bin/python bench/pixel_update.py --precision bf16 --image-shift 0 4 --rounds 3  # DrQ's shift's cost
+    .venv/bin/python bench/pixel_update.py --precision bf16 --threads 1 2 --rounds 3       # wall ms of a 2nd thread
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
-clock on a shared machine), the precisions alternating in rounds, and the wall-clock ms beside it (what
-``--threads 2`` buys a run alone on the machine: its CPU time counts both threads). Batches carry the leaves the
-learner reads, as the Trainer's replay builds them (the DINO agent's: its stored ViT tokens, float16, and the car
-state).
+clock on a shared machine), the variants alternating in rounds, and the wall-clock ms beside it (what
+``--threads 1 2`` shows a second thread buys a run alone on the machine; its CPU time counts both threads).
+Batches carry the leaves the learner reads, as the Trainer's replay builds them (the DINO agent's: its stored
+ViT tokens, float16, and the car state).
 """
 
 from __future__ import annotations
@@ -77,20 +78,23 @@ def main() -> None:
     p.add_argument("--precision", nargs="+", default=["fp32", "bf16"])
     p.add_argument("--updates", type=int, default=10)
     p.add_argument("--rounds", type=int, default=2)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, nargs="+", default=[1],
+                   help="torch threads to time, alternating (the wall ms shows what a second thread buys)")
     p.add_argument("--reuse", nargs="+", choices=["on", "off"], default=["on"],
                    help="the actor step's encoder features of s computed once (on, the default) or twice (off)")
     p.add_argument("--image-shift", type=int, nargs="+", default=[None],
                    help="algo.image_shift values to time (default: the preset's)")
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    variants = [(pr, r, s) for pr in args.precision for r in args.reuse for s in args.image_shift]
-    name = lambda pr, r, s: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
-                             + (f" image_shift={s}" if s is not None else ""))
+    variants = [(pr, r, s, t) for pr in args.precision for r in args.reuse for s in args.image_shift
+                for t in args.threads]
+    name = lambda pr, r, s, t: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
+                                + (f" image_shift={s}" if s is not None else "")
+                                + (f" threads={t}" if len(args.threads) > 1 else ""))
     res: dict[tuple, list[tuple[float, float]]] = {v: [] for v in variants}
     for k in range(args.rounds):
         for v in variants:
-            pr, r, s = v
+            pr, r, s, t = v
+            torch.set_num_threads(t)
             res[v].append(update_ms(args.preset, pr, args.updates, r == "on", s))
             print(f"round {k + 1}: {args.preset} {name(*v)}: {res[v][-1][0]:.1f} CPU ms per update "
                   f"({res[v][-1][1]:.1f} ms wall)", flush=True)

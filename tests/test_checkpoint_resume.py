@@ -108,7 +108,8 @@ def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path, tiny_cfg
         del state["config"][section][key]
     state.pop("format", None)
     save_checkpoint(state, path)
-    train(tiny_cfg("run.total_steps=400"), resume=True, run_dir=tmp_path / "old")
+    # ... and on another thread count: how fast, not what it learns.
+    train(tiny_cfg("run.total_steps=400", "run.threads=2"), resume=True, run_dir=tmp_path / "old")
     assert load_learner(tmp_path / "old")[2]["step"] == 400
     with pytest.raises(CheckpointError, match="another config.*actor_update"):
         train(tiny_cfg("run.total_steps=500", "algo.actor_update=simultaneous"), resume=True, run_dir=tmp_path / "old")

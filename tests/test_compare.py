@@ -13,7 +13,7 @@ import yaml
 
 from softac import cli
 from softac.compare import compare, last_step, load_experiment, write_report
-from softac.config import ConfigError, to_dict
+from softac.config import ConfigError
 
 TINY = {"run.eval_every": 150, "run.eval_episodes": 1, "run.checkpoint_every": 150, "run.log_every": 150,
         "buffer.capacity": 5000}
@@ -212,14 +212,8 @@ def test_the_report001_grid_builds():
 
 
 def test_a_run_alone_may_take_more_threads():
-    """Runs share the cores, so each has one thread unless the file or the command line gives it more; the
-    report 000 extension is report000-racing's asymmetric run with only its length and threads changed, and a
-    resume may change the threads (how fast, not what is learned)."""
-    from softac.train.loop import config_diff
-
-    base = {j.label: j.cfg for j in load_experiment("experiments/report000-racing.yaml", [], None, [0]).jobs}
-    assert {c.run.threads for c in base.values()} == {1}
-    assert load_experiment("experiments/report000-racing.yaml", ["run.threads=2"]).jobs[0].cfg.run.threads == 2
-    (ext,) = load_experiment("experiments/report000-asymmetric-500k.yaml", [], None, [0]).jobs
-    assert (ext.cfg.run.threads, ext.cfg.run.total_steps) == (2, 250_000)
-    assert config_diff(to_dict(base["asymmetric"]), to_dict(ext.cfg)) == []
+    """Runs share the cores, so each has one thread unless the file or the command line gives it more (report
+    000's asymmetric run to 500k frames: `run.total_steps=250000 run.threads=2`)."""
+    spec = "experiments/report000-racing.yaml"
+    assert {j.cfg.run.threads for j in load_experiment(spec, [], None, [0]).jobs} == {1}
+    assert {j.cfg.run.threads for j in load_experiment(spec, ["run.threads=2"], None, [0]).jobs} == {2}
