@@ -74,6 +74,11 @@ def test_overrides_may_follow_the_flags(capsys):
                        "run.total_steps=5000", "--seeds", "2"])
     assert (args.overrides, args.jobs, args.seeds) == (["run.seed=1", "run.total_steps=5000"], 1, [2])
     assert parse_args(["train", "pendulum", "--run-dir", "r", "algo.batch_size=64"]).overrides == ["algo.batch_size=64"]
+    # after a list option too, where argparse would take them for seeds or learners; a one-value option keeps its value
+    args = parse_args(["compare", "x.yaml", "--seeds", "0", "1", "run.total_steps=5", "--learners", "a", "b",
+                       "run.threads=2", "--out-dir", "d=1"])
+    assert (args.seeds, args.learners, args.out_dir) == ([0, 1], ["a", "b"], "d=1")
+    assert args.overrides == ["run.total_steps=5", "run.threads=2"]
     for bad in (["compare", "x.yaml", "--jobs", "1", "--nope"], ["compare", "x.yaml", "--jobs", "1", "stray"],
                 ["presets", "run.seed=1"]):
         with pytest.raises(SystemExit):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import sys
 import typing
 from pathlib import Path
@@ -190,15 +191,38 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
+
+
+def _one_value_options(p: argparse.ArgumentParser) -> set[str]:
+    """Every option, in every subcommand, that takes exactly one value (`--jobs 1`, `--out-dir d`)."""
+    opts: set[str] = set()
+    for a in p._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sp in a.choices.values():
+                opts |= _one_value_options(sp)
+        elif a.option_strings and a.nargs is None:
+            opts.update(a.option_strings)
+    return opts
+
+
 def parse_args(argv=None) -> argparse.Namespace:
-    """The command's arguments; key=value overrides may also follow the flags (`softac compare FILE --jobs 1
-    run.total_steps=5000`), which argparse alone refuses: it takes a positional list in one piece."""
+    """The command's arguments. key=value overrides may stand anywhere after the command, also after the flags and
+    after a list option (`softac compare FILE --seeds 0 1 run.total_steps=5000`): argparse alone takes a positional
+    list in one piece and lets `--seeds`/`--learners` swallow what follows them. A key=value right after a one-value
+    option (`--out-dir a=b`) stays that option's value."""
     p = build_parser()
-    args, extra = p.parse_known_args(argv)
-    if extra:
-        if not hasattr(args, "overrides") or any(x.startswith("-") or "=" not in x for x in extra):
-            p.error(f"unrecognized arguments: {' '.join(extra)}")
-        args.overrides = [*args.overrides, *extra]
+    argv = list(sys.argv[1:] if argv is None else argv)
+    takes_value = _one_value_options(p)
+    overrides, rest = [], []
+    for i, tok in enumerate(argv):
+        follows_option = i > 0 and argv[i - 1] in takes_value
+        (overrides if i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
+    args = p.parse_args(rest)
+    if overrides:
+        if not hasattr(args, "overrides"):
+            p.error(f"unrecognized arguments: {' '.join(overrides)} ({args.command} takes no key=value overrides)")
+        args.overrides = [*args.overrides, *overrides]
     return args
 
 
