@@ -65,12 +65,12 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
             continue
         scores = []
         for j in jobs:
-            if (j.run_dir / "checkpoint.pt").exists():
+            # A score of the run's last step is kept (results/ tracks the logs only, not the checkpoints).
+            s = stored_score(j.run_dir)
+            if s is None or len(s["returns"]) != episodes:
                 s = carracing_score(j.run_dir, episodes)
                 (j.run_dir / SCORE_FILE).write_text(json.dumps(
                     {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
-            else:  # a run kept without its checkpoint (results/ tracks the logs only)
-                s = stored_score(j.run_dir)
             scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
         kw = jobs[0].cfg.env.kwargs

@@ -60,8 +60,9 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
     assert lines[1] == "4 of 4 runs already finished, skipped" and not any(m.startswith("start") for m in lines)
     # A finished run kept by its logs alone (results/ tracks no checkpoints) stays finished and in the table.
-    for job in load_experiment(str(path), ["run.total_steps=300"], seeds=[1]).jobs:
-        (job.run_dir / "checkpoint.pt").unlink()
+    for job in load_experiment(str(path), ["run.total_steps=300"]).jobs:
+        if job.seed == 1:
+            (job.run_dir / "checkpoint.pt").unlink()
     lines.clear()
     out, _ = compare(str(path), ["run.total_steps=300"], jobs=2, log=lines.append)
     assert lines[1] == "4 of 4 runs already finished, skipped"
@@ -75,7 +76,10 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     lines.clear()
     out, failed = compare(str(path), ["run.total_steps=450"], jobs=2, seeds=[0], log=lines.append)
     assert not failed and sum("(resume)" in m for m in lines) == 2
-    assert all(r["env_steps"] == "450" and r["seeds"] == "1" for r in csv.DictReader(open(out["csv"])))
+    # The table still has seed 1 (at 300 steps) beside seed 0 (at 450): a seed run on its own joins the table.
+    assert all(r["env_steps"] == "300" and r["env_steps_max"] == "450" and r["seeds"] == "2"
+               for r in csv.DictReader(open(out["csv"])))
+    assert "| sarsa | sarsa | 2 | 300-450 of 450 (partial) |" in out["md"].read_text()
 
     # One learner at a time: only its runs start, and the table still has both learners.
     lines.clear()
@@ -84,7 +88,13 @@ def test_runs_in_parallel_writes_the_table_and_resumes(tmp_path):
     assert not failed and [m for m in lines if m.startswith("start")] == ["start td3__seed0 (resume)"]
     # With status_every=0 every poll says where the running job is.
     assert any(m.startswith("running: td3__seed0: ") and " / 600 steps" in m for m in lines), lines
-    assert {r["learner"]: r["env_steps"] for r in csv.DictReader(open(out["csv"]))} == {"sarsa": "450", "td3": "600"}
+    assert {r["learner"]: r["env_steps_max"] for r in csv.DictReader(open(out["csv"]))} == {"sarsa": "450", "td3": "600"}
+    # A seed the file does not list, run on its own, joins the table; the next table without --seeds keeps it.
+    lines.clear()
+    out, failed = compare(str(path), ["run.total_steps=150"], jobs=1, seeds=[7], log=lines.append, learners=["td3"])
+    assert not failed and [m for m in lines if m.startswith("start")] == ["start td3__seed7 (new)"]
+    out = write_report(load_experiment(str(path), ["run.total_steps=150"]))
+    assert {r["learner"]: r["seeds"] for r in csv.DictReader(open(out["csv"]))} == {"sarsa": "2", "td3": "3"}
 
 
 def _write(path, rows):

@@ -63,10 +63,11 @@ class Experiment:
     path: Path
     description: str
     out_dir: Path
-    seeds: list[int]
+    seeds: list[int]  # every seed in the table
     threshold: float | None
     jobs: list[Job] = field(default_factory=list)
     overrides: list = field(default_factory=list)  # the command line's, recorded in the table's header
+    run_seeds: list[int] = field(default_factory=list)  # the seeds to run (the file's, or the command line's)
 
     @property
     def labels(self) -> list[str]:
@@ -82,6 +83,15 @@ def _pairs(over, where: str) -> list:
     if isinstance(over, list) and all(isinstance(o, str) for o in over):
         return list(over)
     raise C.ConfigError(f"{where}: expected a mapping {{key: value}} or a list of 'key=value', got {over!r}")
+
+
+def _check_seeds(seeds, path: Path) -> list[int]:
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise C.ConfigError(f"{path}: compare.seeds must be a non-empty list of integers, got {seeds!r}")
+    if len(set(seeds)) < len(seeds):
+        # Two runs of one seed would train into the same run directory at once.
+        raise C.ConfigError(f"{path}: seeds must differ, got {seeds!r}")
+    return seeds
 
 
 def _check_keys(data: dict, valid: set, where: str) -> None:
@@ -113,18 +123,19 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
     settings = spec.get("settings") or {"": None}
     if not isinstance(settings, dict):
         raise C.ConfigError(f"{path}: compare.settings must map names to overrides")
-    seeds = list(seeds) if seeds is not None else spec.get("seeds", [0])
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-        raise C.ConfigError(f"{path}: compare.seeds must be a non-empty list of integers, got {seeds!r}")
-    if len(set(seeds)) < len(seeds):
-        # Two runs of one seed would train into the same run directory at once.
-        raise C.ConfigError(f"{path}: seeds must differ, got {seeds!r}")
+    file_seeds = _check_seeds(spec.get("seeds", [0]), path)
+    run_seeds = _check_seeds(list(seeds), path) if seeds is not None else file_seeds
     threshold = spec.get("threshold")
     if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))):
         raise C.ConfigError(f"{path}: compare.threshold must be a number (eval return), got {threshold!r}")
     root = Path(out_dir or spec.get("out_dir") or f"runs/{path.stem}")
     common = _pairs(spec.get("overrides"), f"{path}: compare.overrides")
-    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold, overrides=list(overrides))
+    # The table covers every seed of the file, of the command line and of the runs already in out_dir, so a
+    # seed run on its own (`--seeds 3`) joins the others' table instead of replacing it.
+    on_disk = sorted(int(d.name[4:]) for d in root.glob("*/seed*") if d.name[4:].isdigit() and (d / "eval.csv").exists())
+    seeds = list(dict.fromkeys([*file_seeds, *run_seeds, *on_disk]))
+    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold, overrides=list(overrides),
+                     run_seeds=run_seeds)
     for name, learner in learners.items():
         where = f"{path}: compare.learners.{name}"
         if not isinstance(learner, dict) or "preset" not in learner:
@@ -164,14 +175,16 @@ def _command(job: Job, config_path: Path) -> list[str]:
 
 
 def select_learners(exp: Experiment, learners) -> list[Job]:
-    """The jobs of the named learners (all when ``learners`` is None); unknown names are a one-line error."""
+    """The jobs to run: the run seeds' of the named learners (all when ``learners`` is None); unknown names are
+    a one-line error."""
+    to_run = [j for j in exp.jobs if j.seed in exp.run_seeds]
     if learners is None:
-        return list(exp.jobs)
+        return to_run
     known = list(dict.fromkeys(j.learner for j in exp.jobs))
     unknown = [n for n in learners if n not in known]
     if unknown:
         raise C.ConfigError(f"{exp.path}: no learner {', '.join(map(repr, unknown))}; the learners are {', '.join(known)}")
-    return [j for j in exp.jobs if j.learner in learners]
+    return [j for j in to_run if j.learner in learners]
 
 
 def _progress(job: Job) -> str:
@@ -188,7 +201,7 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
     is (its last evaluation). Returns the jobs that failed (their logs say why)."""
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
-    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.seeds.index(j.seed))
+    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.run_seeds.index(j.seed))
     # A finished run kept without its checkpoint (results/ tracks logs only) cannot go on to a longer total_steps,
     # and starting it over would throw away a finished run: refused before anything starts.
     stuck = [j for j in pending if (j.run_dir / "final_eval.txt").exists() and not (j.run_dir / "checkpoint.pt").exists()]
@@ -305,7 +318,7 @@ def summarize(exp: Experiment) -> list[dict]:
         reach = [_steps_to(evals, exp.threshold) for _, evals, _ in runs] if exp.threshold is not None else []
         first = next(j for j in exp.jobs if j.label == label)
         row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
-               "env_steps": min(steps), "planned_steps": first.cfg.run.total_steps,
+               "env_steps": min(steps), "env_steps_max": max(steps), "planned_steps": first.cfg.run.total_steps,
                "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals))}
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
@@ -339,14 +352,16 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
                                                           for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
-             f"`{command}` (seeds {exp.seeds}), table written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
+             f"`{command}` (seeds {exp.run_seeds}; the table has every seed with an evaluation), table written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
              f"{exp.jobs[0].cfg.env.id}; the final eval is the deterministic policy's mean return over "
              f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation; rates and lengths are means "
              f"over seeds; losses are each run's last logged training value, averaged over seeds.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
-        cells = [r["learner"], r["algo"], str(r["seeds"]), f"{r['env_steps']}{partial}",
+        # Seeds at different steps (one run on further) are averaged as they are; the range says so.
+        span = f"{r['env_steps']}" + (f"-{r['env_steps_max']}" if r["env_steps_max"] > r["env_steps"] else "")
+        cells = [r["learner"], r["algo"], str(r["seeds"]), f"{span}{partial}",
                  f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}",
                  f"{r['recent_return_mean']:.1f} ± {r['recent_return_std']:.1f}"]
         for key in ("final_success_rate", "final_crash_rate"):
@@ -405,8 +420,8 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
     n = jobs or os.cpu_count() or 1
     plural = lambda n, word: f"{n} {word}" + ("" if n == 1 else "s")
     only = f" (learners {', '.join(learners)}: {plural(len(chosen), 'run')})" if learners is not None else ""
-    log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.seeds), 'seed')} = "
-        f"{plural(len(exp.jobs), 'run')}{only}, "
+    log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.run_seeds), 'seed')} = "
+        f"{plural(len(exp.labels) * len(exp.run_seeds), 'run')}{only}, "
         f"{n} at a time, in {exp.out_dir}")
     failed = run_jobs(exp, n, log, learners, status_every)
     return write_report(exp), failed
