@@ -153,7 +153,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("spec", help="experiment file, e.g. experiments/report000-racing.yaml")
     p.add_argument("overrides", nargs="*", help="key=value for every run, e.g. run.total_steps=20000")
-    p.add_argument("--seeds", nargs="+", type=int, help="a subset of seeds")
+    p.add_argument("--seeds", nargs="+", type=int, help="train only these seeds (the tables and scores cover every run)")
     p.add_argument("--learners", nargs="+", help="train only these learners' runs (the tables cover every run)")
     p.add_argument("--jobs", type=int, help="runs at a time (default: one per CPU core)")
     p.add_argument("--out", help="folder of the runs and tables (default: the file's out_dir)")

@@ -166,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("overrides", nargs="*", help="key=value applied to every run, e.g. run.total_steps=50000")
     cp.add_argument("--jobs", type=int, help="runs at a time, each on one thread (default: the number of cores)")
     cp.add_argument("--out-dir", help="where the runs and the table go (default: the experiment's out_dir)")
-    cp.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the experiment's (the table still has every seed with an evaluation)")
+    cp.add_argument("--seeds", type=int, nargs="+", help="seeds to run instead of the "
+                    "experiment's; the table still covers every seed with an evaluation")
     cp.add_argument("--learners", nargs="+", help="start only these learners' runs; the table still covers every "
                     "run with an evaluation")
     cp.set_defaults(fn=cmd_compare)

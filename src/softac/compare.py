@@ -63,11 +63,10 @@ class Experiment:
     path: Path
     description: str
     out_dir: Path
-    seeds: list[int]  # every seed in the table
+    seeds: list[int]  # the seeds to run; the jobs (and the table) also hold every other seed with a run in out_dir
     threshold: float | None
     jobs: list[Job] = field(default_factory=list)
     overrides: list = field(default_factory=list)  # the command line's, recorded in the table's header
-    run_seeds: list[int] = field(default_factory=list)  # the seeds to run (the file's, or the command line's)
 
     @property
     def labels(self) -> list[str]:
@@ -124,7 +123,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
     if not isinstance(settings, dict):
         raise C.ConfigError(f"{path}: compare.settings must map names to overrides")
     file_seeds = _check_seeds(spec.get("seeds", [0]), path)
-    run_seeds = _check_seeds(list(seeds), path) if seeds is not None else file_seeds
+    seeds = _check_seeds(list(seeds), path) if seeds is not None else file_seeds
     threshold = spec.get("threshold")
     if threshold is not None and (isinstance(threshold, bool) or not isinstance(threshold, (int, float))):
         raise C.ConfigError(f"{path}: compare.threshold must be a number (eval return), got {threshold!r}")
@@ -133,9 +132,8 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
     # The table covers every seed of the file, of the command line and of the runs already in out_dir, so a
     # seed run on its own (`--seeds 3`) joins the others' table instead of replacing it.
     on_disk = sorted(int(d.name[4:]) for d in root.glob("*/seed*") if d.name[4:].isdigit() and (d / "eval.csv").exists())
-    seeds = list(dict.fromkeys([*file_seeds, *run_seeds, *on_disk]))
-    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold, overrides=list(overrides),
-                     run_seeds=run_seeds)
+    table_seeds = list(dict.fromkeys([*file_seeds, *seeds, *on_disk]))
+    exp = Experiment(path, str(data.get("description", "")), root, seeds, threshold, overrides=list(overrides))
     for name, learner in learners.items():
         where = f"{path}: compare.learners.{name}"
         if not isinstance(learner, dict) or "preset" not in learner:
@@ -143,7 +141,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
         _check_keys(learner, LEARNER_KEYS, where)
         for setting, s_over in settings.items():
             label = f"{name}__{setting}" if setting else str(name)
-            for seed in seeds:
+            for seed in table_seeds:
                 # One thread per run, since runs share the cores; a file or command line that runs one at a
                 # time may give each run more (run.threads=2: the pixel update ~1.5x faster in wall time).
                 over = [("run.threads", 1), *common, *_pairs(learner.get("overrides"), where),
@@ -177,7 +175,7 @@ def _command(job: Job, config_path: Path) -> list[str]:
 def select_learners(exp: Experiment, learners) -> list[Job]:
     """The jobs to run: the run seeds' of the named learners (all when ``learners`` is None); unknown names are
     a one-line error."""
-    to_run = [j for j in exp.jobs if j.seed in exp.run_seeds]
+    to_run = [j for j in exp.jobs if j.seed in exp.seeds]
     if learners is None:
         return to_run
     known = list(dict.fromkeys(j.learner for j in exp.jobs))
@@ -201,7 +199,7 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
     is (its last evaluation). Returns the jobs that failed (their logs say why)."""
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
-    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.run_seeds.index(j.seed))
+    pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.seeds.index(j.seed))
     # A finished run kept without its checkpoint (results/ tracks logs only) cannot go on to a longer total_steps,
     # and starting it over would throw away a finished run: refused before anything starts.
     stuck = [j for j in pending if (j.run_dir / "final_eval.txt").exists() and not (j.run_dir / "checkpoint.pt").exists()]
@@ -352,7 +350,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
                                                           for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
-             f"`{command}` (seeds {exp.run_seeds}; the table has every seed with an evaluation), table written {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
+             f"`{command}` (ran seeds {exp.seeds}; the table has every seed with an evaluation), table written "
+             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
              f"{exp.jobs[0].cfg.env.id}; the final eval is the deterministic policy's mean return over "
              f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation; rates and lengths are means "
              f"over seeds; losses are each run's last logged training value, averaged over seeds.", "",
@@ -420,8 +419,8 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
     n = jobs or os.cpu_count() or 1
     plural = lambda n, word: f"{n} {word}" + ("" if n == 1 else "s")
     only = f" (learners {', '.join(learners)}: {plural(len(chosen), 'run')})" if learners is not None else ""
-    log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.run_seeds), 'seed')} = "
-        f"{plural(len(exp.labels) * len(exp.run_seeds), 'run')}{only}, "
+    log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.seeds), 'seed')} = "
+        f"{plural(len(select_learners(exp, None)), 'run')}{only}, "
         f"{n} at a time, in {exp.out_dir}")
     failed = run_jobs(exp, n, log, learners, status_every)
     return write_report(exp), failed
