@@ -43,26 +43,22 @@ def batch(cfg, space, keys, action_dim: int) -> Batch:
 
 def update_ms(preset: str, precision: str, n: int, reuse: bool = True,
               image_shift: int | None = None) -> tuple[float, float]:
-    """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before ``reused_features``;
-    ``image_shift``: ``algo.image_shift`` instead of the preset's."""
-    import contextlib
-
-    import softac.algos.sac as sac_module
-    from softac.nets.encoders import reused_features
+    """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before the shared
+    encoder's features of s were passed to both; ``image_shift``: ``algo.image_shift`` instead of the preset's."""
     from softac.train.loop import read_keys
-
-    sac_module.reused_features = reused_features if reuse else contextlib.nullcontext
 
     cfg = load_config(preset, [f"algo.precision={precision}"]
                       + ([] if image_shift is None else [f"algo.image_shift={image_shift}"]))
-    kw = cfg.env.kwargs
-    size, stack = kw.get("size", 64), kw.get("frame_stack", 4)
+    racing = cfg.env.racing
+    size, stack = racing.size, racing.frame_stack
     leaves = {"image": gym.spaces.Box(0, 255, (stack, size, size), np.uint8),
               "state": gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)}
-    if kw.get("features") == "vit":  # ViT-S/16 tokens: CLS + pool^2 patches of 384 per frame
-        leaves["features"] = gym.spaces.Box(-np.inf, np.inf, (stack, 1 + kw.get("vit_pool", 2) ** 2, 384), np.float16)
+    if racing.features == "vit":  # ViT-S/16 tokens: CLS + pool^2 patches of 384 per frame
+        leaves["features"] = gym.spaces.Box(-np.inf, np.inf, (stack, 1 + racing.vit_pool ** 2, 384), np.float16)
     space = gym.spaces.Dict(leaves)
     algo = make_algo(cfg.algo, space, 3)
+    if not reuse:
+        algo._reused_leaves = ()
     b = batch(cfg, space, read_keys(algo), 3)
     for _ in range(3):
         algo.update(b)

@@ -35,7 +35,7 @@ def steps_per_second(env: gym.Env, steps: int, seed: int = 0) -> float:
 
 def encoder_ms(size: int, repeats: int = 20) -> dict:
     from softac.nets.cnn import NatureCNN
-    from softac.nets.fused import native_bf16
+    from softac.fast import native_bf16
     from softac.nets.vit import FrozenViT
 
     out = {}
@@ -47,7 +47,7 @@ def encoder_ms(size: int, repeats: int = 20) -> dict:
         for _ in range(repeats):
             cnn(x)
     out["cnn (4-frame stack)"] = 1000 * (time.perf_counter() - t) / repeats
-    # fp32, and bf16 weights (env.kwargs.vit_dtype: auto picks bf16 where the CPU has native bf16 matmuls)
+    # fp32, and bf16 weights (env.racing.vit_dtype: auto picks bf16 where the CPU has native bf16 matmuls)
     dtypes = {"fp32": torch.float32, **({"bf16": torch.bfloat16} if native_bf16("cpu") else {})}
     for vit_size in (size, 96, 224):
         for name, dtype in dtypes.items():

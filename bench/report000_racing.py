@@ -7,7 +7,7 @@ The runs, ``comparison.md`` and ``comparison.png`` (eval return against env step
 training wall time, mean ± std over seeds: report 000's figure 10) are ``softac compare``'s. Then
 every run with a checkpoint (finished or not: a partial run is scored where it stands) has its
 deterministic policy scored (and the score kept in the run's ``carracing_score.json``, which stands in for a
-finished run kept without its checkpoint) with CarRacing-v3's own rules (``env.kwargs.rules=carracing``: its
+finished run kept without its checkpoint) with CarRacing-v3's own rules (``env.racing.rules=carracing``: its
 reward and its endings) on tracks no run trained or evaluated on, so results compare with
 published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issue's two learning goals as
 the runs stand: the asymmetric agent's return within 10 % of the symmetric one's at equal steps (the mean of
@@ -39,7 +39,7 @@ RECENT = 5  # evaluations averaged for the equal-steps comparison: one evaluatio
 def carracing_score(run_dir: Path, episodes: int) -> dict:
     """The run's deterministic policy under CarRacing-v3's rules; also the env steps it had trained for."""
     cfg, algo, state = load_learner(run_dir)
-    scored = replace(cfg, **{"env.kwargs": {**cfg.env.kwargs, "rules": "carracing"}})
+    scored = replace(cfg, **{"env.racing.rules": "carracing"})
     return {**evaluate(algo.actor, scored.env, episodes, SCORE_SEED), "step": int(state["step"])}
 
 
@@ -73,8 +73,8 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
                     {"step": s["step"], "return_mean": s["return_mean"], "returns": s["returns"]}, indent=1))
             scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
-        kw = jobs[0].cfg.env.kwargs
-        note = "random-init ViT backbone (no vit_path given)" if kw.get("features") == "vit" and kw.get("vit_path") is None else ""
+        racing = jobs[0].cfg.env.racing
+        note = "random-init ViT backbone (no vit_path given)" if racing.features == "vit" and racing.vit_path is None else ""
         value = np.array([s["return_mean"] for s in scores])
         lines.append(f"| {label} | {', '.join(str(j.seed) for j in jobs)} | {min(s['step'] for s in scores)} "
                      f"(of {jobs[0].cfg.run.total_steps}) | {value.mean():.1f} ± {value.std():.1f} | "
@@ -139,7 +139,7 @@ def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 8
     else:
         out.append(f"- {a} against {b}: no seed has runs of both yet.")
     for label, (jobs, scores) in scored.items():
-        repeat = jobs[0].cfg.env.kwargs.get("action_repeat", 1)
+        repeat = jobs[0].cfg.env.racing.action_repeat
         seen = min(s["step"] for s in scores) * repeat
         value = float(np.mean([s["return_mean"] for s in scores]))
         verdict = ("met" if value >= target and seen <= frames else "not met" if seen >= frames

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from softac.config import ConfigError, EnvConfig
+from softac.config import BipedalConfig, ConfigError, EnvConfig
 from softac.envs import make_env
 
 
@@ -36,7 +36,7 @@ def _run_until_done(env, action, seed=None):
 
 def test_refined_reward_fall_is_minus_10_and_rest_times_10():
     raw = make_env(EnvConfig(id="BipedalWalker-v3"))
-    refined = make_env(EnvConfig(id="BipedalWalker-v3", refined_reward=True))
+    refined = make_env(EnvConfig(id="BipedalWalker-v3", bipedal=BipedalConfig(refined_reward=True)))
     a = np.array([1.0, -1.0, 1.0, -1.0], np.float32)  # flails and falls
     t_raw, last_raw, info_raw, n_raw = _run_until_done(raw, a, seed=5)
     t_ref, last_ref, info_ref, n_ref = _run_until_done(refined, a, seed=5)
@@ -51,11 +51,11 @@ def _terrain(env, seed=None):
 
 
 def test_terrain_modes_fixed_vs_random():
-    fixed = make_env(EnvConfig(id="BipedalWalkerHardcore-v3", terrain="fixed", terrain_seed=2))
+    fixed = make_env(EnvConfig(id="BipedalWalkerHardcore-v3", bipedal=BipedalConfig(terrain="fixed", terrain_seed=2)))
     t1, t2 = _terrain(fixed, seed=0), _terrain(fixed)
     assert np.array_equal(t1, t2)
     rand = make_env(EnvConfig(id="BipedalWalkerHardcore-v3"))
     r1, r2 = _terrain(rand, seed=0), _terrain(rand)
     assert not np.array_equal(r1, r2)
     with pytest.raises(ConfigError, match="BipedalWalker only"):
-        make_env(EnvConfig(id="Pendulum-v1", refined_reward=True))
+        make_env(EnvConfig(id="Pendulum-v1", bipedal=BipedalConfig(refined_reward=True)))

@@ -18,11 +18,12 @@ import torch
 from torch import nn
 
 from softac.algos.common import adam, frozen, gradient_step, optimizer_step
-from softac.algos.sac import SAC, compiler_available
+from softac.algos.sac import SAC
 from softac.buffers import ReplayBuffer
 from softac.config import SACConfig
 from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor
-from softac.nets.fused import ACTIVATIONS, FusedMLP, native_bf16
+from softac.fast import compiler_available
+from softac.fast.mlp import ACTIVATIONS, FusedMLP, native_bf16
 
 OBS, ACT = 6, 2
 SPACE = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (OBS,), np.float32)})
@@ -175,7 +176,7 @@ def test_compiled_update_matches_reference(variant):
 
 def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
     """auto: a compile that fails warns once and runs the eager step, which writes the same update; on: one line."""
-    import softac.algos.compiled as compiled
+    import softac.fast.compiled as compiled
     from softac.config import ConfigError
 
     monkeypatch.setattr(compiled, "COMPILE_OPTIONS", ({"_raise_error_for_testing": True},))
@@ -195,7 +196,7 @@ def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
 @pytest.mark.skipif(not compiler_available(), reason="torch.compile needs a C++ compiler")
 def test_compile_policy():
     """auto compiles only runs long enough to pay the compile back; off never; the eager default elsewhere."""
-    from softac.algos.sac import COMPILE_MIN_UPDATES
+    from softac.fast import COMPILE_MIN_UPDATES
 
     auto = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
     assert not auto.compile_update(COMPILE_MIN_UPDATES - 1) and not auto._hand_written.compiled

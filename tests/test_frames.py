@@ -6,7 +6,9 @@ import pytest
 import torch
 
 from softac.buffers import ReplayBuffer
-from softac.buffers.frames import FrameReplayBuffer, frame_replay, frame_stack_keys
+from softac.buffers import make_replay
+from softac.buffers.frames import FrameReplayBuffer
+from softac.envs.make import env_spec
 
 S = 4
 
@@ -102,21 +104,19 @@ def test_a_leaf_that_does_not_slide_is_refused():
         frames.add(obs, np.zeros((1, 1)), np.zeros(1), bad, np.zeros(1))
 
 
-def test_async_envs_get_the_frame_buffer_and_plain_async_envs_survive_the_question():
+def test_the_spec_gives_async_envs_the_frame_buffer_and_no_worker_is_asked():
     from softac.config import Config, replace
     from softac.envs import make_vector_env
 
     racing = replace(Config(), **{"env.id": "softac/Racing-v0", "env.n_envs": 2, "env.kwargs": {"size": 16}})
-    envs = make_vector_env(racing.env)
-    try:
-        buf = frame_replay(racing, envs, 3)
-        assert isinstance(buf, FrameReplayBuffer) and buf.frame_keys == ("image",)
-    finally:
-        envs.close()
+    spec = env_spec(racing.env)
+    assert spec.frame_stacks == ("image",)
+    buf = make_replay(spec, 1000, 0.99, 4, n_envs=2)
+    assert isinstance(buf, FrameReplayBuffer) and buf.frame_keys == ("image",)
     plain = replace(Config(), **{"env.id": "Pendulum-v1", "env.n_envs": 2})
     envs = make_vector_env(plain.env)
     try:
-        assert frame_replay(plain, envs, 1) is None
+        assert not isinstance(make_replay(env_spec(plain.env), 1000, 0.99, 4, n_envs=2), FrameReplayBuffer)
         envs.reset(seed=0)
         envs.step(np.zeros((2, 1), np.float32))  # the workers are still alive
     finally:
@@ -133,9 +133,10 @@ def test_racing_env_gets_the_frame_buffer_and_keeps_the_true_final_frame():
     cfg = replace(Config(), **{"env.id": "softac/Racing-v0", "env.kwargs": {"max_frames": 30, "size": 16},
                                "buffer.capacity": 200})
     envs = make_vector_env(cfg.env)
-    assert frame_stack_keys(envs) == ("image",)
+    spec = env_spec(cfg.env)
+    assert spec.frame_stacks == ("image",)
     space = envs.single_observation_space
-    frames = frame_replay(cfg, envs, 3)
+    frames = make_replay(spec, cfg.buffer.capacity, cfg.algo.gamma, cfg.algo.batch_size)
     assert isinstance(frames, FrameReplayBuffer)
     naive = ReplayBuffer(200, space, 3, 0.99, 4)
 

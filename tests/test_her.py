@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from softac.buffers.her import HindsightReplayBuffer, goal_spec_of, make_replay
+from softac.buffers import make_replay
+from softac.buffers.her import HindsightReplayBuffer, goal_spec_of
+from softac.envs.make import env_spec
 from softac.config import ConfigError, load_config
 from softac.envs import make_env
 from softac.envs.parking import POINT_GOAL_ID, GoalSpec
@@ -160,9 +162,8 @@ def test_state_dict_round_trip_samples_the_same():
 
 def test_her_on_an_env_without_goal_leaves_is_a_one_line_error():
     cfg = load_config("pendulum", ["buffer.her_strategy=future"])
-    env = make_env(cfg.env)
     with pytest.raises(ConfigError, match="goal leaves"):
-        make_replay(cfg, env.observation_space, 1, "cpu")
+        make_replay(env_spec(cfg.env), 1000, 0.99, 4, her_strategy="future")
     with pytest.raises(ConfigError, match="her_strategy"):
         load_config("pendulum", ["buffer.her_strategy=futur"])
 
@@ -176,7 +177,8 @@ def test_parallel_envs_relabel_within_their_own_episode():
                                    "buffer.capacity=2000", "algo.batch_size=256"])
     envs = make_vector_env(cfg.env)
     try:
-        buf = make_replay(cfg, envs.single_observation_space, 2, "cpu")
+        buf = make_replay(env_spec(cfg.env), cfg.buffer.capacity, cfg.algo.gamma, cfg.algo.batch_size, n_envs=2,
+                          her_strategy="future", her_k=cfg.buffer.her_k)
         col = Collector(envs, buf)
         col.reset(0)
         rng = np.random.default_rng(0)

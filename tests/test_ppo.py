@@ -212,10 +212,10 @@ def test_hand_written_minibatch_step_matches_autograd(extra):
         torch.testing.assert_close(s_fast[k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
 
 
-@pytest.mark.skipif(not __import__("softac.algos.compiled", fromlist=["x"]).compiler_available(),
+@pytest.mark.skipif(not __import__("softac.fast.compiled", fromlist=["x"]).compiler_available(),
                     reason="torch.compile needs a C++ compiler")
 def test_compiled_minibatch_step_matches_autograd():
-    from softac.algos.ppo import PPO_COMPILE_MIN_UPDATES
+    from softac.fast import PPO_COMPILE_MIN_UPDATES
 
     ref, fast = _ppo_pair("algo.compile=on", "algo.clip_range_vf=0.2")
     assert fast.compile_update(None) and fast._hand_written.compiled  # on: whatever the run's length

@@ -143,7 +143,7 @@ def test_bad_settings_are_one_line_errors():
 def test_evaluation_reports_the_carracing_score_of_its_episodes():
     import torch
 
-    from softac.config import EnvConfig
+    from softac.config import EnvConfig, RacingConfig
     from softac.envs import make_env
     from softac.train.evaluate import evaluate
 
@@ -151,7 +151,7 @@ def test_evaluation_reports_the_carracing_score_of_its_episodes():
         def act(self, obs, deterministic=True):
             return torch.tensor([[0.0, 0.5, 0.0]]).expand(len(next(iter(obs.values()))), 3)
 
-    cfg = EnvConfig(id="softac/Racing-v0", kwargs={"max_frames": 120, "size": 32})
+    cfg = EnvConfig(id="softac/Racing-v0", racing=RacingConfig(max_frames=120, size=32))
     res = evaluate(Throttle(), cfg, episodes=2, seed=3)
     want = []
     for seed in (3, 4):

@@ -142,17 +142,14 @@ def test_bf16_precision_runs_the_cnn_in_bf16_with_fp32_masters(space):
 def test_the_actor_step_encodes_s_once_for_pi_and_q(space, monkeypatch, keys, grad):
     """After the critics' step pi(.|s) and Q(s, a~) read the shared CNN's features of s once (it is read
     detached), and the update is the one that encodes s twice; an actor that trains the CNN keeps both passes."""
-    import contextlib
-
-    import softac.algos.sac as sac_module
 
     def run(reuse: bool):
         algo = _sac(space, actor_keys=keys, critic_keys=("image", "state"), actor_encoder_grad=grad)
         cnn = algo.critic.encoder.leaf["image"]
         calls = []
         cnn.register_forward_hook(lambda *a: calls.append(1))
-        if not reuse:
-            monkeypatch.setattr(sac_module, "reused_features", contextlib.nullcontext)
+        if not reuse:  # no leaf is passed on: pi(.|s) and Q(s, a~) each run the CNN
+            monkeypatch.setattr(algo, "_reused_leaves", ())
         torch.manual_seed(1)
         for seed in range(3):
             algo.update(_batch(space, seed=seed))

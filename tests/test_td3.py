@@ -120,8 +120,8 @@ def test_td3_with_ou_noise_resumes_exactly(straight_and_resumed):
 @pytest.mark.parametrize("variant", ["td3", "ddpg"])
 def test_learns_pendulum(tmp_path, variant):
     # Untrained (and uniformly random) policies score about -1200 to -1500 on Pendulum-v1. For 64-unit layers
-    # the fused fp32 kernels are the fastest path (bf16, the default, pays off from ~256 units; the delay and
-    # resume tests run it).
+    # the fused fp32 kernels are the fastest path (bf16, auto's choice where the CPU has it, pays off from ~256
+    # units; the delay and resume tests run auto).
     cfg = load_config("pendulum", ["algo=td3", *(DDPG if variant == "ddpg" else []), "algo.hidden_sizes=[64,64]",
                                    "algo.precision=fp32-fused",
                                    "algo.batch_size=128", "algo.learning_starts=1000", "run.total_steps=6000",
@@ -176,7 +176,7 @@ def test_hand_written_update_matches_the_reference(variant):
     _assert_same_td3_steps(*_td3_pair(variant))
 
 
-@pytest.mark.skipif(not __import__("softac.algos.compiled", fromlist=["x"]).compiler_available(),
+@pytest.mark.skipif(not __import__("softac.fast.compiled", fromlist=["x"]).compiler_available(),
                     reason="torch.compile needs a C++ compiler")
 def test_compiled_update_matches_the_reference():
     ref, fast = _td3_pair("td3", compile="on")

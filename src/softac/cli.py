@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import re
+import select
 import sys
 import typing
 from pathlib import Path
@@ -44,7 +46,15 @@ def cmd_train(args) -> None:
     print(f"final eval: {format_eval(res.final_eval)}")
 
 
+def _import_env_modules(args) -> None:
+    """``--import`` for the commands that open a saved run (its config may not name the modules)."""
+    from softac.envs.make import import_env_modules
+
+    import_env_modules(args.imports)
+
+
 def cmd_eval(args) -> None:
+    _import_env_modules(args)
     from softac.policy import load_learner
     from softac.train.evaluate import evaluate, format_eval
 
@@ -54,6 +64,7 @@ def cmd_eval(args) -> None:
 
 
 def cmd_video(args) -> None:
+    _import_env_modules(args)
     from softac.policy import load_learner
     from softac.video import record
 
@@ -68,7 +79,7 @@ def cmd_plot(args) -> None:
     from softac.plot import plot_runs
 
     try:
-        out = plot_runs(args.runs, Path(args.out), args.title)
+        out = plot_runs(args.runs, Path(args.out), args.title, labels=args.labels)
     except FileNotFoundError as e:
         raise C.ConfigError(str(e)) from None
     print(f"wrote {out}")
@@ -86,7 +97,8 @@ def cmd_presets(args) -> None:
 
 
 def cmd_keys(args) -> None:
-    sections = {"env": C.EnvConfig, "env.parking": C.ParkingConfig, "buffer": C.BufferConfig, "run": C.RunConfig,
+    sections = {"env": C.EnvConfig, **{f"env.{name}": cls for name, cls in C.TASK_OPTIONS.items()},
+                "buffer": C.BufferConfig, "run": C.RunConfig,
                 **{f"algo ({name})": cls for name, cls in C.ALGO_CONFIGS.items()}}
     for title, cls in sections.items():
         prefix = title.split()[0]
@@ -98,6 +110,7 @@ def cmd_keys(args) -> None:
 
 
 def cmd_export(args) -> None:
+    _import_env_modules(args)
     from softac.export import export_onnx
 
     info = export_onnx(args.run, args.out)
@@ -106,6 +119,7 @@ def cmd_export(args) -> None:
 
 
 def cmd_inspect(args) -> None:
+    _import_env_modules(args)
     from softac.inspect import inspect_run
 
     paths = inspect_run(args.run, args.frames, args.out, args.seed)
@@ -128,6 +142,12 @@ def cmd_compare(args) -> None:
                          f"run the same command again to retry them")
 
 
+def _imports_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first (it registers your env); repeatable. For train and compare the same "
+                        "as env.imports=[MODULE, ...], so the run's config keeps it")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -138,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run from its last checkpoint")
     t.add_argument("--force", action="store_true", help="overwrite an existing run directory")
     t.add_argument("--run-dir", help="run directory (default runs/<env>__<algo>__<seed>__<time>)")
+    _imports_option(t)
     t.set_defaults(fn=cmd_train)
 
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
@@ -145,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=10_000_000, help="first episode seed")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
+    _imports_option(e)
     e.set_defaults(fn=cmd_eval)
 
     v = sub.add_parser("video", help="write an mp4 or gif of the policy")
@@ -153,12 +175,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--episodes", type=int, default=1)
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--fps", type=int, default=50)
+    _imports_option(v)
     v.set_defaults(fn=cmd_video)
 
     pl = sub.add_parser("plot", help="PNG learning curves (mean ± std over seeds) against steps and wall time")
     pl.add_argument("runs", nargs="+", help="run directories")
     pl.add_argument("--out", default="curves.png")
     pl.add_argument("--title")
+    pl.add_argument("--labels", nargs="+", help="one legend label per curve, in the order of the runs' groups "
+                    "(the seeds of one setting are one curve); default: the config keys that differ")
     pl.set_defaults(fn=cmd_plot)
 
     cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table and one PNG")
@@ -170,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "experiment's; the table still covers every seed with an evaluation")
     cp.add_argument("--learners", nargs="+", help="start only these learners' runs; the table still covers every "
                     "run with an evaluation")
+    _imports_option(cp)
     cp.set_defaults(fn=cmd_compare)
 
     pr = sub.add_parser("presets", help="list the presets, one line each")
@@ -181,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="write the actor alone with its encoder as ONNX, checked with onnxruntime")
     ex.add_argument("run", help="run directory or checkpoint file")
     ex.add_argument("--out", help="output .onnx file (default RUN/actor.onnx)")
+    _imports_option(ex)
     ex.set_defaults(fn=cmd_export)
 
     ins = sub.add_parser("inspect", help="PNGs of the CNN's feature maps / the ViT's attention over the agent's frames")
@@ -188,10 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--frames", type=int, default=8, help="steps of the deterministic policy to picture")
     ins.add_argument("--out", help="output folder (default RUN/inspect)")
     ins.add_argument("--seed", type=int, default=0)
+    _imports_option(ins)
     ins.set_defaults(fn=cmd_inspect)
     return p
 
 
+_OVERRIDE_COMMANDS = ("train", "compare")  # the subcommands with a key=value `overrides` positional
 _OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
 
 
@@ -216,21 +245,43 @@ def parse_args(argv=None) -> argparse.Namespace:
     argv = list(sys.argv[1:] if argv is None else argv)
     takes_value = _one_value_options(p)
     overrides, rest = [], []
+    # Only the commands that take overrides have key=value pulled out (`softac plot --labels alpha=0.2` is a label).
+    takes_overrides = bool(argv) and argv[0] in _OVERRIDE_COMMANDS
     for i, tok in enumerate(argv):
         follows_option = i > 0 and argv[i - 1] in takes_value
-        (overrides if i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
+        (overrides if takes_overrides and i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
     args = p.parse_args(rest)
+    if getattr(args, "imports", None):
+        if hasattr(args, "overrides"):  # train, compare: into the config, so resumes and subprocesses see them
+            overrides.append(f"env.imports=[{', '.join(args.imports)}]")
     if overrides:
-        if not hasattr(args, "overrides"):
-            p.error(f"unrecognized arguments: {' '.join(overrides)} ({args.command} takes no key=value overrides)")
         args.overrides = [*args.overrides, *overrides]
     return args
+
+
+def _stdout_closed() -> bool:
+    """Whether the reader of stdout has gone (`softac keys | head`): a pipe with no reader polls as an error.
+    A broken pipe to an env's worker process is not that, and keeps its traceback."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll() (Windows), or stdout is no file
+        return False
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         args.fn(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit where nothing can catch it
+    except BrokenPipeError:
+        if not _stdout_closed():
+            raise
+        # The reader took what it wanted. The output still buffered goes nowhere instead of raising again at exit;
+        # 141 = 128 + SIGPIPE, what a shell reports for a writer its pipe's reader left.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (C.ConfigError, CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -5,10 +5,11 @@ Each run has one thread unless the file or the command line sets ``run.threads``
 An experiment file names the runs; every run is an ordinary ``softac train`` run directory under
 ``out_dir/<learner>[__<setting>]/seed<k>``, so an interrupted comparison resumes: finished runs are
 skipped, runs with a checkpoint are resumed, the rest start afresh. The table (Markdown and CSV)
-gives per learner the final eval return mean ± std over seeds, the final success rate, crash rate and
-episode length where the task has them, env steps to reach the threshold, wall time, steps/s and the
-last training losses; ``comparison.png`` has every eval curve against env steps and against wall time,
-``comparison_training.png`` the training episodes' returns and lengths, eval success and each loss.
+gives per learner the final eval return mean ± std over seeds, the final episode length and the episode
+metrics the runs' task declares (success rate, crash rate, ...: ``RUN/env_spec.yaml``), env steps to reach
+the threshold, wall time, steps/s and the last training losses; ``comparison.png`` has every eval curve
+against env steps and against wall time, ``comparison_training.png`` the training episodes' returns and
+lengths, each declared eval metric and each loss.
 
     description: ...
     compare:
@@ -41,7 +42,7 @@ import yaml
 
 from softac import config as C
 from softac.log import read_csv
-from softac.train.evaluate import EPISODE_END_INFO
+from softac.envs.tasks import declared_metrics
 
 COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings"}
 LEARNER_KEYS = {"preset", "overrides"}
@@ -292,17 +293,18 @@ def _last(rows: list[dict], key: str) -> float:
 def summarize(exp: Experiment) -> list[dict]:
     """One row per learner (x setting): figures over the seeds that have at least one evaluation.
 
-    Besides the return: the final evaluation's success rate, crash rate and episode length where the task
-    reports them, and each training loss's last logged value (report 002 compares losses, returns and
-    episode lengths)."""
+    Besides the return: the final evaluation's episode length and the metrics the runs declare (success rate,
+    crash rate, ... where the task reports them), and each training loss's last logged value (report 002
+    compares losses, returns and episode lengths)."""
     table = []
     for label in exp.labels:
-        runs = []  # (seed, eval rows, train rows) of each seed with at least one evaluation
+        runs, dirs = [], []  # (seed, eval rows, train rows) of each seed with at least one evaluation; its run dir
         for job in (j for j in exp.jobs if j.label == label):
             evals = read_csv(job.run_dir / "eval.csv") if (job.run_dir / "eval.csv").exists() else []
             if evals:
                 train_rows = read_csv(job.run_dir / "train.csv") if (job.run_dir / "train.csv").exists() else []
                 runs.append((job.seed, evals, train_rows))
+                dirs.append(job.run_dir)
         if not runs:
             continue
         last_eval = [evals[-1] for _, evals, _ in runs]
@@ -321,7 +323,7 @@ def summarize(exp: Experiment) -> list[dict]:
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
         row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
-        for key in ("length_mean", *EPISODE_END_INFO.values()):
+        for key in ("length_mean", *(m.name for m in declared_metrics(dirs))):
             if any(key in e for e in last_eval):
                 row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
         row.update(wall_time_s=float(np.mean(times)), steps_per_s=float(np.mean(rates)))
@@ -335,16 +337,26 @@ def summarize(exp: Experiment) -> list[dict]:
     return table
 
 
+def _column(metric) -> str:
+    """A metric's column: its label, marked as the final evaluation's (a note in brackets the label has joins it:
+    "CarRacing-v3 score (final eval, the task's endings)")."""
+    name, _, note = metric.label.partition(" (")
+    return f"{name} (final eval, {note}" if note else f"{metric.label} (final eval)"
+
+
 def _markdown(exp: Experiment, table: list[dict]) -> str:
     thr = exp.threshold is not None
     has = lambda key: any(key in r for r in table)
     pct = lambda v: "—" if math.isnan(v) else f"{100 * v:.0f} %"
     head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)",
             f"mean of the last {RECENT_EVALS} evals (± std over seeds)"]
-    head += ["success (final eval)"] if has("final_success_rate") else []
-    head += ["crashes (final eval)"] if has("final_crash_rate") else []
+    # The rates the runs declare, the episode length, then their other figures (CarRacing-v3's score).
+    metrics = declared_metrics(j.run_dir for j in exp.jobs if (j.run_dir / "eval.csv").exists())
+    rates = [m for m in metrics if m.percent and has(f"final_{m.name}")]
+    figures = [m for m in metrics if not m.percent and has(f"final_{m.name}")]
+    head += [_column(m) for m in rates]
     head += ["episode length (final eval)"] if has("final_length_mean") else []
-    head += ["CarRacing-v3 score (final eval, the task's endings)"] if has("final_carracing_score") else []
+    head += [_column(m) for m in figures]
     head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
     head += ["wall time per run", "steps/s", "last training losses"]
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
@@ -363,10 +375,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{span}{partial}",
                  f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}",
                  f"{r['recent_return_mean']:.1f} ± {r['recent_return_std']:.1f}"]
-        for key in ("final_success_rate", "final_crash_rate"):
-            if has(key):
-                cells.append(pct(r.get(key, math.nan)))
-        for key in ("final_length_mean", "final_carracing_score"):
+        cells += [pct(r.get(f"final_{m.name}", math.nan)) for m in rates]
+        for key in ("final_length_mean", *(f"final_{m.name}" for m in figures)):
             if has(key):
                 value = r.get(key, math.nan)
                 cells.append("—" if math.isnan(value) else f"{value:.1f}")

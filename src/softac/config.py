@@ -18,7 +18,8 @@ from typing import Any, Literal, Optional
 
 import yaml
 
-EXPERIMENTS_DIR = Path(__file__).resolve().parents[2] / "experiments"
+# The presets ship inside the package (a wheel has them too); the repository's experiments/ links here.
+EXPERIMENTS_DIR = Path(__file__).resolve().parent / "presets"
 
 
 class ConfigError(ValueError):
@@ -53,9 +54,78 @@ class ParkingConfig:
 
 
 @dataclass(frozen=True)
+class BipedalConfig:
+    """BipedalWalker's options (report 003): ``env.bipedal.*``, for BipedalWalker-v3 and BipedalWalkerHardcore-v3."""
+
+    refined_reward: bool = False
+    """Report 003's refined reward for training: a fall gives -10, every other reward is x10 (evaluations report
+    the env's own reward)."""
+    terrain: Literal["random", "fixed"] = "random"
+    """A new random terrain each episode, or one fixed terrain (report 003)."""
+    terrain_seed: int = 0
+    """The seed k of the fixed terrain when ``terrain: fixed``."""
+
+
+@dataclass(frozen=True)
+class RacingConfig:
+    """softac/Racing-v0's options (report 000): ``env.racing.*``."""
+
+    size: int = bounded(64, 8)
+    """Side of the agent's square view in pixels: the ``image`` leaf is ``[frame_stack, size, size]`` uint8."""
+    frame_stack: int = bounded(4, 1)
+    """Grayscale frames in the ``image`` leaf, newest last."""
+    view: float = bounded(50.0, 0.0, lo_open=True)
+    """Side of the square of track the view covers, in CarRacing's world units (the car sits 3/4 down it)."""
+    action_repeat: int = bounded(1, 1)
+    """Physics frames (of 1/50 s) each action is held for; report 000's presets use 2."""
+    tile_reward: float = 1.0
+    """Reward per track tile (checkpoint) passed since the previous step."""
+    time_penalty: float = bounded(0.05, 0.0)
+    """Reward subtracted every step."""
+    offroad_penalty: float = bounded(0.5, 0.0)
+    """Reward subtracted at every step with all four wheels off the road."""
+    offroad_limit: int = bounded(50, 1)
+    """The episode ends (a failure) after this many steps off the road in a row."""
+    no_progress_limit: int = bounded(100, 1)
+    """The episode ends (a failure) after this many steps without a new tile, as tmrl ends a stalled one."""
+    max_frames: int = bounded(1000, 1)
+    """Time limit in physics frames (a truncation: CarRacing-v3's 1000)."""
+    map_resolution: float = bounded(2.0, 0.0, lo_open=True)
+    """Pixels per world unit of the track map each view is sampled from."""
+    lap_complete_percent: float = bounded(0.95, 0.0, 1.0, lo_open=True)
+    """Fraction of the track's tiles to visit for a lap (CarRacing-v3's 0.95)."""
+    rules: Literal["softac", "carracing"] = "softac"
+    """``softac``: the reward and endings above. ``carracing``: CarRacing-v3's own score as the reward and only its
+    endings (lap, leaving the playfield, 1000 frames), to score a policy as published results are."""
+    render_size: int = bounded(256, 8)
+    """Side in pixels of the frames rendered for videos."""
+    features: Optional[Literal["vit"]] = None
+    """``vit`` adds the leaf ``features``: each frame's tokens from a frozen ViT (DINO, report 000 §3.5); null: no."""
+    vit_path: Optional[str] = None
+    """A local Hugging Face model directory (``facebook/dino-vits16`` or ``facebook/dinov2-small``) or weights
+    file; null uses a randomly initialised ``vit_arch`` backbone and says so."""
+    vit_arch: Literal["dino-vits16", "dinov2-small", "tiny"] = "dino-vits16"
+    """The backbone's shape: DINO ViT-S/16, DINOv2 ViT-S/14, or a 2-block ViT for tests."""
+    vit_block: int = -1
+    """The block whose output tokens are taken (report 000 hooks one; negative counts from the last)."""
+    vit_pool: int = bounded(2, 1)
+    """The patch tokens are average-pooled to vit_pool x vit_pool, kept with the CLS token (1 + vit_pool^2 tokens)."""
+    vit_size: Optional[int] = bounded(None, 1)
+    """Frames are resized to this before the ViT (at least its patch size); null keeps the frame's size."""
+    vit_dtype: Literal["auto", "bf16", "fp32"] = "auto"
+    """The backbone's weights and compute while collecting: ``auto`` is bf16 where the CPU has native bf16 matmuls
+    (about half the time per frame), else fp32. Export and inspect run it in fp32."""
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     id: str = "Pendulum-v1"
-    """Gymnasium id (any registered env, including softac's own tasks)."""
+    """Gymnasium id: any registered env (softac's own tasks included), or ``module:Env-vN``, which imports
+    ``module`` (it registers the env) first, as ``gymnasium.make`` does."""
+    imports: tuple[str, ...] = ()
+    """Modules imported before the env is made, in every process that makes one (train, eval, video, export,
+    inspect, compare's runs, async env workers): where the user's own envs and wrappers are registered.
+    Looked for on sys.path, then in the working directory."""
     max_episode_steps: Optional[int] = bounded(None, 1)
     """Time limit in env steps; null keeps the env's own limit."""
     n_envs: int = bounded(1, 1)
@@ -64,42 +134,108 @@ class EnvConfig:
     """Off-policy learners: step the envs in their own process(es) while the learner's update runs, so
     an env step costs only its round trip (the update then samples the replay without the step in
     flight). Pays off only where an env step costs well over the ~0.3 ms round trip (BENCHMARKS.md)."""
-    refined_reward: bool = False
-    """Report 003's refined reward (BipedalWalker): a fall gives -10, every other reward is x10."""
-    terrain: Literal["random", "fixed"] = "random"
-    """BipedalWalker terrain (report 003): a new random terrain each episode, or one fixed terrain."""
-    terrain_seed: int = 0
-    """The seed k of the fixed terrain when ``terrain: fixed``."""
     kwargs: dict = field(default_factory=dict)
-    """Extra keyword arguments passed to ``gymnasium.make`` (e.g. ``{hardcore: true}``)."""
+    """Extra keyword arguments passed to ``gymnasium.make`` (e.g. ``{hardcore: true}``); softac's own tasks take
+    their options in their sections below."""
+    bipedal: BipedalConfig = field(default_factory=BipedalConfig)
+    """BipedalWalker options (``env.id: BipedalWalker-v3`` or ``BipedalWalkerHardcore-v3``, report 003)."""
     parking: ParkingConfig = field(default_factory=ParkingConfig)
     """highway-env parking options (``env.id: parking-v0``, report 002)."""
+    racing: RacingConfig = field(default_factory=RacingConfig)
+    """Racing options (``env.id: softac/Racing-v0``, report 000)."""
+
+
+# The sections of task options in EnvConfig: each applies to its family of envs only (softac.envs.tasks); set as
+# null in a file, a section takes its defaults (to drop options the preset it extends sets).
+TASK_OPTIONS: dict[str, type] = {"bipedal": BipedalConfig, "parking": ParkingConfig, "racing": RacingConfig}
+
+
+def own_default(base, name: str, default):
+    """A learner's own default for the setting ``name`` that ``base`` declares: the base's type, range and
+    docstring, only the value changed (the annotation is repeated because dataclasses need it)."""
+    return field(default=default, metadata=base.__dataclass_fields__[name].metadata)
 
 
 @dataclass(frozen=True)
-class SACConfig:
-    name: Literal["sac"] = "sac"
-    """The learner."""
+class LearnerConfig:
+    """What every learner has: its name and the discount."""
+
+    name: str
+    """The learner (``algo.name``)."""
     gamma: float = bounded(0.99, 0.0, 1.0)
     """Discount factor gamma."""
+
+
+@dataclass(frozen=True)
+class NeuralLearnerConfig(LearnerConfig):
+    """The settings of every learner with networks (SAC, TD3, PPO), declared once: one type, range, docstring and
+    default each. A learner that needs another default says so with ``own_default``."""
+
+    batch_size: int = bounded(256, 1)
+    """Transitions per gradient step (PPO: per minibatch of the rollout)."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the actor and the critics (PPO: of the policy and the value function; report 002's
+    PPO uses 512, 256)."""
+    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
+    """Hidden activation (report 002's PPO uses tanh)."""
+    actor_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the actor (PPO: the policy) reads; null means all leaves."""
+    critic_keys: Optional[tuple[str, ...]] = None
+    """Observation leaves the critics (PPO: the value function) read; null means all leaves (asymmetric SAC: add
+    privileged ones)."""
+    cnn_channels: tuple[int, ...] = (32, 64, 64)
+    """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
+    encoder_features: int = bounded(256, 1)
+    """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
+    frames_centred: bool = False
+    """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1], so its first-layer filters see inputs of
+    both signs (on [0, 1] frames most of them died early in training); the pixel presets turn it on, off keeps older
+    runs' behaviour. Only the CNN reads it, so a learner that reads no image frame stack is refused."""
+    precision: Literal["auto", "bf16", "fp32-fused", "fp32"] = "auto"
+    """The update's matmuls: ``bf16`` (fused MLP kernels in bfloat16 on AMX/AVX-512-BF16, fp32 master weights,
+    gradients and losses; SAC runs its CNNs' convolutions in bf16 too), ``fp32-fused`` (the same kernels in float32:
+    the fastest choice on CPUs without bfloat16 units), ``fp32`` (plain autograd modules in float32, the reference
+    path). ``auto`` resolves per learner, in one place (softac.fast.resolve_precision): SAC and TD3 take bf16 where
+    the CPU has native bfloat16 matmuls, else fp32-fused; PPO takes fp32-fused, because its rollout computes the
+    stored log-probs in fp32 and the update's must agree with them. Env-step actions always use the plain fp32
+    layers."""
+    compile: Literal["auto", "on", "off"] = "auto"
+    """Compile the hand-written update (state-vector tasks on the fused path; PPO's on fp32-fused) with
+    torch.compile: Inductor turns the small ops around the matmuls into a few C++ kernels, ~1.5x faster on this CPU,
+    after a one-off compile of ~15 s (cached on disk). ``auto``: compiled when the run makes enough updates to pay
+    that back (SAC, TD3: 10k updates; PPO: 50k minibatch steps); ``on`` always (it needs a C++ compiler); ``off``:
+    eager."""
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig(NeuralLearnerConfig):
+    """What the replay learners (SAC, TD3) share: critics with Polyak targets, two Adams, the update schedule."""
+
     tau: float = bounded(0.005, 0.0, 1.0, lo_open=True)
-    """Polyak coefficient: target <- (1 - tau) target + tau online (report 001's polyak p = 1 - tau)."""
+    """Polyak coefficient of the targets: target <- (1 - tau) target + tau online (report 001's polyak p = 1 - tau)."""
     lr_actor: float = bounded(3e-4, 0.0, lo_open=True)
     """Adam learning rate of the actor."""
     lr_critic: float = bounded(3e-4, 0.0, lo_open=True)
     """Adam learning rate of the critics."""
+    n_critics: int = bounded(2, 1)
+    """Critics in the ensemble (report 001 uses 2; TD3's twin critics are 2, DDPG has 1)."""
+    aggregation: Literal["min", "mean", "median"] = "min"
+    """How the target (and SAC's actor loss) aggregates the critics (report 001 compares the three; TD3's clipped
+    double Q is min)."""
+    learning_starts: int = bounded(5000, 0)
+    """Uniform random actions, and no updates, until this many env steps."""
+    update_every: int = bounded(1, 1)
+    """Run the updates every K env steps (K * gradient_steps updates each time)."""
+    gradient_steps: int = bounded(1, 1)
+    """Gradient steps per env step (TD3: critic steps; its actor steps once every policy_delay of them)."""
+
+
+@dataclass(frozen=True)
+class SACConfig(OffPolicyConfig):
+    name: Literal["sac"] = "sac"
+    """The learner."""
     lr_alpha: float = bounded(3e-4, 0.0, lo_open=True)
     """Adam learning rate of log(alpha) when alpha is learned."""
-    batch_size: int = bounded(256, 1)
-    """Transitions per gradient step."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of actor and critics."""
-    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
-    """Hidden activation."""
-    n_critics: int = bounded(2, 1)
-    """Critics in the ensemble (report 001 uses 2)."""
-    aggregation: Literal["min", "mean", "median"] = "min"
-    """How the target (and the actor's Q) aggregates the critics (report 001 compares the three)."""
     alpha: float = bounded(0.2, 0.0)
     """Temperature: fixed value (SAC v1) or initial value when learned (SAC v2)."""
     learn_alpha: bool = True
@@ -116,42 +252,14 @@ class SACConfig:
     """Lower clamp of the actor's log sigma."""
     log_std_max: float = 2.0
     """Upper clamp of the actor's log sigma."""
-    learning_starts: int = bounded(5000, 0)
-    """Uniform random actions, and no updates, until this many env steps."""
-    update_every: int = bounded(1, 1)
-    """Run the updates every K env steps (K * gradient_steps updates each time)."""
-    gradient_steps: int = bounded(1, 1)
-    """Gradient steps per env step."""
-    actor_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the actor reads; null means all leaves."""
-    critic_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the critics read; null means all leaves (asymmetric SAC: add privileged ones)."""
     share_encoder: bool = True
     """Actor and critics read an image (or ViT-feature) leaf through one encoder, trained by the critic loss
     (report 000 §3.3); off gives each network its own encoder."""
     actor_encoder_grad: bool = False
     """With a shared encoder, the actor loss trains it too; off, the actor reads its features detached."""
-    cnn_channels: tuple[int, ...] = (32, 64, 64)
-    """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
-    encoder_features: int = bounded(256, 1)
-    """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
-    frames_centred: bool = False
-    """The CNN reads frames as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1], so its first-layer filters see inputs of
-    both signs (on [0, 1] frames most of them died early in training); the pixel presets turn it on, off keeps older
-    runs' behaviour. Only the CNN reads it, so a learner that reads no image frame stack is refused."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""
-    precision: Literal["auto", "bf16", "fp32-fused", "fp32"] = "auto"
-    """The update's fast path or the reference: ``bf16`` (fused MLP kernels, bfloat16 matmuls on AMX/AVX-512-BF16,
-    fp32 master weights, gradients and losses), ``fp32-fused`` (the same kernels in float32: the fastest choice
-    on CPUs without bfloat16 units), ``fp32`` (plain autograd modules in float32, the reference path);
-    ``auto`` is bf16 where the device has native bfloat16 matmuls, else fp32-fused."""
-    compile: Literal["auto", "on", "off"] = "auto"
-    """Compile the hand-written update (state-vector tasks on the fused path) with torch.compile: Inductor turns
-    the small ops around the matmuls into a few C++ kernels, ~1.5x faster on this CPU, after a one-off compile of
-    ~15 s (cached on disk). ``auto``: compiled when the run makes at least 10k updates; ``on`` always (it needs a
-    C++ compiler); ``off``: eager."""
 
 
 @dataclass(frozen=True)
@@ -201,31 +309,13 @@ class RunConfig:
     compilation of those clips labelled with the episode number (RUN/videos/); 0 records none."""
 
 
-ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig}
-
-
 @dataclass(frozen=True)
-class TD3Config:
+class TD3Config(OffPolicyConfig):
     name: Literal["td3"] = "td3"
     """The learner: TD3 (Fujimoto et al. 2018); DDPG is the setting n_critics=1, policy_delay=1, target_noise=0."""
-    gamma: float = bounded(0.99, 0.0, 1.0)
-    """Discount factor gamma."""
-    tau: float = bounded(0.005, 0.0, 1.0, lo_open=True)
-    """Polyak coefficient of the actor and critic targets (report 001's polyak p = 1 - tau)."""
-    lr_actor: float = bounded(1e-3, 0.0, lo_open=True)
-    """Adam learning rate of the actor."""
-    lr_critic: float = bounded(1e-3, 0.0, lo_open=True)
-    """Adam learning rate of the critics."""
-    batch_size: int = bounded(256, 1)
-    """Transitions per gradient step."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of actor and critics."""
-    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
-    """Hidden activation."""
-    n_critics: int = bounded(2, 1)
-    """Critics (TD3: 2, twin critics with a min target; DDPG: 1)."""
-    aggregation: Literal["min", "mean", "median"] = "min"
-    """How the target aggregates the critics (TD3's clipped double Q is min)."""
+    lr_actor: float = own_default(OffPolicyConfig, "lr_actor", 1e-3)
+    lr_critic: float = own_default(OffPolicyConfig, "lr_critic", 1e-3)
+    learning_starts: int = own_default(OffPolicyConfig, "learning_starts", 10000)
     policy_delay: int = bounded(2, 1)
     """Actor and target updates once every d critic updates (TD3: 2; DDPG: 1)."""
     target_noise: float = bounded(0.2, 0.0)
@@ -242,38 +332,21 @@ class TD3Config:
     """OU long-run mean mu."""
     ou_dt: float = bounded(1e-2, 0.0, lo_open=True)
     """OU time step dt (the noise state is reset to mu at each episode start)."""
-    learning_starts: int = bounded(10000, 0)
-    """Uniform random actions, and no updates, until this many env steps."""
-    update_every: int = bounded(1, 1)
-    """Run the updates every K env steps (K * gradient_steps updates each time)."""
-    gradient_steps: int = bounded(1, 1)
-    """Critic gradient steps per env step."""
-    actor_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the actor reads; null means all leaves."""
-    critic_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the critics read; null means all leaves."""
-    precision: Literal["bf16", "fp32-fused", "fp32"] = "bf16"
-    """Matmuls of the update as SAC's: fused MLP kernels in bf16 (fp32 masters, outputs and losses), fused in fp32,
-    or plain fp32 autograd (the reference). Env-step actions always use the plain fp32 layers."""
-    compile: Literal["auto", "on", "off"] = "auto"
-    """As SAC's: compile the hand-written update (state-vector tasks on the fused path) with torch.compile.
-    ``auto``: when the run makes at least 10k updates; ``on`` always (it needs a C++ compiler); ``off``: eager."""
 
 
 @dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(NeuralLearnerConfig):
     name: Literal["ppo"] = "ppo"
     """The learner: PPO with the clipped surrogate (Schulman et al. 2017); envs: env.n_envs through the vector API."""
-    gamma: float = bounded(0.99, 0.0, 1.0)
-    """Discount factor gamma."""
+    batch_size: int = own_default(NeuralLearnerConfig, "batch_size", 64)
+    hidden_sizes: tuple[int, ...] = own_default(NeuralLearnerConfig, "hidden_sizes", (64, 64))
+    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = own_default(NeuralLearnerConfig, "activation", "tanh")
     gae_lambda: float = bounded(0.95, 0.0, 1.0)
     """GAE lambda (1: Monte-Carlo advantages, 0: one-step TD errors)."""
     lr: float = bounded(3e-4, 0.0, lo_open=True)
     """Adam learning rate of policy and value function (one optimizer, one combined loss)."""
     n_steps: int = bounded(2048, 1)
     """Env steps per env in each rollout (a rollout holds n_steps x env.n_envs transitions)."""
-    batch_size: int = bounded(64, 1)
-    """Transitions per minibatch."""
     n_epochs: int = bounded(10, 1)
     """Passes over each rollout."""
     clip_range: float = bounded(0.2, 0.0, lo_open=True)
@@ -288,10 +361,6 @@ class PPOConfig:
     """Gradients are clipped to this global norm; null disables clipping."""
     normalize_advantage: bool = True
     """Normalise advantages to zero mean, unit std within each minibatch."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of the policy and the value function (report 002: 512, 256)."""
-    activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "tanh"
-    """Hidden activation (tanh as in report 002)."""
     tanh_mean: bool = False
     """Squash the Gaussian mean with tanh (report 002's tanh-scaled output layer)."""
     log_std_init: float = 0.0
@@ -304,24 +373,14 @@ class PPOConfig:
     """Normalised observations are clipped to [-c, c]."""
     clip_reward: float = bounded(10.0, 0.0, lo_open=True)
     """Normalised rewards are clipped to [-c, c]."""
-    actor_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the policy reads; null means all leaves."""
-    critic_keys: Optional[tuple[str, ...]] = None
-    """Observation leaves the value function reads; null means all leaves."""
-    precision: Literal["fp32-fused", "bf16", "fp32"] = "fp32-fused"
-    """Matmuls of the minibatch updates: fused MLP kernels in fp32 or bf16, or plain fp32 autograd; rollouts
-    always use the plain fp32 layers (so the stored log-probs and the update's agree to rounding in fp32)."""
-    compile: Literal["auto", "on", "off"] = "auto"
-    """As SAC's: compile the hand-written minibatch step (state-vector tasks, fp32-fused) with torch.compile.
-    ``auto``: when the run makes at least 50k minibatch steps; ``on`` always (it needs a C++ compiler); ``off``."""
 
 
+# SARSA has a discount and no networks: it takes LearnerConfig alone, so that `softac keys` lists no batch, layer,
+# precision or compile settings it would ignore, and switching a preset to `algo=sarsa` keeps none of them.
 @dataclass(frozen=True)
-class SARSAConfig:
+class SARSAConfig(LearnerConfig):
     name: Literal["sarsa"] = "sarsa"
     """The learner: linear semi-gradient SARSA on one-hot binned states (report 002's feature association)."""
-    gamma: float = bounded(0.99, 0.0, 1.0)
-    """Discount factor gamma."""
     lr: float = bounded(0.1, 0.0, lo_open=True)
     """Step size alpha of the semi-gradient update w <- w + alpha delta x."""
     bins: int = bounded(10, 2)
@@ -346,7 +405,7 @@ class SARSAConfig:
     """Refuse settings whose weight table (bins^dims x actions x 4 bytes) would exceed this."""
 
 
-ALGO_CONFIGS.update({"td3": TD3Config, "ppo": PPOConfig, "sarsa": SARSAConfig})
+ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig, "td3": TD3Config, "ppo": PPOConfig, "sarsa": SARSAConfig}
 
 
 @dataclass(frozen=True)
@@ -368,13 +427,16 @@ class Config:
 
 # --------------------------------------------------------------------------- building
 def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass, read from its source."""
-    tree = ast.parse(inspect.getsource(cls))
-    body = tree.body[0].body
+    """The docstring under each field of a dataclass, read from its source and its bases' (where a class and
+    its base both document a field, the class's own docstring wins)."""
     docs = {}
-    for node, nxt in zip(body, body[1:] + [None]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    for klass in reversed(cls.__mro__):
+        if "__dataclass_fields__" not in vars(klass):
+            continue
+        body = ast.parse(inspect.getsource(klass)).body[0].body
+        for node, nxt in zip(body, body[1:] + [None]):
+            if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant):
+                docs[node.target.id] = " ".join(str(nxt.value.value).split())
     return docs
 
 
@@ -511,12 +573,96 @@ def to_dict(obj) -> Any:
     return obj
 
 
+# --------------------------------------------------------------------------- env keys of older versions
+# Presets, YAML files, saved run configs and checkpoints of older versions name some env keys otherwise; they
+# keep loading, moved into their sections when the config is built. Keys that moved out of the env section:
+MOVED_ENV_KEYS = {"refined_reward": "bipedal", "terrain": "bipedal", "terrain_seed": "bipedal"}
+# The env whose options were gymnasium.make keyword arguments (env.kwargs) and are a typed section now:
+KWARGS_MOVED_TO = {"softac/Racing-v0": "racing"}
+
+
+def _env_id(*configs) -> str:
+    """The env id the first of ``configs`` (raw mappings) that names one names, else the default."""
+    for data in configs:
+        env = data.get("env") if isinstance(data, dict) else None
+        if isinstance(env, dict) and isinstance(env.get("id"), str):
+            return env["id"]
+    return EnvConfig.id
+
+
+def _moved_env(env: dict, env_id: str) -> tuple[dict, Optional[str]]:
+    """A raw env section with the keys of older versions moved into their sections, and the section that took
+    ``env.kwargs`` (None if none did). An older key and its new name set to different values is an error."""
+    env = dict(env)
+    moved = {(section, old): (f"env.{old}", env.pop(old)) for old, section in MOVED_ENV_KEYS.items() if old in env}
+    took_kwargs = KWARGS_MOVED_TO.get(env_id)
+    if took_kwargs and isinstance(env.get("kwargs"), dict) and env["kwargs"]:
+        moved.update({(took_kwargs, k): (f"env.kwargs.{k}", v) for k, v in env.pop("kwargs").items()})
+    else:
+        took_kwargs = None
+    for (section, name), (old, value) in moved.items():
+        target = env.get(section, {})
+        if not isinstance(target, dict):
+            raise ConfigError(f"env.{section}: expected a mapping of keys, got {target!r}")
+        if name in target and target[name] != value:
+            raise ConfigError(f"{old} is the older name of env.{section}.{name}, and the config sets both, to "
+                              f"{value!r} and {target[name]!r}: keep env.{section}.{name}")
+        env[section] = {**target, name: value}
+    return env, took_kwargs
+
+
+def _moved_keys(data: dict) -> dict:
+    """A raw config with its env keys of older versions in their sections."""
+    if not isinstance(data, dict) or not isinstance(data.get("env"), dict):
+        return data
+    env = _moved_env(data["env"], _env_id(data))[0]
+    # A section set as null in a file (after what it extends is merged) takes its defaults.
+    env.update({section: {} for section in TASK_OPTIONS if section in env and env[section] is None})
+    return {**data, "env": env}
+
+
+def _extend(base: dict, data: dict) -> dict:
+    """A file's mapping over the one it ``extends``. Its older env keys are moved first, so they override the
+    base's new ones as they overrode its old ones; its ``env.kwargs`` of the racing env replace the base's
+    section as a whole, as kwargs did."""
+    if not isinstance(data.get("env"), dict):
+        return _merge(base, data)
+    env, took_kwargs = _moved_env(data["env"], _env_id(data, base))
+    out = _merge(base, {**data, "env": env})
+    if took_kwargs:
+        out["env"][took_kwargs] = env[took_kwargs]
+    return out
+
+
+def _moved_key(path: list, env_id) -> list:
+    """The key an override of an older env key sets now (``env.terrain`` -> ``env.bipedal.terrain``)."""
+    if len(path) == 2 and path[0] == "env" and path[1] in MOVED_ENV_KEYS:
+        return ["env", MOVED_ENV_KEYS[path[1]], path[1]]
+    if path[:2] == ["env", "kwargs"] and isinstance(env_id, str) and env_id in KWARGS_MOVED_TO:
+        return ["env", KWARGS_MOVED_TO[env_id], *path[2:]]
+    return path
+
+
+def _moved_overrides(data: dict, overrides: list) -> list:
+    """Overrides of older env keys, set on their new keys (``env.kwargs.size=40`` on the racing env sets
+    ``env.racing.size``), so they override a preset's new keys as they did its old ones."""
+    parsed = [parse_override(o) if isinstance(o, str) else (str(o[0]).split("."), o[1]) for o in overrides]
+    ids = [value for path, value in parsed if path == ["env", "id"]]
+    env_id = ids[-1] if ids else _env_id(data)
+    out = []
+    for item, (path, value) in zip(overrides, parsed):
+        new = _moved_key(path, env_id)
+        out.append(item if new == path else (".".join(new), value))
+    return out
+
+
 def from_dict(data: dict) -> Config:
-    return _build(Config, data, "")
+    return _build(Config, _moved_keys(data), "")
 
 
 # --------------------------------------------------------------------------- presets, YAML, overrides
 def preset_paths() -> dict[str, Path]:
+    """The packaged presets by name, read from the installed package wherever the command runs from."""
     return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"))}
 
 
@@ -542,23 +688,35 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_raw(name_or_path: str, _seen=()) -> dict:
-    """The merged mapping of a preset name or YAML file, following ``extends: <preset>``."""
-    path = Path(name_or_path)
+def load_raw(name_or_path: str, _seen: tuple[Path, ...] = (), _asked_by: Optional[Path] = None) -> dict:
+    """The merged mapping of a preset name or YAML file, following its ``extends:``.
+
+    A name (``pendulum``) is a packaged preset. A YAML path given to a command is read from the working
+    directory; one in ``extends:`` (``base.yaml``, ``./base.yaml``, ``../common.yml``) from the folder of the
+    file that names it, so a folder of configs means the same from wherever it is run, or wherever it is moved.
+    """
     presets = preset_paths()
-    if not (path.suffix in (".yaml", ".yml") and path.exists()):
-        if name_or_path not in presets:
-            close = difflib.get_close_matches(name_or_path, list(presets), 1)
+    is_file = Path(name_or_path).suffix in (".yaml", ".yml")
+    path = _asked_by.parent / name_or_path if _asked_by is not None else Path(name_or_path)
+    if not (is_file and path.is_file()):
+        if is_file or name_or_path not in presets:
+            close = difflib.get_close_matches(Path(name_or_path).stem, list(presets), 1)
             hint = f"did you mean {close[0]!r}? " if close else ""
-            raise ConfigError(f"unknown preset or file {name_or_path!r}: {hint}run `softac presets` for the list")
+            asker = f"{_asked_by}: extends: " if _asked_by is not None else ""
+            looked = f" (no {path})" if is_file and _asked_by is not None else ""
+            raise ConfigError(f"{asker}unknown preset or file {name_or_path!r}{looked}: {hint}"
+                              f"run `softac presets` for the list")
         path = presets[name_or_path]
+    here = path.resolve()
+    if here in _seen:
+        raise ConfigError(f"{_asked_by}: 'extends' loops back to {name_or_path!r}")
     data = _read_yaml(path)
     base = data.pop("extends", None)
     if base is not None:
-        if base in _seen:
-            raise ConfigError(f"{path}: 'extends' loops back to {base!r}")
-        data = _merge(load_raw(str(base), _seen + (base,)), data)
-    return data
+        if not isinstance(base, str) or not base:
+            raise ConfigError(f"{path}: extends: expected a preset name or a YAML file, got {base!r}")
+        data = _extend(load_raw(base, _seen + (here,), path), data)
+    return _moved_keys(data)
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -575,7 +733,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def apply_overrides(data: dict, overrides) -> dict:
     """Apply ``key=value`` strings (or ``(dotted_key, value)`` pairs) to a raw config mapping."""
     data = _merge({}, data)
-    for item in overrides:
+    for item in _moved_overrides(data, list(overrides)):
         (path, value), text = (parse_override(item), item) if isinstance(item, str) else ((item[0].split("."), item[1]), item[0])
         if path == ["algo"] and isinstance(value, str):
             # Switching learner keeps the preset's settings the new learner also has.

@@ -17,7 +17,6 @@ import torch
 from torch import nn
 
 from softac.config import ConfigError
-from softac.envs import make_env
 from softac.nets.cnn import set_compute_dtype
 from softac.policy import actor_encoder
 
@@ -50,15 +49,10 @@ class DeployedActor(nn.Module):
 
 def deployed_actor(run: str | Path):
     """``(DeployedActor, example inputs, cfg)`` from a run directory or checkpoint."""
-    from softac.policy import load_learner
+    from softac.policy import load_learner, run_spec
 
-    cfg, algo, _ = load_learner(run)
-    env = make_env(cfg.env)
-    try:
-        obs, _ = env.reset(seed=0)
-        core = env.unwrapped.action_space
-    finally:
-        env.close()
+    cfg, algo, state = load_learner(run)
+    spec = run_spec(state, cfg)
     actor = copy.deepcopy(algo.actor).eval()
     for m in actor.modules():
         if hasattr(m, "use_fused"):
@@ -69,16 +63,16 @@ def deployed_actor(run: str | Path):
         raise ConfigError(f"{run}: the actor's encoder does not say which leaves it reads")
     vit = None
     if "features" in keys:
-        kw = cfg.env.kwargs
-        if kw.get("features") != "vit":
-            raise ConfigError(f"{run}: the actor reads 'features' but env.kwargs.features is not 'vit'")
-        from softac.nets.vit import FrozenViT
+        from softac.envs.racing import frozen_vit
 
-        vit = FrozenViT.build(kw.get("vit_path"), kw.get("vit_arch", "dino-vits16"), kw.get("vit_block", -1),
-                              kw.get("vit_pool", 2), kw.get("vit_size"), quiet=True).eval()
-    low, high = np.asarray(core.low, np.float32), np.asarray(core.high, np.float32)
-    model = DeployedActor(actor, keys, low, high, vit).eval()
-    example = tuple(torch.as_tensor(np.asarray(obs[k]))[None] for k in model.input_keys)
+        vit = frozen_vit(cfg.env.racing)
+        if vit is None:
+            raise ConfigError(f"{run}: the actor reads 'features' but env.racing.features is not 'vit'")
+    model = DeployedActor(actor, keys, spec.action_low, spec.action_high, vit).eval()
+    # An example observation drawn from the spec's leaves (no env is opened to export a policy).
+    space = spec.observation_space
+    space.seed(0)
+    example = tuple(torch.as_tensor(np.asarray(space[k].sample()))[None] for k in model.input_keys)
     return model, example, cfg
 
 

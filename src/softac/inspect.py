@@ -16,6 +16,7 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import ConfigError
 from softac.envs import make_env
+from softac.envs.racing import frozen_vit
 from softac.policy import actor_encoder
 
 CHANNELS = 6  # channels shown per convolution: the most active ones on that frame
@@ -30,16 +31,6 @@ def _leaf_cnns(actor) -> dict:
         if isinstance(m, NatureCNN):
             out[key] = m
     return out
-
-
-def _vit_for(cfg):
-    kw = cfg.env.kwargs
-    if kw.get("features") != "vit":
-        return None
-    from softac.nets.vit import FrozenViT
-
-    return FrozenViT.build(kw.get("vit_path"), kw.get("vit_arch", "dino-vits16"), kw.get("vit_block", -1),
-                           kw.get("vit_pool", 2), kw.get("vit_size"), quiet=True).eval()
 
 
 def _picture(path: Path, stack: np.ndarray, cnn_maps: list[np.ndarray], attention: np.ndarray | None, title: str):
@@ -83,7 +74,7 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
     if frames < 1:
         raise ConfigError(f"--frames must be >= 1, got {frames}")
     cfg, algo, state = load_learner(run)
-    cnns, vit = _leaf_cnns(algo.actor), _vit_for(cfg)
+    cnns, vit = _leaf_cnns(algo.actor), frozen_vit(cfg.env.racing)
     if not cnns and vit is None:
         raise ConfigError(f"{run}: the actor reads no image through a CNN or a ViT (its leaves: "
                           f"{', '.join(getattr(actor_encoder(algo.actor), 'keys', ()))}); nothing to picture")

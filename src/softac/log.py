@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import csv
 import time
 from pathlib import Path
@@ -85,29 +86,70 @@ class RunLogger:
 
 
 class Progress:
-    """A progress bar with steps, steps/s, the last eval return and the ETA (rich)."""
+    """A progress bar with steps, steps/s, the last eval return and the ETA (rich).
 
-    def __init__(self, total: int, start: int = 0, enabled: bool = True, label: str = "train"):
-        self.total, self.enabled = total, enabled
+    The first ``warmup`` steps (an off-policy learner's uniform random actions before its first update) run many
+    times faster than the steps that update, so the rate and the ETA count only the steps after the warm-up: a
+    rate taken over the warm-up would promise seconds where minutes are left. During the warm-up the ETA reads
+    ``-:--:-- (warm-up)``; after it, ``-:--:--`` for ``ETA_AFTER`` seconds, then the steps left at the rate of the
+    latter half of the time since the warm-up ended. That half forgets the first updates' one-off cost (a
+    ~15 s torch.compile) as the run goes on, and on a long run spans many evaluations, which recur."""
+
+    ETA_AFTER = 1.0  # seconds of updating steps before their rate is trusted
+    SAMPLES = 512  # (time, step) points kept to find the half-way one, evenly thinned
+
+    def __init__(self, total: int, start: int = 0, enabled: bool = True, label: str = "train", warmup: int = 0):
+        self.total, self.enabled, self.warmup = total, enabled, warmup
         self.t0, self.s0 = time.perf_counter(), start
+        # (time, step) since the updating steps began, oldest first; a run resumed past its warm-up begins there.
+        self._samples: list[tuple[float, int]] = [(self.t0, start)] if start >= warmup else []
+        self._spacing = 0.1
         self.bar, self._last = None, 0.0
         if enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn, TimeRemainingColumn
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn
 
             self.bar = RichProgress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                                     TextColumn("{task.fields[rate]:>6.0f} steps/s"), TextColumn("eval {task.fields[eval]}"),
-                                    TextColumn("ETA"), TimeRemainingColumn(), transient=False)
+                                    TextColumn("ETA {task.fields[eta]}"), transient=False)
             self.bar.start()
-            self.task = self.bar.add_task(label, total=total, completed=start, rate=0.0, eval="-")
+            self.task = self.bar.add_task(label, total=total, completed=start, eval="-",
+                                          **self._figures(start, self.t0))
+
+    def _record(self, now: float, step: int) -> None:
+        if self._samples and now - self._samples[-1][0] < self._spacing:
+            return
+        self._samples.append((now, step))
+        if len(self._samples) > self.SAMPLES:
+            del self._samples[1::2]  # keeps the first, where the warm-up ended
+            self._spacing *= 2
+
+    def _figures(self, step: int, now: float) -> dict:
+        """The steps/s and ETA fields at ``step`` and time ``now``: the warm-up's rate during it, else the rate
+        since the updating steps' half-way point in time."""
+        if not self._samples:
+            return {"rate": (step - self.s0) / max(now - self.t0, 1e-9), "eta": "-:--:-- (warm-up)"}
+        began = self._samples[0][0]
+        i = bisect.bisect_right(self._samples, (began + now) / 2, key=lambda sample: sample[0]) - 1
+        t, s = self._samples[max(i, 0)]
+        rate = (step - s) / max(now - t, 1e-9)
+        if step >= self.total:
+            return {"rate": rate, "eta": "0:00:00"}
+        if now - began < self.ETA_AFTER or step == s:
+            return {"rate": rate, "eta": "-:--:--"}
+        minutes, seconds = divmod(round((self.total - step) / rate), 60)
+        return {"rate": rate, "eta": f"{minutes // 60}:{minutes % 60:02d}:{seconds:02d}"}
 
     def update(self, step: int, last_eval: float | None = None) -> None:
         # Called every env step: redraw at most 10 times a second, not on the training loop's hot path.
+        if self.bar is None:
+            return
         now = time.perf_counter()
-        if self.bar is None or (now - self._last < 0.1 and step < self.total):
+        if step >= self.warmup:
+            self._record(now, step)
+        if now - self._last < 0.1 and step < self.total:
             return
         self._last = now
-        rate = (step - self.s0) / max(time.perf_counter() - self.t0, 1e-9)
-        fields = {"rate": rate}
+        fields = self._figures(step, now)
         if last_eval is not None:
             fields["eval"] = f"{last_eval:.1f}"
         self.bar.update(self.task, completed=step, **fields)

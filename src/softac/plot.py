@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from softac.config import ConfigError
 from softac.log import read_csv
 
-IGNORED = ("run.", "description")  # seeds and run bookkeeping do not make a different setting
+# What cannot change a learning curve: the seed (seeds of one setting are one curve, their spread its band), where
+# and under what name a run is written, how often it logs and checkpoints, the progress bar, a preset's prose.
+# Everything else names a curve when it differs between the plotted groups, run.total_steps and run.eval_every
+# included, and so do run.device and run.threads: the right-hand panel is wall-clock time.
+NOT_SETTINGS = ("run.seed", "run.name", "run.out_dir", "run.progress", "run.log_every", "run.checkpoint_every",
+                "buffer.save_with_checkpoint", "description", "compare")
+WRAP = 48  # characters per legend line: a long label wraps instead of being cut off
 
 
 def _flat(d, prefix=""):
@@ -18,30 +26,70 @@ def _flat(d, prefix=""):
         if isinstance(v, dict) and v and k != "kwargs":
             out.update(_flat(v, f"{prefix}{k}."))
         else:
-            out[f"{prefix}{k}"] = v if not isinstance(v, (list, dict)) else str(v)
+            out[f"{prefix}{k}"] = _text(v)
     return out
 
 
-def group_runs(run_dirs) -> dict[str, list[Path]]:
-    """Runs with the same config but for the seed form one group, labelled by what tells groups apart."""
-    cfgs = {}
+def _text(v) -> str:
+    """A value as a key=value override spells it (null, true, [256,256])."""
+    if v is None or isinstance(v, bool):
+        return {None: "null", True: "true", False: "false"}[v]
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(map(_text, v)) + "]"
+    return str(v)
+
+
+def _settings(run_dir: Path) -> dict[str, str] | None:
+    """The run's flattened config without what cannot change its curve; None for a directory without one."""
+    if not (run_dir / "config.yaml").exists():
+        return None
+    flat = _flat(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})
+    return {k: v for k, v in flat.items() if not any(k == n or k.startswith(n + ".") for n in NOT_SETTINGS)}
+
+
+def _grouped(run_dirs) -> list[tuple[dict[str, str] | None, list[Path]]]:
+    """(settings, run dirs) per group of seeds, in the order the runs are given."""
+    groups: dict = {}
     for d in map(Path, run_dirs):
         if not (d / "eval.csv").exists():
             raise FileNotFoundError(f"{d} has no eval.csv: is it a run directory with at least one evaluation?")
-        cfg = yaml.safe_load((d / "config.yaml").read_text()) if (d / "config.yaml").exists() else {}
-        cfgs[d] = {k: v for k, v in _flat(cfg).items() if not k.startswith(IGNORED)}
-    keys = {d: tuple(sorted(c.items())) for d, c in cfgs.items()}
-    groups: dict[tuple, list[Path]] = {}
-    for d, k in keys.items():
-        groups.setdefault(k, []).append(d)
-    varying = sorted({k for c in cfgs.values() for k in c if len({str(cc.get(k)) for cc in cfgs.values()}) > 1})
-    labels = {}
-    for k, dirs in groups.items():
-        c = dict(k)
-        base = f"{c.get('env.id', '?')} {c.get('algo.name', '?')}"
-        extra = ", ".join(f"{v.split('.')[-1]}={c.get(v)}" for v in varying if v not in ("env.id", "algo.name"))[:80]
-        labels[base + (f" ({extra})" if extra else "")] = dirs
+        s = _settings(d)
+        key = tuple(sorted(s.items())) if s is not None else d  # no config: a group of its own
+        groups.setdefault(key, (s, []))[1].append(d)
+    return list(groups.values())
+
+
+def group_runs(run_dirs) -> dict[str, list[Path]]:
+    """Runs whose settings are equal but for the seed form one group, labelled by the settings that differ
+    between the groups (``algo.name=td3, algo.aggregation=mean``). A key only some learners have counts where it
+    differs between the groups that have it, so SAC's alpha does not label SAC against TD3 (algo.name does)."""
+    grouped = _grouped(run_dirs)
+    configs = [s for s, _ in grouped if s is not None]
+    keys = dict.fromkeys(k for s in configs for k in s)  # config order: env, algo, buffer, run
+    varying = [k for k in keys if len({s[k] for s in configs if k in s}) > 1]
+    labels: dict[str, list[Path]] = {}
+    for s, dirs in grouped:
+        if s is None:
+            label = dirs[0].name
+        else:
+            label = ", ".join(f"{k}={s[k]}" for k in varying if k in s) \
+                or f"{s.get('env.id', '?')} {s.get('algo.name', '?')}"
+        labels[label if label not in labels else f"{label} ({dirs[0].name})"] = dirs
     return labels
+
+
+def relabel(groups: dict[str, list], labels) -> dict[str, list]:
+    """``groups`` under the names ``labels``, one per group in order (``softac plot --labels``)."""
+    labels = list(labels)
+    if len(labels) != len(groups):
+        listed = "; ".join(f"({i}) {g} [{', '.join(Path(d).name for d in ds)}]"
+                           for i, (g, ds) in enumerate(groups.items(), 1))
+        raise ConfigError(f"--labels: {len(labels)} given for {len(groups)} group{'s' * (len(groups) != 1)} of runs; "
+                          f"give one per group, in this order: {listed}")
+    twice = sorted({x for x in labels if labels.count(x) > 1})
+    if twice:
+        raise ConfigError(f"--labels: each label names one curve, but {', '.join(map(repr, twice))} is given twice")
+    return dict(zip(labels, groups.values()))
 
 
 def curves(dirs: list[Path], x: str, y: str = "return_mean", file: str = "eval.csv"
@@ -68,7 +116,8 @@ def _save(fig, out, title: str | None) -> Path:
 
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
@@ -76,24 +125,76 @@ def _save(fig, out, title: str | None) -> Path:
     return out
 
 
-def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, list] | None = None) -> Path:
-    """One curve per group of seeds; ``groups`` (label -> run dirs) overrides the grouping by config."""
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' * (n != 1)}"
+
+
+def _band(groups: dict[str, list]) -> str:
+    """The legend's title: what each line and its shaded band are."""
+    counts = {len(ds) for ds in groups.values()}
+    if counts == {1}:
+        return "one seed per curve (no band)"
+    over = _seeds(counts.pop()) if len(counts) == 1 else "the seeds in [ ]"
+    return f"line: mean over {over}; shaded: ± 1 std over the seeds"
+
+
+def _legend_rows(groups: dict[str, list], width: float) -> tuple[dict[str, str], int, int]:
+    """Legend text per group (wrapped, seed counts where they differ), its columns on a figure ``width`` inches
+    wide, and its height in lines."""
+    mixed = len({len(ds) for ds in groups.values()}) > 1
+    text = {g: textwrap.fill(g, WRAP, break_long_words=False) + (f" [{_seeds(len(ds))}]" if mixed else "")
+            for g, ds in groups.items()}
+    widest = max((len(line) for t in text.values() for line in t.splitlines()), default=1)
+    ncols = max(1, min(len(groups), int(12 * width) // (widest + 8)))  # ~12 characters an inch at 8 pt
+    lines = max((t.count("\n") + 1 for t in text.values()), default=1)
+    return text, ncols, -(-len(groups) // ncols) * lines + 1
+
+
+def _legend_below(fig, handles: list, labels: list[str], ncols: int, title: str) -> None:
+    # Below every panel, not over the data: curves with many seeds fill the whole left panel.
+    fig.legend(handles, labels, loc="outside lower center", ncols=ncols, fontsize=8, title=title,
+               title_fontsize=8, frameon=False)
+
+
+def _title(groups: dict[str, list]) -> str | None:
+    """Env and learner when every plotted run shares them (the labels then say only what differs)."""
+    settings = [_settings(Path(ds[0])) for ds in groups.values()]
+    if any(s is None for s in settings):
+        return None
+    shared = [v.pop() for v in ({s.get(k) for s in settings} for k in ("env.id", "algo.name")) if len(v) == 1]
+    return " ".join(str(v) for v in shared if v is not None) or None
+
+
+def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, list] | None = None,
+              labels=None) -> Path:
+    """One curve per group of seeds, eval return against env steps (left) and wall-clock time (right).
+
+    ``groups`` (label -> run dirs) overrides the grouping by config (group_runs); ``labels`` renames the
+    groups, one per group in order. Without a ``title`` the figure is titled with the env and learner every
+    run shares."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     groups = {k: [Path(d) for d in v] for k, v in groups.items()} if groups else group_runs(run_dirs)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    if title is None:
+        title = _title(groups)
+    if labels is not None:
+        groups = relabel(groups, labels)
+    text, ncols, legend_lines = _legend_rows(groups, 12)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2 + 0.17 * legend_lines), layout="constrained")
+    handles = []
     for label, dirs in groups.items():
         for ax, x, xlabel in ((axes[0], "step", "env steps"), (axes[1], "time", "wall-clock time (s)")):
             gx, mean, std = curves(dirs, x)
-            line, = ax.plot(gx, mean, label=f"{label} [{len(dirs)} seed{'s' if len(dirs) > 1 else ''}]")
-            ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            line, = ax.plot(gx, mean)
+            band = ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
             ax.set_xlabel(xlabel)
             ax.set_ylabel("eval return (deterministic policy)")
             ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+        handles.append((band, line))  # the legend's key shows the band behind the line
+    _legend_below(fig, handles, list(text.values()), ncols, _band(groups))
     return _save(fig, out, title)
 
 
@@ -107,8 +208,8 @@ def _columns(dirs, file: str) -> set[str]:
 
 
 def plot_training(groups: dict[str, list], out: Path, title: str | None = None) -> Path:
-    """Report 002's figures: per learner the training episodes' return and length, the eval success rate
-    (where the task has one) and every training loss, against env steps (mean ± std over seeds)."""
+    """Report 002's figures: per learner the training episodes' return and length, each eval metric the runs'
+    task declares (success rate, ...) and every training loss, against env steps (mean ± std over seeds)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,14 +221,15 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     panels = [("train.csv", "episode_return", "training episode return"),
               ("train.csv", "episode_length", "training episode length")]
     eval_cols = _columns(dirs, "eval.csv")
-    if "success_rate" in eval_cols:
-        panels.append(("eval.csv", "success_rate", "eval success rate"))
-    if "carracing_score" in eval_cols:
-        panels.append(("eval.csv", "carracing_score", "eval CarRacing-v3 score (the task's endings)"))
+    from softac.envs.tasks import declared_metrics, metric_text  # what the runs' task reports: success rate, ...
+
+    panels += [("eval.csv", m.name, f"eval {metric_text(m)}") for m in declared_metrics(dirs) if m.name in eval_cols]
     panels += [("train.csv", c, c) for c in sorted(train_cols) if c.startswith("loss_")]
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.8 * rows), squeeze=False)
+    text, ncols, legend_lines = _legend_rows(groups, 5 * cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.8 * rows + 0.17 * legend_lines), squeeze=False,
+                             layout="constrained")
     # One colour per learner in every panel, also where a learner has no such curve.
     colors = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"] * len(groups)))
     for ax, (file, y, name) in zip(axes.flat, panels):
@@ -147,5 +249,9 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
             ax.set_yscale("log") if min(lows) > 0 else ax.set_yscale("symlog", linthresh=1.0)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    axes.flat[0].legend(fontsize=8)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    keys = [(Patch(color=colors[g], alpha=0.2), Line2D([], [], color=colors[g])) for g in groups]
+    _legend_below(fig, keys, list(text.values()), ncols, _band(groups))
     return _save(fig, out, title)

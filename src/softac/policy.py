@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from softac.algos import make_algo
 from softac.config import Config, ConfigError, from_dict
-from softac.envs import make_env
+from softac.envs.make import env_spec
+from softac.envs.spec import EnvSpec
 from softac.train.checkpoint import CheckpointError, load_checkpoint
 
 
@@ -21,17 +21,29 @@ def actor_encoder(actor: torch.nn.Module) -> torch.nn.Module | None:
     return None
 
 
+def run_spec(state: dict, cfg: Config) -> EnvSpec:
+    """The env spec a checkpoint keeps; a checkpoint written before specs were kept gets its env probed."""
+    if state.get("env_spec") is not None:
+        try:
+            return EnvSpec.from_state(state["env_spec"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"checkpoint env spec is unreadable ({type(e).__name__}: {e})") from None
+    return env_spec(cfg.env)
+
+
 def load_learner(run_or_file, device="cpu"):
-    """Returns ``(cfg, algo, state)`` with the learner's weights restored from the checkpoint."""
+    """Returns ``(cfg, algo, state)`` with the learner's weights restored from the checkpoint.
+
+    The networks are built from the env spec in the checkpoint: no env is opened (``state["env_spec"]``;
+    :func:`run_spec` reads it as an :class:`~softac.envs.spec.EnvSpec`).
+    """
     state = load_checkpoint(run_or_file, device)
     try:
         cfg: Config = from_dict(state["config"])
     except ConfigError as e:
         raise CheckpointError(f"checkpoint config does not build: {e}") from None
-    env = make_env(cfg.env)
-    space, action_dim = env.observation_space, int(np.prod(env.action_space.shape))
-    env.close()
-    algo = make_algo(cfg.algo, space, action_dim, device)
+    spec = run_spec(state, cfg)
+    algo = make_algo(cfg.algo, spec.observation_space, spec.action_dim, device)
     try:
         algo.load_state_dict(state["algo"])
     except (KeyError, RuntimeError) as e:

@@ -79,7 +79,9 @@ class TrainingVideos:
 
     CLIP_SEED = 2_000_000  # clip episodes never share seeds with training or evaluation episodes
 
-    def __init__(self, env_cfg: EnvConfig, every: int, run_dir: Path, fps: int = 15, max_frames: int = 1000):
+    def __init__(self, env_cfg: EnvConfig, every: int, run_dir: Path, fps: int = 15, max_frames: int = 1000,
+                 factory=None):
+        self.factory = factory  # the user's env (train(env=...)), else env_cfg.id
         self.env_cfg, self.every, self.fps, self.max_frames = env_cfg, every, fps, max_frames
         self.dir = Path(run_dir) / "videos"
         self.episodes = 0  # training episodes finished so far
@@ -96,7 +98,7 @@ class TrainingVideos:
 
     def record_clip(self, actor, episode: int) -> Path:
         self.dir.mkdir(parents=True, exist_ok=True)
-        env = make_env(self.env_cfg, render_mode="rgb_array")
+        env = make_env(self.env_cfg, render_mode="rgb_array", factory=self.factory)
         frames: list = []
         try:
             episode_frames(actor, env, self.CLIP_SEED + episode, frames, self.max_frames)

@@ -5,7 +5,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from softac.nets.encoders import frozen  # noqa: F401  (re-exported: every learner freezes its critic)
+from softac.config import ConfigError
+from softac.fast.adam import adam_hyper, fused_adam_, is_plain_fused_adam
+from softac.nets.encoders import frozen, is_image_leaf, resolve_keys  # (frozen re-exported: learners freeze critics)
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
@@ -15,31 +17,6 @@ def adam(params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):
         return torch.optim.Adam(params, lr=lr, foreach=True)
-
-
-def is_plain_fused_adam(opt) -> bool:
-    """Whether ``opt`` is torch's fused Adam over one param group with nothing on top (no amsgrad, hooks,
-    tensor lr, ...): its step is then exactly one ``fused_adam_`` call."""
-    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
-        return False
-    g = opt.param_groups[0]
-    return bool(g.get("fused")) and not (g["amsgrad"] or g["maximize"] or g["capturable"] or g["differentiable"]
-                                         or g.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
-                                         or opt._optimizer_step_post_hooks or isinstance(g["lr"], torch.Tensor))
-
-
-def adam_hyper(opt: torch.optim.Adam) -> tuple:
-    """``(lr, beta1, beta2, eps, weight_decay)`` of a one-group Adam, in ``fused_adam_``'s order."""
-    g = opt.param_groups[0]
-    return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
-
-
-def fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
-    """One Adam step in torch's fused kernel (the call ``Adam.step`` makes for a plain fused Adam), steps included."""
-    torch._foreach_add_(steps, 1)
-    torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
-                       beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False, grad_scale=None,
-                       found_inf=None)
 
 
 def _fused_adam_state(opt: torch.optim.Optimizer):
@@ -59,7 +36,7 @@ def optimizer_step(opt: torch.optim.Optimizer) -> None:
     ``Adam.step`` makes, so the result is identical), skipping ~0.1 ms of Python bookkeeping per step.
 
     Either way the parameters' version counters are bumped afterwards: torch's fused Adam writes the
-    weights without doing so, and the fused MLP kernels (``softac.nets.fused``) rely on the counters
+    weights without doing so, and the fused MLP kernels (``softac.fast.mlp``) rely on the counters
     to know when their low-precision weight copies are stale.
     """
     found = _fused_adam_state(opt)
@@ -114,6 +91,15 @@ def simultaneous_gradient_steps(steps: list[tuple]) -> None:
             p.grad = g
         for o in opts:
             optimizer_step(o)
+
+
+def check_frames_centred(cfg, obs_space) -> None:
+    """``algo.frames_centred`` centres the frames a CNN reads: a learner none of whose nets reads an image frame
+    stack is refused (a one-line error), rather than silently ignoring the setting."""
+    read = dict.fromkeys(resolve_keys(obs_space, cfg.actor_keys) + resolve_keys(obs_space, cfg.critic_keys))
+    if cfg.frames_centred and not any(is_image_leaf(obs_space[k]) for k in read):
+        raise ConfigError(f"algo.frames_centred=true centres the frames a CNN reads, and no network reads an image "
+                          f"frame stack (their leaves: {', '.join(read)}); set it to false")
 
 
 def autocast(device: torch.device, precision: str):

@@ -11,21 +11,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from softac.algos.common import adam, gradient_step
-from softac.algos.compiled import compile_update
-from softac.algos.ppo_fused import HandWrittenPPOUpdate, can_fuse
+from softac import fast
+from softac.algos.common import adam, check_frames_centred, gradient_step
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                generalized_advantage_estimate, normalize_advantage, ratio_diagnostics, value_loss)
-from softac.algos.sac import FUSED_DTYPE
 from softac.nets import make_encoder, mlp
-from softac.nets.fused import FusedMLP
-
-
-# A compiled minibatch step saves ~0.3 ms (of ~1 ms) here, so ``auto`` compiles runs of at least this many
-# minibatch steps (~330k env steps with SB3's defaults), which pay back a ~15 s compile.
-PPO_COMPILE_MIN_UPDATES = 50_000
 
 
 class RunningMeanStd(nn.Module):
@@ -102,7 +94,7 @@ class _Fusable(nn.Module):
     """An MLP ``self.net`` that the update can run as one fused node (``use_fused``), env steps as plain layers
     or, on the CPU, in numpy (``numpy_forward``)."""
 
-    fused: FusedMLP | None = None
+    fused: fast.FusedMLP | None = None
 
     @property
     def numpy_ready(self) -> bool:
@@ -139,8 +131,8 @@ class _Fusable(nn.Module):
 
     def use_fused(self, dtype: torch.dtype | None):
         linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
-                                                         self.activation, dtype)
+        self.fused = None if dtype is None else fast.FusedMLP([m.weight for m in linears], [m.bias for m in linears],
+                                                              self.activation, dtype)
         return self
 
     def _net(self, x: torch.Tensor, fused: bool) -> torch.Tensor:
@@ -197,17 +189,19 @@ class PPO:
     def __init__(self, cfg: PPOConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device, self.obs_space = cfg, torch.device(device), obs_space
         self.action_dim = action_dim
-        policy = GaussianPolicy(make_encoder(obs_space, cfg.actor_keys), action_dim, cfg.hidden_sizes,
+        check_frames_centred(cfg, obs_space)
+        policy = GaussianPolicy(make_encoder(obs_space, cfg.actor_keys, cfg), action_dim, cfg.hidden_sizes,
                                 cfg.activation, cfg.log_std_init, cfg.tanh_mean)
         self.actor = PPOActor(ObsNormalizer(obs_space, cfg.clip_obs, cfg.normalize_obs), policy).to(self.device)
-        self.value = ValueFunction(make_encoder(obs_space, cfg.critic_keys), cfg.hidden_sizes,
+        self.value = ValueFunction(make_encoder(obs_space, cfg.critic_keys, cfg), cfg.hidden_sizes,
                                    cfg.activation).to(self.device)
-        policy.use_fused(FUSED_DTYPE[cfg.precision])
-        self.value.use_fused(FUSED_DTYPE[cfg.precision])
+        dtype = fast.fused_dtype(cfg, self.device)
+        policy.use_fused(dtype)
+        self.value.use_fused(dtype)
         self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         # State-vector tasks on the fp32 fused path take the minibatch step with hand-written gradients.
-        self._hand_written = HandWrittenPPOUpdate(self) if can_fuse(self) else None
+        self._hand_written = fast.hand_written_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64
         self.rollout: RolloutBuffer | None = None             # sized on the first step (n_envs)
@@ -323,8 +317,8 @@ class PPO:
                     **ratio_diagnostics(log_prob - mb.old_log_prob, cfg.clip_range)}
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written minibatch step as ``algo.compile`` says (see ``softac.algos.compiled``)."""
-        return compile_update(self._hand_written, self.cfg.compile, total_updates, PPO_COMPILE_MIN_UPDATES)
+        """Compile the hand-written minibatch step as ``algo.compile`` says (``softac.fast.compile_update``)."""
+        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     # -- checkpoints: the normaliser statistics travel inside the actor's state dict
     def state_dict(self) -> dict:

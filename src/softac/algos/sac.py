@@ -9,25 +9,13 @@ import math
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, frozen, gradient_step, simultaneous_gradient_steps
-from softac.algos.compiled import COMPILE_MIN_UPDATES, compile_update, compiler_available  # noqa: F401 (re-exported)
-from softac.algos.sac_fused import HandWrittenUpdate, can_fuse
+from softac import fast
+from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
-from softac.nets.encoders import is_image_leaf, resolve_keys, reused_features
-from softac.nets.fused import native_bf16
-
-# The matmul dtype of the fused MLP kernels for each ``precision``; None is the plain autograd reference.
-FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
-
-
-def fused_dtype(precision: str, device) -> torch.dtype | None:
-    """``FUSED_DTYPE[precision]``, with ``auto`` resolved for ``device`` (bf16 only where it is native)."""
-    if precision == "auto":
-        precision = "bf16" if native_bf16(device) else "fp32-fused"
-    return FUSED_DTYPE[precision]
+from softac.nets.encoders import is_image_leaf, resolve_keys, shared_without_gradients
 
 
 def _is_frame_stack(v: torch.Tensor) -> bool:
@@ -66,10 +54,7 @@ class SAC:
         if cfg.image_shift and not any(is_image_leaf(obs_space[k]) for k in resolve_keys(obs_space, cfg.critic_keys)):
             raise ConfigError(f"algo.image_shift={cfg.image_shift} shifts image frame stacks, and the critics read none "
                              f"(their leaves: {', '.join(resolve_keys(obs_space, cfg.critic_keys))}); set it to 0")
-        read = dict.fromkeys(resolve_keys(obs_space, cfg.actor_keys) + resolve_keys(obs_space, cfg.critic_keys))
-        if cfg.frames_centred and not any(is_image_leaf(obs_space[k]) for k in read):
-            raise ConfigError(f"algo.frames_centred=true centres the frames a CNN reads, and no network reads an image "
-                             f"frame stack (their leaves: {', '.join(read)}); set it to false")
+        check_frames_centred(cfg, obs_space)
         # Image leaves: with share_encoder the critic's encoder is the actor's too (detached unless actor_encoder_grad).
         critic_encoder = make_encoder(obs_space, cfg.critic_keys, cfg)
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
@@ -78,7 +63,7 @@ class SAC:
                                            cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
-        dtype = fused_dtype(cfg.precision, self.device)
+        dtype = fast.fused_dtype(cfg, self.device)
         # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN), and the
         # update converts each frame batch once, straight to that dtype.
         cnn_dtype = torch.bfloat16 if dtype == torch.bfloat16 else None
@@ -98,14 +83,17 @@ class SAC:
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
         self._online = list(self.critic.parameters())
         self._target = list(self.critic_target.parameters())
+        # The leaves the actor reads from the critics' encoder without gradients (a shared CNN): after the critics'
+        # step pi(.|s) and Q(s, a~) read one pass of it over s.
+        self._reused_leaves = shared_without_gradients(self.actor.encoder, self.critic.encoder)
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
-        self.hand_written_gradients = can_fuse(self)
-        self._hand_written = HandWrittenUpdate(self) if self.hand_written_gradients else None
+        self._hand_written = fast.hand_written_update(self)
+        self.hand_written_gradients = self._hand_written is not None
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes at least
-        ``COMPILE_MIN_UPDATES`` updates, which pay back the one-off compile); returns whether it is compiled."""
-        return compile_update(self._hand_written, self.cfg.compile, total_updates)
+        """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes enough updates to
+        pay back the one-off compile, ``softac.fast.compile_update``); returns whether it is compiled."""
+        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -118,7 +106,7 @@ class SAC:
         critics; simultaneous takes every loss at the same parameters, then every step, as in the original
         SAC code (one graph per iteration), which lets the critic's Q(s, a) and the actor's Q(s, a~) be one
         pass of the critic ensemble on the fused path. On state-vector tasks the hand-written update
-        (``sac_fused``) also makes pi(.|s) and pi(.|s') one actor pass.
+        (``softac.fast.sac``) also makes pi(.|s) and pi(.|s') one actor pass.
         """
         if self.hand_written_gradients:
             return self._hand_written(batch)
@@ -151,10 +139,11 @@ class SAC:
             gradient_step(self.critic_opt, loss_q)
             # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
             # one encoder pass (a CNN's on pixels) instead of two.
-            with reused_features():
-                action, log_prob = self.actor.sample(batch.obs, noise=noise)
-                with frozen(self.critic):
-                    q_pi = self.critic(batch.obs, action)
+            features = (self.critic.encoder.leaf_features(batch.obs, self._reused_leaves) if self._reused_leaves
+                        else None)
+            action, log_prob = self.actor.sample(batch.obs, noise=noise, features=features)
+            with frozen(self.critic):
+                q_pi = self.critic(batch.obs, action, features=features)
         loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}

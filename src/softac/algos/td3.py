@@ -8,10 +8,8 @@ import copy
 import gymnasium as gym
 import torch
 
-from softac.algos.common import adam, frozen, gradient_step
-from softac.algos.compiled import compile_update
-from softac.algos.sac import FUSED_DTYPE
-from softac.algos.td3_fused import HandWrittenTD3Update, can_fuse
+from softac import fast
+from softac.algos.common import adam, check_frames_centred, frozen, gradient_step
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
@@ -26,12 +24,14 @@ class TD3:
 
     def __init__(self, cfg: TD3Config, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
-        self.actor = DeterministicActor(make_encoder(obs_space, cfg.actor_keys), action_dim, cfg.hidden_sizes,
+        check_frames_centred(cfg, obs_space)
+        self.actor = DeterministicActor(make_encoder(obs_space, cfg.actor_keys, cfg), action_dim, cfg.hidden_sizes,
                                         cfg.activation).to(self.device)
-        self.critic = QEnsemble(make_encoder(obs_space, cfg.critic_keys), action_dim, cfg.hidden_sizes,
+        self.critic = QEnsemble(make_encoder(obs_space, cfg.critic_keys, cfg), action_dim, cfg.hidden_sizes,
                                 cfg.n_critics, cfg.activation).to(self.device)
-        self.actor.use_fused(FUSED_DTYPE[cfg.precision])
-        self.critic.use_fused(FUSED_DTYPE[cfg.precision])
+        dtype = fast.fused_dtype(cfg, self.device)
+        self.actor.use_fused(dtype)
+        self.critic.use_fused(dtype)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = adam(self.actor.parameters(), cfg.lr_actor)
@@ -43,12 +43,12 @@ class TD3:
         self._online = [*self.actor.parameters(), *self.critic.parameters()]
         self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
-        self.hand_written_gradients = can_fuse(self)
-        self._hand_written = HandWrittenTD3Update(self) if self.hand_written_gradients else None
+        self._hand_written = fast.hand_written_update(self)
+        self.hand_written_gradients = self._hand_written is not None
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written steps as ``algo.compile`` says (see ``softac.algos.compiled``)."""
-        return compile_update(self._hand_written, self.cfg.compile, total_updates)
+        """Compile the hand-written steps as ``algo.compile`` says (``softac.fast.compile_update``)."""
+        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -65,38 +65,39 @@ class TD3:
 
     def update(self, batch) -> dict[str, torch.Tensor]:
         """One critic step; every ``policy_delay`` critic steps also an actor step and the Polyak step."""
-        cfg = self.cfg
-        if self.hand_written_gradients:
-            metrics = self._hand_written.critic(batch)
-        else:
-            # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
-            # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
-            with torch.no_grad():
-                next_action = self.actor_target(batch.next_obs)
-                if cfg.target_noise > 0:
-                    noise = cfg.target_noise * torch.randn_like(next_action)
-                    next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
-                next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
-                y = clipped_double_q_target(batch.reward, batch.discount, next_q)
-            q = self.critic(batch.obs, batch.action)
-            loss_q = critic_loss(q, y)
-            gradient_step(self.critic_opt, loss_q)
-            metrics = {"loss_q": loss_q.detach(), "q": q.detach().mean()}
         self.critic_updates += 1
-
-        if self.critic_updates % cfg.policy_delay == 0:
-            if self.hand_written_gradients:
-                self._loss_pi = self._hand_written.actor(batch)
-            else:
-                # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
-                with frozen(self.critic):
-                    q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
-                loss_pi = deterministic_policy_loss(q_pi)
-                gradient_step(self.actor_opt, loss_pi)
-                self._loss_pi = loss_pi.detach()
-                polyak_(self._target, self._online, cfg.tau)
+        actor_step = self.critic_updates % self.cfg.policy_delay == 0
+        metrics = (self._hand_written if self.hand_written_gradients else self._update)(batch, actor_step)
+        if actor_step:
+            self._loss_pi = metrics.pop("loss_pi")
             self.actor_updates += 1
         return {**metrics, "loss_pi": self._loss_pi}
+
+    def _update(self, batch, actor_step: bool) -> dict[str, torch.Tensor]:
+        """The algorithm box through autograd (the reference the hand-written update is tested against)."""
+        cfg = self.cfg
+        # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
+        # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))
+        with torch.no_grad():
+            next_action = self.actor_target(batch.next_obs)
+            if cfg.target_noise > 0:
+                noise = cfg.target_noise * torch.randn_like(next_action)
+                next_action = target_policy_smoothing(next_action, noise, cfg.target_noise_clip)
+            next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
+            y = clipped_double_q_target(batch.reward, batch.discount, next_q)
+        q = self.critic(batch.obs, batch.action)
+        loss_q = critic_loss(q, y)
+        gradient_step(self.critic_opt, loss_q)
+        metrics = {"loss_q": loss_q.detach(), "q": q.detach().mean()}
+        if actor_step:
+            # Actor: ascend Q_1(s, mu(s)), gradients through the action only.
+            with frozen(self.critic):
+                q_pi = self.critic(batch.obs, self.actor(batch.obs))[0]
+            loss_pi = deterministic_policy_loss(q_pi)
+            gradient_step(self.actor_opt, loss_pi)
+            metrics["loss_pi"] = loss_pi.detach()
+            polyak_(self._target, self._online, cfg.tau)
+        return metrics
 
     # -- checkpoints: state dicts of tensors and plain numbers only (loaded with weights_only=True)
     def state_dict(self) -> dict:

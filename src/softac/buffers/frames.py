@@ -27,37 +27,6 @@ FRAME_SLACK = 0.04  # extra frame slots per transition: episode ends and starts
 CHECKED_ADDS = 64   # adds whose stacks are checked to slide by one frame (a wrong frame-leaf declaration fails early)
 
 
-def frame_stack_keys(envs) -> tuple[str, ...]:
-    """The leaves an env (or a sync vector env's first env) declares as frame stacks (``frame_stacks``)."""
-    env = envs.envs[0] if hasattr(envs, "envs") else envs
-    try:
-        keys = env.get_wrapper_attr("frame_stacks")
-    except AttributeError:
-        return ()
-    return tuple(keys) if keys else ()
-
-
-def frame_replay(cfg, envs, action_dim: int, device="cpu", sample_keys=None) -> "FrameReplayBuffer | None":
-    """The Trainer's replay for an env that declares frame stacks (``cfg`` a :class:`Config`); else None.
-    ``sample_keys``: the leaves the learner reads (None: all), the only ones its batches are built with."""
-    if hasattr(envs, "envs"):
-        keys = frame_stack_keys(envs)
-    else:
-        # An async worker exits on an attribute it lacks: ask a local env of the same config instead.
-        from softac.envs import make_env
-
-        probe = make_env(cfg.env)
-        try:
-            keys = frame_stack_keys(probe)
-        finally:
-            probe.close()
-    if not keys:
-        return None
-    return FrameReplayBuffer(cfg.buffer.capacity, envs.single_observation_space, action_dim, cfg.algo.gamma,
-                             cfg.algo.batch_size, device, cfg.run.seed, keys, n_envs=envs.num_envs,
-                             sample_keys=sample_keys)
-
-
 class FrameReplayBuffer:
     """Replay of ``(s, a, r, s', terminated)`` with frame-stack leaves stored one frame per step."""
 

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 from softac.buffers.replay import Batch, ReplayBuffer
-from softac.config import Config, ConfigError
-from softac.envs.parking import GOAL_KEYS, GoalSpec
+from softac.config import ConfigError
+from softac.envs.goal import GoalSpec, check_goal_leaves, goal_spec_of  # noqa: F401  (goal_spec_of re-exported)
 
 STRATEGIES = ("future", "final", "episode")
 REJECTION_ROUNDS = 64  # redraws of transitions from unfinished episodes; they are a small part of a full buffer
@@ -146,48 +146,3 @@ class HindsightReplayBuffer(ReplayBuffer):
         for key in ("reward_free", "crashed", "step_of", "ep_start", "ep_end"):
             getattr(self, key)[:n] = state[key]
         self.t, self.cur_start = state["t"], state["cur_start"].numpy().copy()
-
-
-def check_goal_leaves(obs_space: gym.spaces.Dict) -> None:
-    missing = [key for key in GOAL_KEYS if key not in obs_space.spaces]
-    if missing:
-        raise ConfigError(f"buffer.her_strategy: hindsight replay needs the goal leaves {', '.join(GOAL_KEYS)}; "
-                          f"the env lacks {', '.join(missing)} (its leaves: {', '.join(obs_space.spaces)})")
-
-
-def goal_spec_of(env: gym.Env) -> GoalSpec:
-    """The goal spec of a softac goal env; a goal env with only ``compute_reward`` gets one built around it."""
-    try:
-        return env.get_wrapper_attr("goal_spec")()
-    except AttributeError:
-        pass
-    compute = getattr(env.unwrapped, "compute_reward", None)
-    if compute is None:
-        raise ConfigError(f"buffer.her_strategy: {env.spec.id if env.spec else env} has no compute_reward, so its "
-                          f"rewards cannot be recomputed for new goals; use buffer.her_strategy=none")
-
-    def reward(a: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-        # A GoalEnv's compute_reward is vectorised over a leading batch axis (the GoalEnv contract).
-        r = compute(a.cpu().numpy(), d.cpu().numpy(), {})
-        return torch.as_tensor(np.asarray(r, dtype=np.float32), device=a.device).reshape(len(a))
-
-    never = lambda a, d: torch.zeros(len(a), dtype=torch.bool, device=a.device)
-    return GoalSpec(reward, never, terminate_on_success=False)
-
-
-def make_replay(cfg: Config, obs_space: gym.spaces.Dict, action_dim: int, device) -> ReplayBuffer:
-    """The Trainer's replay: a hindsight buffer when ``buffer.her_strategy`` names a strategy, else plain."""
-    b = cfg.buffer
-    if b.her_strategy == "none":
-        return ReplayBuffer(b.capacity, obs_space, action_dim, cfg.algo.gamma, cfg.algo.batch_size, device,
-                            seed=cfg.run.seed)
-    from softac.envs import make_env
-
-    check_goal_leaves(obs_space)
-    env = make_env(cfg.env)
-    try:
-        goal = goal_spec_of(env)
-    finally:
-        env.close()
-    return HindsightReplayBuffer(b.capacity, obs_space, action_dim, cfg.algo.gamma, cfg.algo.batch_size, goal,
-                                 b.her_strategy, b.her_k, cfg.env.n_envs, device, seed=cfg.run.seed)

@@ -8,31 +8,17 @@ what hindsight relabelling (``softac.buffers.her``) recomputes on a sampled batc
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass
-from typing import Callable
-
 import gymnasium as gym
 import numpy as np
 import torch
 
 from softac.config import ConfigError, EnvConfig, ParkingConfig
+from softac.envs.goal import GOAL_KEYS, GoalSpec  # noqa: F401  (GoalSpec re-exported for older imports)
+from softac.envs.spec import SUCCESS, EpisodeMetric
 
-GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 POINT_GOAL_ID = "softac/PointGoal-v0"
-
-
-@dataclass(frozen=True)
-class GoalSpec:
-    """How a goal env scores a goal; every function maps ``[B, G]`` tensors to ``[B]``.
-
-    The env's reward at a step must equal ``compute_reward(achieved, desired)`` plus a part that
-    does not depend on the goal (a collision penalty), and its ``terminated`` must be
-    ``is_success(achieved, desired)`` (when ``terminate_on_success``) or a goal-free event (a crash).
-    """
-
-    compute_reward: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-    is_success: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
-    terminate_on_success: bool
+# highway-env reports a collision as info["crashed"]: an evaluation gives the share of its episodes that end crashed.
+CRASHES = EpisodeMetric("crashed", "crash_rate", "crashes", percent=True)
 
 
 # --------------------------------------------------------------------------- parking-v0
@@ -59,6 +45,7 @@ class ParkingTask(gym.Wrapper):
 
     # No frame-stack leaves; declared so that asking for them never fails inside an async worker.
     frame_stacks: tuple[str, ...] = ()
+    episode_metrics = (SUCCESS, CRASHES)
 
     def __init__(self, env: gym.Env, cfg: ParkingConfig):
         super().__init__(env)
@@ -179,8 +166,6 @@ def make_parking(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
     if cfg.id != "parking-v0":
         raise ConfigError(f"env.id: {cfg.id!r} is not a softac parking task; use parking-v0 and choose the variant "
                           f"with env.parking.* (walls, parked_vehicles, episode_steps, reward weights)")
-    if cfg.refined_reward or cfg.terrain != "random":
-        raise ConfigError(f"env.refined_reward / env.terrain apply to BipedalWalker only, not {cfg.id}")
     if cfg.max_episode_steps is not None:
         raise ConfigError("env.max_episode_steps: parking counts its time limit in env.parking.episode_steps; set that")
     if "config" in cfg.kwargs:

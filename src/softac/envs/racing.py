@@ -21,12 +21,13 @@ stalled state's value, which the critic learns from the stationary car at every 
 would never be learned as a failure.
 ``info["carracing_score"]`` is CarRacing-v3's own score of the episode so far (1000/N per tile,
 -0.1 per frame, -100 for leaving the playfield), so results compare with published ones;
-``rules="carracing"`` makes that score the reward and keeps only CarRacing-v3's endings (lap,
+``env.racing.rules: carracing`` makes that score the reward and keeps only CarRacing-v3's endings (lap,
 playfield, ``max_frames`` = 1000 frames), which is how a trained policy is scored against them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -36,7 +37,13 @@ from gymnasium.envs.box2d import car_dynamics
 from gymnasium.envs.box2d.car_racing import FPS, PLAYFIELD, TRACK_WIDTH, CarRacing
 from PIL import Image, ImageDraw
 
+from softac.config import ConfigError, EnvConfig
+from softac.envs.spec import SUCCESS, EpisodeMetric
+
 ENV_ID = "softac/Racing-v0"
+# CarRacing-v3's own score of each evaluation episode, under the episode's endings (CarRacing-v3's own ones too
+# with env.racing.rules: carracing), so results compare with published CarRacing-v3 scores.
+CARRACING_SCORE = EpisodeMetric("carracing_score", "carracing_score", "CarRacing-v3 score (the task's endings)")
 
 STATE_NAMES = ("speed", "lateral_speed", "heading_error", "lateral_offset", "progress", "angular_velocity",
                "steering_angle")
@@ -59,6 +66,7 @@ class RacingEnv(CarRacing):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
     frame_stacks = ("image",)  # leaves that slide by one frame per step: replayed by FrameReplayBuffer
+    episode_metrics = (SUCCESS, CARRACING_SCORE)  # a lap is a success
 
     def __init__(self, size: int = 64, frame_stack: int = 4, view: float = 50.0, action_repeat: int = 1,
                  tile_reward: float = 1.0, time_penalty: float = 0.05, offroad_penalty: float = 0.5,
@@ -300,7 +308,7 @@ def make_racing(features: str | None = None, vit_path: str | None = None, vit_ar
         raise ValueError(f"{ENV_ID}: features must be null or 'vit', got {features!r}")
     import torch
 
-    from softac.nets.fused import native_bf16
+    from softac.fast import native_bf16
     from softac.nets.vit import FrozenViT, ViTFeatures
 
     dtypes = {"bf16": torch.bfloat16, "fp32": torch.float32, "auto": torch.bfloat16 if native_bf16("cpu") else torch.float32}
@@ -308,6 +316,30 @@ def make_racing(features: str | None = None, vit_path: str | None = None, vit_ar
         raise ValueError(f"{ENV_ID}: vit_dtype must be one of {', '.join(dtypes)}, got {vit_dtype!r}")
     vit = FrozenViT.build(vit_path, vit_arch, block=vit_block, pool=vit_pool, image_size=vit_size, dtype=dtypes[vit_dtype])
     return ViTFeatures(env, vit, keep_image=True)
+
+
+def frozen_vit(options):
+    """The frozen ViT of ``env.racing.features: vit`` (a :class:`softac.config.RacingConfig`), in fp32 as export
+    and inspect run it; None without features."""
+    if options.features != "vit":
+        return None
+    from softac.nets.vit import FrozenViT
+
+    return FrozenViT.build(options.vit_path, options.vit_arch, options.vit_block, options.vit_pool, options.vit_size,
+                           quiet=True).eval()
+
+
+def make_task(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:
+    """softac/Racing-v0 with the options of ``cfg.racing``, made by ``gymnasium.make`` as its registration says."""
+    if cfg.kwargs:
+        raise ConfigError(f"env.kwargs: {ENV_ID} takes its options as env.racing.* keys (softac keys lists them), "
+                          f"not as env.kwargs ({', '.join(map(str, cfg.kwargs))})")
+    kwargs = dataclasses.asdict(cfg.racing)
+    if cfg.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = cfg.max_episode_steps
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    return gym.make(ENV_ID, **kwargs)
 
 
 def register() -> None:

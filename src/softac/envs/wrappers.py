@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from softac.envs.spec import SUCCESS
+
 
 class DictObs(gym.ObservationWrapper):
     """A plain (non-dict) observation becomes the single leaf ``{"obs": x}``; dict observations pass through."""
@@ -26,6 +28,8 @@ class BipedalWalkerTask(gym.Wrapper):
     * ``terrain="fixed"``: every episode resets with seed ``terrain_seed``, so the terrain never changes;
       ``"random"`` leaves the env's own generator, so each episode has a new terrain.
     """
+
+    episode_metrics = (SUCCESS,)
 
     def __init__(self, env: gym.Env, refined_reward: bool = False, terrain: str = "random", terrain_seed: int = 0):
         super().__init__(env)

@@ -29,7 +29,8 @@ class FlatEncoder(nn.Module):
         self.keys = tuple(keys)
         self.out_dim = sum(int(torch.Size(space[k].shape).numel()) for k in self.keys)
 
-    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    def forward(self, obs: dict[str, torch.Tensor], features=None) -> torch.Tensor:
+        # (``features``: as LeafEncoder's; a flat encoder encodes nothing, so there are none to reuse)
         if len(self.keys) == 1:
             x = obs[self.keys[0]]
             return x.reshape(x.shape[0], -1).float()
@@ -95,39 +96,29 @@ class LeafEncoder(nn.Module):
             dims.append(self.leaf[k].out_dim if k in self.leaf else int(torch.Size(s.shape).numel()))
         self.out_dim = sum(dims)
 
-    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        parts = [_leaf_features(self.leaf[k], obs[k]) if k in self.leaf
+    def forward(self, obs: dict[str, torch.Tensor], features: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """``features``: leaves already encoded by the very leaf encoders this one reads (see ``leaf_features``),
+        taken as they are instead of running those encoders again."""
+        features = features or {}
+        parts = [features[k] if k in features else self.leaf[k](obs[k]) if k in self.leaf
                  else obs[k].reshape(obs[k].shape[0], -1).float() for k in self.keys]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
-
-_REUSED: dict | None = None  # (leaf encoder, input) -> features, inside ``reused_features``
-
-
-def _leaf_features(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
-    if _REUSED is None:
-        return module(x)
-    owner = module.module if isinstance(module, Detached) else module  # the actor's view of a shared encoder
-    key = (id(owner), id(x))
-    if key in _REUSED:
-        return _REUSED[key][1]
-    out = module(x)
-    if not out.requires_grad:  # only features that carry no graph are interchangeable between networks
-        _REUSED[key] = (x, out)  # (x held, so that its id stays its own)
-    return out
+    @torch.no_grad()
+    def leaf_features(self, obs: dict[str, torch.Tensor], keys) -> dict[str, torch.Tensor]:
+        """The features of the leaves ``keys`` without gradients, for every network that reads them so
+        (``shared_without_gradients``): one pass of e.g. a shared CNN where each of them would run it."""
+        return {k: self.leaf[k](obs[k]) for k in keys}
 
 
-@contextlib.contextmanager
-def reused_features():
-    """Within the block each leaf encoder computes its features of an input tensor once, for every network that
-    reads it without gradients (a shared encoder read detached, or frozen): e.g. pi(.|s) and Q(s, a~) after the
-    critics' step read the same CNN features of s. The encoders' weights must not change inside the block."""
-    global _REUSED
-    outer, _REUSED = _REUSED, {}
-    try:
-        yield
-    finally:
-        _REUSED = outer
+def shared_without_gradients(reader: nn.Module, owner: nn.Module) -> tuple[str, ...]:
+    """The leaves whose encoder ``reader`` reads from ``owner`` without gradients (the actor's ``Detached`` view of
+    the critics' shared encoder): features of those leaves that ``owner`` computed are ``reader``'s too, as long
+    as the encoder's weights have not changed in between."""
+    if not (isinstance(reader, LeafEncoder) and isinstance(owner, LeafEncoder)):
+        return ()
+    return tuple(k for k, m in reader.leaf.items()
+                 if isinstance(m, Detached) and k in owner.leaf and m.module is owner.leaf[k])
 
 
 def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | None = None,

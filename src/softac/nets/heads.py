@@ -9,7 +9,7 @@ from torch import nn
 
 from softac.losses.sac import squashed_gaussian_log_prob
 from softac.nets.encoders import ACTIVATIONS, frozen, mlp
-from softac.nets.fused import FusedMLP
+from softac.fast.mlp import FusedMLP
 
 
 class SquashedGaussianActor(nn.Module):
@@ -32,8 +32,11 @@ class SquashedGaussianActor(nn.Module):
                                                          self.activation, dtype)
         return self
 
-    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.encoder(obs)
+    def forward(self, obs: dict[str, torch.Tensor], fused: bool = True,
+                features: dict[str, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """mu(s) and the clamped log sigma(s), ``[B, A]`` each (``features``: leaves of ``obs`` already encoded by
+        this actor's encoders, see ``LeafEncoder.forward``)."""
+        x = self.encoder(obs, features)
         if fused and self.fused is not None:
             out = self.fused(x)
         else:
@@ -41,10 +44,11 @@ class SquashedGaussianActor(nn.Module):
         mean, log_std = out.chunk(2, dim=-1)
         return mean, log_std.clamp(self.log_std_min, self.log_std_max)
 
-    def sample(self, obs, noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs, noise: torch.Tensor | None = None,
+               features: dict[str, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised a = tanh(mu + sigma * eps) and its log-prob, ``[B, A]`` and ``[B]`` (``noise``:
-        eps drawn by the caller, else a fresh standard normal)."""
-        mean, log_std = self(obs)
+        eps drawn by the caller, else a fresh standard normal; ``features``: as ``forward``'s)."""
+        mean, log_std = self(obs, features=features)
         u = mean + log_std.exp() * (torch.randn_like(mean) if noise is None else noise)
         return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
 
@@ -132,8 +136,11 @@ class QEnsemble(nn.Module):
                                                          self.activation, dtype)
         return self
 
-    def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([self.encoder(obs), action], dim=-1)
+    def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
+                features: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """``q: [N, B]`` (``features``: leaves of ``obs`` already encoded by the critics' encoders, see
+        ``LeafEncoder.forward``)."""
+        x = torch.cat([self.encoder(obs, features), action], dim=-1)
         if self.fused is not None:
             return self.fused(x).squeeze(-1)
         return self.net(x).squeeze(-1).float()

@@ -1,9 +1,10 @@
 description: SAC tuned for BipedalWalker-v3 (goal ≥ 300 eval return by 300k env steps)
 env:
   id: BipedalWalker-v3
-  # Report 003's refined reward (fall -10, the rest x10) for training; evaluation reports the true score.
-  # Side by side at seed 0 (BENCHMARKS.md) it reached 201 at 50k steps where the raw reward was still at -100.
-  refined_reward: true
+  bipedal:
+    # Report 003's refined reward (fall -10, the rest x10) for training; evaluation reports the true score.
+    # Side by side at seed 0 (BENCHMARKS.md) it reached 201 at 50k steps where the raw reward was still at -100.
+    refined_reward: true
 algo:
   name: sac
   lr_actor: 7.3e-4

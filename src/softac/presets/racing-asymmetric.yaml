@@ -1,7 +1,7 @@
 description: Report 000 §3.4 - asymmetric SAC on softac/Racing-v0, the actor drives from 4 gray 64x64 frames, the critics also read the car state
 env:
   id: softac/Racing-v0
-  kwargs: {size: 64, frame_stack: 4, action_repeat: 2}
+  racing: {size: 64, frame_stack: 4, action_repeat: 2}
 algo:
   name: sac
   actor_keys: [image]

@@ -1,8 +1,7 @@
-description: Report 000 §3.5 - asymmetric SAC on frozen DINO ViT-S/16 features of the frames (random-init backbone unless env.kwargs.vit_path names the weights)
+description: Report 000 §3.5 - asymmetric SAC on frozen DINO ViT-S/16 features of the frames (random-init backbone unless env.racing.vit_path names the weights)
 extends: racing-asymmetric
 env:
-  kwargs: {size: 64, frame_stack: 4, action_repeat: 2, features: vit, vit_path: null, vit_arch: dino-vits16,
-           vit_block: -1, vit_pool: 2, vit_size: 64}
+  racing: {features: vit, vit_path: null, vit_arch: dino-vits16, vit_block: -1, vit_pool: 2, vit_size: 64}
 algo:
   actor_keys: [features]
   critic_keys: [features, state]

@@ -2,7 +2,7 @@ description: Report 000's own setting - asymmetric SAC in TrackMania 2020 throug
 extends: racing-asymmetric
 env:
   id: softac/Trackmania-v0
-  kwargs: {}
+  racing: null  # none of softac/Racing-v0's options: tmrl's own config.json sets up the game's frames
 run:
   eval_every: 20000
   eval_episodes: 1

@@ -14,7 +14,7 @@ compare:
   learners:
     symmetric: {preset: racing-symmetric}
     asymmetric: {preset: racing-asymmetric}
-    # random-init ViT-S/16 unless the weights are given: overrides: {env.kwargs.vit_path: /models/dino-vits16}
+    # random-init ViT-S/16 unless the weights are given: overrides: {env.racing.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
     # the upper bound: no pixels at all, the privileged state only
     state-only: {preset: racing-state, overrides: {run.total_steps: 250000}}

@@ -1,8 +1,7 @@
 description: Report 003 - learned-alpha SAC on BipedalWalkerHardcore-v3, refined reward, a new random terrain each episode, batch 100
 env:
   id: BipedalWalkerHardcore-v3
-  refined_reward: true
-  terrain: random
+  bipedal: {refined_reward: true, terrain: random}
 algo:
   name: sac
   learn_alpha: true

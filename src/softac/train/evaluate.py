@@ -1,4 +1,4 @@
-"""Evaluation: the deterministic (mean) action over M episodes, with success rate where the task has one."""
+"""Evaluation: the deterministic (mean) action over M episodes, with the figures the task declares (success rate...)."""
 
 from __future__ import annotations
 
@@ -10,23 +10,25 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import EnvConfig
 from softac.envs import make_env
+from softac.envs.spec import EpisodeMetric, probe
+from softac.envs.tasks import LEGACY_METRICS, metric_text
 
 
-# Figures a task reports in ``info`` at an episode's end, averaged over the episodes that report them: the success
-# rate (goal tasks), the crash rate (highway-env's collisions), CarRacing-v3's own score of the episode (the racing
-# env, under the episode's endings; env.kwargs.rules=carracing gives CarRacing-v3's endings too).
-EPISODE_END_INFO = {"is_success": "success_rate", "crashed": "crash_rate", "carracing_score": "carracing_score"}
-
-
-def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True) -> dict:
+def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True,
+             factory=None, metrics: tuple[EpisodeMetric, ...] | None = None) -> dict:
     """Run ``episodes`` episodes on fresh envs seeded ``seed, seed+1, ...``; returns summary figures.
 
-    Returns are the task's own score: a reward reshaped for training (``refined_reward``) is not
-    used here, so evaluations compare with published figures.
+    Returns are the task's own score: a reward reshaped for training (``env.bipedal.refined_reward``) is not
+    used here, so evaluations compare with published figures. ``factory``: the user's env (``train(env=...)``).
+    The episode metrics the env declares (``episode_metrics``, :mod:`softac.envs.spec`), or ``metrics``, are
+    averaged over the episodes whose last step reports them, each under its name; ``metrics`` in the result
+    says which were declared.
     """
-    env = make_env(dataclasses.replace(env_cfg, refined_reward=False))
+    scored = dataclasses.replace(env_cfg, bipedal=dataclasses.replace(env_cfg.bipedal, refined_reward=False))
+    env = make_env(scored, factory=factory)
     returns, lengths = [], []
-    at_end = {key: [] for key in EPISODE_END_INFO}
+    metrics = probe(env, env_cfg.id).metrics if metrics is None else tuple(metrics)
+    at_end = [(m, []) for m in metrics]
     device = torch.device(device)
     try:
         for ep in range(episodes):
@@ -42,26 +44,25 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
                 done = terminated or truncated
             returns.append(total)
             lengths.append(n)
-            for key, values in at_end.items():
-                if key in info:
-                    values.append(float(info[key]))
+            for m, values in at_end:
+                if m.info_key in info:
+                    values.append(float(info[m.info_key]))
     finally:
         env.close()
     r = np.asarray(returns)
     out = {"return_mean": float(r.mean()), "return_std": float(r.std()), "return_min": float(r.min()),
            "return_max": float(r.max()), "length_mean": float(np.mean(lengths)), "episodes": episodes,
-           "returns": returns}
-    out.update({EPISODE_END_INFO[key]: float(np.mean(values)) for key, values in at_end.items() if values})
+           "returns": returns, "lengths": lengths}
+    out.update({m.name: float(np.mean(values)) for m, values in at_end if values})
+    out["metrics"] = metrics
     return out
 
 
 def format_eval(res: dict) -> str:
+    """One line: the return, then each declared metric the episodes reported (rates as percentages)."""
     line = (f"return {res['return_mean']:.1f} ± {res['return_std']:.1f} (min {res['return_min']:.1f}, "
             f"max {res['return_max']:.1f}) over {res['episodes']} episodes, mean length {res['length_mean']:.0f}")
-    if "success_rate" in res:
-        line += f", success rate {100 * res['success_rate']:.0f}%"
-    if "crash_rate" in res:
-        line += f", crash rate {100 * res['crash_rate']:.0f}%"
-    if "carracing_score" in res:
-        line += f", CarRacing-v3 score {res['carracing_score']:.1f}"
+    for m in res.get("metrics", LEGACY_METRICS):
+        if m.name in res:
+            line += f", {metric_text(m)} " + (f"{100 * res[m.name]:.0f}%" if m.percent else f"{res[m.name]:.1f}")
     return line

@@ -9,6 +9,7 @@ Off-policy learners may also have ``observe`` (TD3 resets its exploration noise 
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -20,11 +21,12 @@ import torch
 
 from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
-from softac.buffers import ReplayBuffer
-from softac.buffers.her import make_replay
-from softac.buffers.frames import frame_replay
-from softac.config import Config, ConfigError, from_dict, save_yaml, to_dict
+from softac.buffers import make_replay
+from softac.callbacks import as_callback
+from softac.config import Config, ConfigError, apply_overrides, from_dict, save_yaml, to_dict
+from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
+from softac.envs.make import EnvFactory, env_factory, env_spec
 from softac.log import Progress, RunLogger
 from softac.train.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint
 from softac.train.collector import Collector
@@ -35,7 +37,7 @@ from softac.video import TrainingVideos
 # compiled or on more threads (the same step, up to the order of float sums), not what it learns.
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
                      "run.log_every", "run.flush_denormal", "description", "buffer.save_with_checkpoint",
-                     "algo.compile", "run.threads"}
+                     "algo.compile", "run.threads", "env.imports"}
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
 
 
@@ -50,6 +52,8 @@ class Results:
     wall_time: float
     final_eval: dict
     evals: list[tuple[int, float]] = field(default_factory=list)
+    stopped_by_callback: bool = False
+    """A callback stopped the run before ``run.total_steps``."""
 
     @property
     def steps_per_second(self) -> float:
@@ -119,32 +123,36 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
 
 
 class Trainer:
-    """Holds one run's envs, buffer, learner and logs; ``run()`` trains to ``cfg.run.total_steps``."""
+    """Holds one run's envs, buffer, learner and logs; ``run()`` trains to ``cfg.run.total_steps``.
 
-    def __init__(self, cfg: Config, run_dir: Path):
-        self.cfg, self.run_dir = cfg, run_dir
+    ``factory`` makes the user's own base env (``train(cfg, env=...)``) instead of ``gymnasium.make(env.id)``.
+    """
+
+    def __init__(self, cfg: Config, run_dir: Path, factory: EnvFactory | None = None):
+        self.cfg, self.run_dir, self.factory = cfg, run_dir, factory
         if cfg.run.threads:
             torch.set_num_threads(cfg.run.threads)
         torch.set_flush_denormal(cfg.run.flush_denormal)
         self.device = torch.device(cfg.run.device)
         self.rng = seed_everything(cfg.run.seed)
-        self.envs = make_vector_env(cfg.env)
-        space = self.envs.single_observation_space
-        self.action_dim = int(np.prod(self.envs.single_action_space.shape))
-        self.algo = make_algo(cfg.algo, space, self.action_dim, self.device)
+        # The env is probed once; everything below reads the spec, never an env of its own.
+        self.spec = env_spec(cfg.env, factory)
+        self.envs = make_vector_env(cfg.env, factory=factory, checked=True)
+        self.action_dim = self.spec.action_dim
+        self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
         if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
             self.algo.compile_update(planned_updates(cfg))
-        # A frame-stacked env (racing from pixels) gets the replay that stores each frame once.
-        self.buffer = frame_replay(cfg, self.envs, self.action_dim, self.device, read_keys(self.algo)) \
-            if self.off_policy else None
-        if self.off_policy and self.buffer is None:
-            self.buffer = make_replay(cfg, space, self.action_dim, self.device)
+        b = cfg.buffer
+        self.buffer = make_replay(self.spec, b.capacity, cfg.algo.gamma, cfg.algo.batch_size, self.device,
+                                  cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
+                                  read_keys(self.algo)) if self.off_policy else None
         if hasattr(self.algo, "summary"):
             print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
         # Report 002 VII: a clip every video_every training episodes, compiled at the end.
-        self.videos = TrainingVideos(cfg.env, cfg.run.video_every, run_dir) if cfg.run.video_every else None
+        self.videos = TrainingVideos(cfg.env, cfg.run.video_every, run_dir, factory=factory) \
+            if cfg.run.video_every else None
         self.step, self.updates, self.elapsed = 0, 0, 0.0
         self.updates_from = 0  # no updates before this env step (besides learning_starts)
         self.evals: list[tuple[int, float]] = []
@@ -152,7 +160,7 @@ class Trainer:
 
     # -- state
     def state_dict(self) -> dict:
-        return {"config": to_dict(self.cfg), "step": self.step, "updates": self.updates, "elapsed": self.elapsed,
+        return {"config": to_dict(self.cfg), "env_spec": self.spec.to_state(), "step": self.step, "updates": self.updates, "elapsed": self.elapsed,
                 "evals": [list(e) for e in self.evals], "algo": self.algo.state_dict(),
                 "collector": self.collector.state_dict(),
                 "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
@@ -177,9 +185,10 @@ class Trainer:
         if self.videos and state.get("videos"):
             self.videos.load_state_dict(state["videos"])
 
-    def checkpoint(self) -> None:
+    def checkpoint(self) -> Path:
         self._check_finite()
         save_checkpoint(self.state_dict(), self.run_dir / CHECKPOINT)
+        return self.run_dir / CHECKPOINT
 
     def _check_finite(self) -> None:
         if not bool(torch.isfinite(self.loss_sum)):
@@ -189,7 +198,8 @@ class Trainer:
     # -- the loop
     def evaluate(self, episodes: int | None = None) -> dict:
         return evaluate(self.algo.actor, self.cfg.env, episodes or self.cfg.run.eval_episodes,
-                        self.cfg.run.seed + EVAL_SEED_OFFSET, self.device)
+                        self.cfg.run.seed + EVAL_SEED_OFFSET, self.device, factory=self.factory,
+                        metrics=self.spec.metrics)
 
     def _update_due(self, step: int, learning_starts: int) -> bool:
         """Off-policy learners update every ``update_every`` vector steps once ``learning_starts`` are in."""
@@ -202,12 +212,17 @@ class Trainer:
             self.loss_sum += _loss_total(self._metrics)
         self.updates += count
 
-    def run(self, log: RunLogger) -> Results:
+    def run(self, log: RunLogger, callbacks=None, total_steps: int | None = None) -> Results:
+        """Train to ``total_steps`` env steps (default ``run.total_steps``), or until a callback says stop."""
         cfg, algo = self.cfg, self.algo
+        total_steps = cfg.run.total_steps if total_steps is None else total_steps
+        cb = as_callback(callbacks)
+        go_on = True
         n = self.collector.n
         if self.collector.obs is None:
             self.collector.reset(cfg.run.seed)
-        progress = Progress(cfg.run.total_steps, self.step, cfg.run.progress, f"{cfg.env.id} {cfg.algo.name}")
+        progress = Progress(total_steps, self.step, cfg.run.progress, f"{cfg.env.id} {cfg.algo.name}",
+                            warmup=max(cfg.algo.learning_starts, self.updates_from) if self.off_policy else 0)
         # A resumed run's elapsed time carries the earlier processes' time; its rate counts this process alone.
         t_start, step_start, elapsed_start = time.perf_counter() - self.elapsed, self.step, self.elapsed
         last_eval = self.evals[-1][1] if self.evals else None
@@ -219,8 +234,9 @@ class Trainer:
         observe = getattr(algo, "observe", None)
         beside = self.off_policy and cfg.env.step_beside_update
         self._metrics = {}
+        cb.on_training_start(self)
         try:
-            while self.step < cfg.run.total_steps:
+            while self.step < total_steps and go_on:
                 if self.step < learning_starts:
                     action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
                 else:
@@ -229,13 +245,15 @@ class Trainer:
                 self.collector.step_async(action)
                 if beside and self._update_due(self.step + n, updates_from) and len(self.buffer):
                     self._run_updates(updates_per_call)
-                for ep in self.collector.step_wait():
+                finished = self.collector.step_wait()
+                prev, self.step = self.step, self.step + n
+                for ep in finished:
                     recent.append(ep)
                     if self.videos:
                         self.videos.episode_done(algo.actor)
-                    log.log("episodes", self.step + n, {"return": ep.ret, "length": ep.length,
-                                                        **({"success": float(ep.success)} if ep.success is not None else {})})
-                prev, self.step = self.step, self.step + n
+                    log.log("episodes", self.step, {"return": ep.ret, "length": ep.length,
+                                                    **({"success": float(ep.success)} if ep.success is not None else {})})
+                    go_on = cb.on_episode_end(self, ep) is not False and go_on
                 if observe is not None:
                     observed = observe(self.collector.transition)
                     if observed is not None:
@@ -245,7 +263,9 @@ class Trainer:
                 if not beside and self._update_due(self.step, updates_from):
                     self._run_updates(updates_per_call)
                 metrics = self._metrics or metrics
-                crossed = lambda every: self.step // every > prev // every or self.step >= cfg.run.total_steps
+                go_on = cb.on_step(self) is not False and go_on
+                # A stop asked for by a callback ends the run as its last step would: logged and checkpointed.
+                crossed = lambda every: self.step // every > prev // every or self.step >= total_steps or not go_on
                 if crossed(cfg.run.log_every):
                     self._check_finite()
                     self.elapsed = time.perf_counter() - t_start
@@ -257,7 +277,7 @@ class Trainer:
                                / max(self.elapsed - elapsed_start, 1e-9))
                     log.log("train", self.step, row)
                     recent = []
-                if crossed(cfg.run.eval_every):
+                if self.step // cfg.run.eval_every > prev // cfg.run.eval_every or self.step >= total_steps:
                     res = self.evaluate()
                     self.elapsed = time.perf_counter() - t_start
                     last_eval = res["return_mean"]
@@ -265,62 +285,139 @@ class Trainer:
                     # Every scalar figure the evaluation gives (success and crash rates where the task has them).
                     log.log("eval", self.step, {**{k: v for k, v in res.items() if isinstance(v, float)},
                                                 "time": self.elapsed})
-                if crossed(cfg.run.checkpoint_every):
+                    go_on = cb.on_eval(self, res) is not False and go_on
+                if crossed(cfg.run.checkpoint_every) or not go_on:
                     self.elapsed = time.perf_counter() - t_start
-                    self.checkpoint()
+                    go_on = cb.on_checkpoint(self, self.checkpoint()) is not False and go_on
                 progress.update(self.step, last_eval)
         finally:
             progress.close()
+        cb.on_training_end(self)
         final = self.evaluate()
         if self.videos:
             self.videos.finish()
-        return Results(self.run_dir, self.step, self.elapsed, final, list(self.evals))
+        return Results(self.run_dir, self.step, self.elapsed, final, list(self.evals),
+                       stopped_by_callback=self.step < total_steps)
 
     def close(self) -> None:
         self.envs.close()
 
 
-def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str | Path | None = None) -> Results:
+class TrainingSession:
+    """One run opened for training: its directory, trainer and logs, kept open across :meth:`learn` calls.
+
+    :func:`train` opens one, learns to ``run.total_steps`` and closes it; the agent object
+    (:mod:`softac.agent`) keeps it open so that ``learn(n)`` twice is the same run as ``learn(2n)`` once,
+    up to the extra evaluation at the end of each call. ``env``: the user's env, a function that makes one
+    (called once per env the run needs: the training envs, each evaluation, videos) or a ``gymnasium.Env``
+    instance used as the template of those (see :func:`softac.envs.make.env_factory`).
+    """
+
+    def __init__(self, cfg: Config, env=None, resume: bool = False, force: bool = False,
+                 run_dir: str | Path | None = None):
+        check_device(cfg.run.device)  # before any run directory is made
+        factory = env_factory(env, cfg.env)
+        if factory is not None:
+            cfg = with_env_id(cfg, factory)
+        run_dir = Path(run_dir) if run_dir is not None else run_dir_for(cfg)
+        prepare_run_dir(run_dir, resume, force)
+        state = None
+        if resume:
+            state = load_checkpoint(run_dir, cfg.run.device)
+            # Through from_dict first: a setting added since the checkpoint was written takes its default
+            # (every new setting's default keeps the earlier behaviour), so older runs still resume.
+            try:
+                saved = to_dict(from_dict(state["config"]))
+            except ConfigError:
+                saved = state["config"]
+            diff = config_diff(saved, to_dict(cfg))
+            if diff:
+                raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
+        save_yaml(cfg, run_dir / "config.yaml")
+        try:
+            self.trainer = Trainer(cfg, run_dir, factory)
+        except (ConfigError, CheckpointError):
+            if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
+                shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
+            raise
+        self.cfg, self.run_dir = cfg, run_dir
+        try:
+            write_env_spec(self.trainer.spec, run_dir)
+            if state is not None:
+                self.trainer.load_state_dict(state)
+            self.log = RunLogger(run_dir)
+            if state is not None:
+                self.log.truncate_after(state["step"])  # rows past the checkpoint are rewritten by the resumed run
+        except BaseException:
+            self.trainer.close()
+            raise
+
+    @property
+    def step(self) -> int:
+        return self.trainer.step
+
+    def learn(self, total_steps: int | None = None, callbacks=None) -> Results:
+        """Train on to ``total_steps`` env steps in all (default ``run.total_steps``); writes ``final_eval.txt``."""
+        total_steps = self.cfg.run.total_steps if total_steps is None else int(total_steps)
+        if total_steps > self.cfg.run.total_steps:
+            # The saved config says how long the run is, so that `softac train --resume` and the tables agree.
+            self.cfg = self.trainer.cfg = from_dict(apply_overrides(to_dict(self.cfg),
+                                                                    [("run.total_steps", total_steps)]))
+            save_yaml(self.cfg, self.run_dir / "config.yaml")
+        results = self.trainer.run(self.log, callbacks, total_steps)
+        (self.run_dir / "final_eval.txt").write_text(format_eval(results.final_eval) + "\n")
+        return results
+
+    def close(self) -> None:
+        try:
+            self.log.close()
+        finally:
+            self.trainer.close()
+
+    def __enter__(self) -> "TrainingSession":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str | Path | None = None,
+          env=None, callbacks=None) -> Results:
     """Train ``cfg`` in ``run_dir`` (default ``runs/<env>__<algo>__<seed>__<time>``); returns the results.
 
     ``resume`` continues from the run's checkpoint exactly as the uninterrupted run would have gone
     on (given ``buffer.save_with_checkpoint``); ``force`` replaces an existing run directory.
+    ``env``: the user's own env, a function that makes one or a ``gymnasium.Env`` instance, instead of
+    ``env.id``; ``callbacks``: a :class:`softac.callbacks.Callback` or a list of them.
     """
-    run_dir = Path(run_dir) if run_dir is not None else run_dir_for(cfg)
-    prepare_run_dir(run_dir, resume, force)
-    state = None
-    if resume:
-        state = load_checkpoint(run_dir, cfg.run.device)
-        # Through from_dict first: a setting added since the checkpoint was written takes its default
-        # (every new setting's default keeps the earlier behaviour), so older runs still resume.
-        try:
-            saved = to_dict(from_dict(state["config"]))
-        except ConfigError:
-            saved = state["config"]
-        diff = config_diff(saved, to_dict(cfg))
-        if diff:
-            raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
-    save_yaml(cfg, run_dir / "config.yaml")
-    try:
-        trainer = Trainer(cfg, run_dir)
-    except (ConfigError, CheckpointError):
-        if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
-            shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
-        raise
-    try:
-        if state is not None:
-            trainer.load_state_dict(state)
-        log = RunLogger(run_dir)
-        if state is not None:
-            log.truncate_after(state["step"])  # rows past the checkpoint are rewritten by the resumed run
-        try:
-            results = trainer.run(log)
-        finally:
-            log.close()
-    finally:
-        trainer.close()
-    (run_dir / "final_eval.txt").write_text(format_eval(results.final_eval) + "\n")
-    return results
+    with TrainingSession(cfg, env, resume, force, run_dir) as session:
+        return session.learn(callbacks=callbacks)
+
+
+def with_env_id(cfg: Config, factory: EnvFactory) -> Config:
+    """``cfg`` naming the user's env: its registered id where it has one, else its class name."""
+    from softac.envs.make import factory_env_id
+
+    env_id = factory_env_id(factory)
+    if env_id == cfg.env.id:
+        return cfg
+    return from_dict(apply_overrides(to_dict(cfg), [("env.id", env_id)]))
+
+
+def write_env_spec(spec, run_dir: Path) -> None:
+    """``RUN/env_spec.yaml``: the task's spec in words, for tables and plots that read runs without torch."""
+    import yaml
+
+    data = {"id": spec.id,
+            "observation": {k: {"shape": list(s.shape), "dtype": str(s.dtype)}
+                            for k, s in spec.observation_space.spaces.items()},
+            "action_low": spec.action_low.tolist(), "action_high": spec.action_high.tolist(),
+            "frame_stacks": list(spec.frame_stacks),
+            "metrics": [{"info_key": m.info_key, "name": m.name, "label": m.label, "percent": m.percent}
+                        for m in spec.metrics]}
+    tmp = run_dir / "env_spec.yaml.tmp"
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    os.replace(tmp, run_dir / "env_spec.yaml")
 
 
 def load_run_config(run_dir: str | Path) -> Config:

@@ -1,4 +1,4 @@
-"""PPO's minibatch step with hand-written gradients, as one pure function of tensors (see ``sac_fused``).
+"""PPO's minibatch step with hand-written gradients, as one pure function of tensors (see ``softac.fast.sac``).
 
 Why: a minibatch of 64 rows through two [64, 64] MLPs is a few microseconds of arithmetic and ~1 ms of
 autograd and per-op overhead; written out, and compiled (``algo.compile``), it is a few C++ kernels.
@@ -19,12 +19,16 @@ from functools import partial
 
 import torch
 
-from softac.algos.common import adam_hyper, is_plain_fused_adam
-from softac.algos.compiled import CompiledStep, HandWritten
-from softac.algos.sac_fused import adam_, adam_tensors
+from softac.fast.adam import adam_, adam_hyper, adam_tensors, is_plain_fused_adam
+from softac.fast.compiled import CompiledStep
+from softac.fast.mlp import mlp_backward, mlp_forward
+from softac.fast.update import HandWritten
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                normalize_advantage, ratio_diagnostics, value_loss)
-from softac.nets.fused import mlp_backward, mlp_forward
+
+# A compiled minibatch step saves ~0.3 ms (of ~1 ms) here, so ``auto`` compiles runs of at least this many
+# minibatch steps (~330k env steps with SB3's defaults), which pay back a ~15 s compile.
+PPO_COMPILE_MIN_UPDATES = 50_000
 
 
 @dataclass(frozen=True)
@@ -104,20 +108,6 @@ def _linears(net) -> list:
     return [m for m in net.net if isinstance(m, torch.nn.Linear)]
 
 
-def can_fuse(ppo) -> bool:
-    """Whether the hand-written step fits: fp32 fused MLPs over flat leaves, one plain fused Adam over exactly
-    log sigma, the policy's layers and the value net's layers, in that order."""
-    from softac.nets import FlatEncoder
-
-    policy, value = ppo.actor.policy, ppo.value
-    if any(net.fused is None or net.fused.dtype != torch.float32 or not isinstance(net.encoder, FlatEncoder)
-           for net in (policy, value)):
-        return False
-    if len(_linears(policy)) != len(_linears(value)) or not is_plain_fused_adam(ppo.opt) or len(ppo.opt.param_groups) != 1:
-        return False
-    return [id(p) for p in ppo.opt.param_groups[0]["params"]] == [id(p) for p in _ordered(ppo)]
-
-
 def _ordered(ppo) -> list[torch.Tensor]:
     policy, value = ppo.actor.policy, ppo.value
     layers = lambda net: [t for m in _linears(net) for t in (m.weight, m.bias)]
@@ -126,6 +116,22 @@ def _ordered(ppo) -> list[torch.Tensor]:
 
 class HandWrittenPPOUpdate(HandWritten):
     """PPO's minibatch step through ``ppo_step``, eager or compiled."""
+
+    min_updates = PPO_COMPILE_MIN_UPDATES
+
+    @classmethod
+    def fits(cls, ppo) -> bool:
+        """fp32 fused MLPs over flat leaves, one plain fused Adam over exactly log sigma, the policy's layers and
+        the value net's layers, in that order."""
+        from softac.nets import FlatEncoder  # (softac.nets imports the kernels of this package)
+
+        policy, value = ppo.actor.policy, ppo.value
+        if any(net.fused is None or net.fused.dtype != torch.float32 or not isinstance(net.encoder, FlatEncoder)
+               for net in (policy, value)):
+            return False
+        if len(_linears(policy)) != len(_linears(value)) or not is_plain_fused_adam(ppo.opt):
+            return False
+        return [id(p) for p in ppo.opt.param_groups[0]["params"]] == [id(p) for p in _ordered(ppo)]
 
     def __init__(self, ppo):
         cfg = ppo.cfg
@@ -136,7 +142,6 @@ class HandWrittenPPOUpdate(HandWritten):
         self.params = _ordered(ppo)  # (load_state_dict copies into these tensors: the list stays valid)
         self.step = CompiledStep(partial(ppo_step, self.spec), "PPO minibatch step")
         self.steps = (self.step,)
-
 
     def __call__(self, mb) -> dict[str, torch.Tensor]:
         ppo, params = self.ppo, self.params

@@ -1,4 +1,4 @@
-"""TD3's (and DDPG's) update with hand-written gradients, as pure functions of tensors (see ``sac_fused``).
+"""TD3's (and DDPG's) update with hand-written gradients, as pure functions of tensors (see ``softac.fast.sac``).
 
 Why: as for SAC, the update of small MLPs on a CPU is mostly per-op overhead; written out, and compiled
 (``algo.compile``), the ops around the matmuls become a few C++ kernels. The forward values come from the
@@ -18,12 +18,12 @@ from functools import partial
 
 import torch
 
-from softac.algos.common import adam_hyper
-from softac.algos.compiled import CompiledStep, HandWritten
-from softac.algos.sac_fused import adam_, adam_tensors, can_fuse_nets
+from softac.fast.adam import adam_, adam_hyper, adam_tensors
+from softac.fast.compiled import CompiledStep
+from softac.fast.mlp import mlp_backward, mlp_forward
+from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
-from softac.nets.fused import mlp_backward, mlp_forward
 
 
 @dataclass(frozen=True)
@@ -94,13 +94,13 @@ def td3_actor_step(spec: TD3Spec, actor, critic, actor_target, critic_target, x_
     return loss_pi
 
 
-def can_fuse(td3) -> bool:
-    """Whether ``td3``'s nets fit the hand-written update (fused MLPs over flat encoders, plain Adams)."""
-    return can_fuse_nets([(td3.actor, td3.actor_opt), (td3.critic, td3.critic_opt)])
-
-
 class HandWrittenTD3Update(HandWritten):
     """TD3's critic and actor steps through ``td3_critic_step`` / ``td3_actor_step``, eager or compiled."""
+
+    @classmethod
+    def fits(cls, td3) -> bool:
+        """Fused MLPs over flat encoders, each net's optimizer a plain fused Adam over exactly its weights."""
+        return fused_nets_fit([(td3.actor, td3.actor_opt), (td3.critic, td3.critic_opt)])
 
     def __init__(self, td3):
         cfg = td3.cfg
@@ -109,31 +109,38 @@ class HandWrittenTD3Update(HandWritten):
                             cfg.tau, cfg.target_noise, cfg.target_noise_clip,
                             (adam_hyper(td3.actor_opt), adam_hyper(td3.critic_opt)))
         name = "DDPG" if (cfg.n_critics, cfg.policy_delay, cfg.target_noise) == (1, 1, 0.0) else "TD3"
-        self.critic_step = CompiledStep(partial(td3_critic_step, self.spec), f"{name} critic step")
-        self.actor_step = CompiledStep(partial(td3_actor_step, self.spec), f"{name} actor step")
-        self.steps = (self.critic_step, self.actor_step)
+        self._critic_step = CompiledStep(partial(td3_critic_step, self.spec), f"{name} critic step")
+        self._actor_step = CompiledStep(partial(td3_actor_step, self.spec), f"{name} actor step")
+        self.steps = (self._critic_step, self._actor_step)
 
+    def __call__(self, batch, actor_step: bool) -> dict[str, torch.Tensor]:
+        """The critics' step; with ``actor_step`` then the actor's and the targets' Polyak step (``loss_pi``)."""
+        metrics = self._critic(batch)
+        if actor_step:
+            metrics["loss_pi"] = self._actor(batch)
+        return metrics
 
-    def critic(self, batch) -> dict[str, torch.Tensor]:
+    def _critic(self, batch) -> dict[str, torch.Tensor]:
         td3 = self.td3
         critic = td3.critic.fused._masters
         # The smoothing noise is drawn where the reference update draws it, so both take the same numbers.
         noise = torch.randn_like(batch.action) if self.spec.target_noise > 0 else None
         with torch.no_grad():
-            metrics = self.critic_step((critic, *adam_tensors(td3.critic_opt, critic)), td3.critic_target.fused._masters,
-                                       td3.actor_target.fused._masters, td3.actor_target.encoder(batch.next_obs),
-                                       td3.critic.encoder(batch.obs), td3.critic_target.encoder(batch.next_obs),
-                                       batch.action, batch.reward, batch.discount, noise)
+            metrics = self._critic_step((critic, *adam_tensors(td3.critic_opt, critic)),
+                                        td3.critic_target.fused._masters, td3.actor_target.fused._masters,
+                                        td3.actor_target.encoder(batch.next_obs), td3.critic.encoder(batch.obs),
+                                        td3.critic_target.encoder(batch.next_obs), batch.action, batch.reward,
+                                        batch.discount, noise)
         # (compiled kernels do not bump version counters, which the fused MLPs' low-precision copies read)
         torch.autograd.graph.increment_version(critic)
         return metrics
 
-    def actor(self, batch) -> torch.Tensor:
+    def _actor(self, batch) -> torch.Tensor:
         td3 = self.td3
         actor, critic = td3.actor.fused._masters, td3.critic.fused._masters
         targets = [td3.actor_target.fused._masters, td3.critic_target.fused._masters]
         with torch.no_grad():
-            loss_pi = self.actor_step((actor, *adam_tensors(td3.actor_opt, actor)), critic, *targets,
-                                      td3.actor.encoder(batch.obs), td3.critic.encoder(batch.obs))
+            loss_pi = self._actor_step((actor, *adam_tensors(td3.actor_opt, actor)), critic, *targets,
+                                       td3.actor.encoder(batch.obs), td3.critic.encoder(batch.obs))
         torch.autograd.graph.increment_version(actor + targets[0] + targets[1])
         return loss_pi

@@ -1,7 +1,7 @@
 """SAC's whole update with hand-written gradients: no autograd graph at all.
 
 Why: on a CPU the update of 256x256 nets is dominated by per-op overhead, and after the fused MLP
-kernels (``softac.nets.fused``) much of what is left is autograd's own bookkeeping: the nodes of the
+kernels (``softac.fast.mlp``) much of what is left is autograd's own bookkeeping: the nodes of the
 sampling, log-prob and loss arithmetic, the engine, the custom functions' Python. Here the forward
 values come from the same pure functions as the reference update (``softac.losses.sac``) and the
 gradients of J_Q, J_pi and J(alpha) are written out below; ``tests/test_fast_path.py`` checks them
@@ -27,11 +27,12 @@ from functools import partial
 
 import torch
 
-from softac.algos.common import adam_hyper, fused_adam_, is_plain_fused_adam
-from softac.algos.compiled import CompiledStep, HandWritten
+from softac.fast.adam import adam_, adam_hyper, adam_tensors
+from softac.fast.compiled import CompiledStep
+from softac.fast.mlp import mlp_backward, mlp_forward
+from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
-from softac.nets.fused import mlp_backward, mlp_forward
 
 
 def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
@@ -50,28 +51,8 @@ def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
     raise ValueError(f"unknown aggregation {how!r}")
 
 
-def can_fuse_nets(nets_and_opts, extra_opts=()) -> bool:
-    """Whether every ``(net, optimizer)`` fits a hand-written update: a fused MLP over a flat encoder, whose
-    optimizer is a plain fused Adam over exactly its master weights (and ``extra_opts`` plain fused Adams)."""
-    from softac.nets import FlatEncoder
-
-    ids = lambda ps: {id(p) for p in ps}
-    for net, opt in nets_and_opts:
-        if net.fused is None or not isinstance(net.encoder, FlatEncoder):
-            return False
-        if ids(p for g in opt.param_groups for p in g["params"]) != ids(net.fused._masters):
-            return False
-    return all(is_plain_fused_adam(o) for o in [*(o for _, o in nets_and_opts), *extra_opts])
-
-
-def can_fuse(sac) -> bool:
-    """Whether ``sac``'s nets fit the hand-written update (fused MLPs over flat encoders, disjoint optimizers)."""
-    return can_fuse_nets([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
-                         [sac.alpha_opt] if sac.alpha_opt is not None else [])
-
-
 @dataclass(frozen=True)
-class StepSpec:
+class SACSpec:
     """Everything static about one SAC's update: Python constants that a compiled step specialises on."""
 
     activation: str
@@ -88,25 +69,7 @@ class StepSpec:
     adam: tuple  # (lr, beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
 
 
-def adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
-    """Adam in place. Eager: torch's fused kernel (the step ``Adam.step`` takes). Compiled: the same
-    equations as tensor ops, which Inductor fuses into the update's kernels (it cannot trace the fused one):
-        m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
-        theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)."""
-    if not torch.compiler.is_compiling():
-        fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay)
-        return
-    torch._foreach_add_(steps, 1)
-    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
-        if weight_decay:
-            g = g + weight_decay * p
-        m.lerp_(g, 1 - beta1)
-        v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-        denom = v.sqrt() / (1 - beta2 ** t).sqrt() + eps
-        p.sub_(m / denom * (lr / (1 - beta1 ** t)))
-
-
-def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
+def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
              action, reward, discount, eps) -> dict[str, torch.Tensor]:
     """One SAC update as a pure function of tensors, written in place into them.
 
@@ -187,33 +150,26 @@ def sac_step(spec: StepSpec, actor, critic, target, alpha_state, x_actor, x_acto
     return metrics
 
 
-def adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
-    """``(exp_avgs, exp_avg_sqs, steps)`` of ``params`` in ``opt``'s state, created as torch's fused Adam
-    creates them on its first step (so checkpoints and a later ``opt.step()`` read them unchanged)."""
-    for p in params:
-        if not opt.state.get(p):
-            opt.state[p] = {"step": torch.zeros((), dtype=torch.float32, device=p.device),
-                            "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
-                            "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
-    states = [opt.state[p] for p in params]
-    return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
-
-
-class HandWrittenUpdate(HandWritten):
+class HandWrittenSACUpdate(HandWritten):
     """``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
     turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, BENCHMARKS.md)."""
+
+    @classmethod
+    def fits(cls, sac) -> bool:
+        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart)."""
+        return fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
+                              [sac.alpha_opt] if sac.alpha_opt is not None else [])
 
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_hyper(sac.alpha_opt) if sac.alpha_opt is not None else None
-        self.spec = StepSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
+        self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                              sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                              cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
                              (adam_hyper(sac.actor_opt), adam_hyper(sac.critic_opt), alpha_hyper))
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update")
         self.steps = (self.step,)
-
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
         sac = self.sac

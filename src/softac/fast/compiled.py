@@ -1,6 +1,6 @@
 """torch.compile for the hand-written updates: when to compile, and a compiled step that falls back to eager.
 
-The hand-written updates (``sac_fused``, ``td3_fused``, ``ppo_fused``) are pure functions of tensors that
+The hand-written updates (``softac.fast.sac``, ``.td3``, ``.ppo``) are pure functions of tensors that
 write their results in place. Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the
 matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
 function can take over the same call.
@@ -14,9 +14,11 @@ import warnings
 
 import torch
 
+from softac.config import ConfigError
+
 # Updates a run must make before ``algo.compile: auto`` compiles the update: compiling takes ~15 s here
 # (~3 s from the on-disk cache) and saves ~1.5 ms per SAC update, so it pays back after ~10k updates.
-# (PPO's minibatch step saves less per call and sets its own threshold.)
+# (PPO's minibatch step saves less per call and sets its own threshold: ``HandWritten.min_updates``.)
 COMPILE_MIN_UPDATES = 10_000
 
 # Inductor options tried in turn at the first compiled call: its C++ wrapper (~5 % faster than its Python
@@ -37,8 +39,6 @@ def should_compile(mode: str, total_updates: int | None, eligible: bool, min_upd
         return False
     if not compiler_available():
         if mode == "on":
-            from softac.config import ConfigError
-
             raise ConfigError("algo.compile=on needs a C++ compiler (g++ or clang on PATH) for torch.compile; "
                               "install one or set algo.compile=auto or off")
         return False
@@ -74,33 +74,7 @@ class CompiledStep:
             print(f"compiled the {self.name} in {self.compile_seconds:.1f} s", flush=True)
             return out
         if self._strict:
-            from softac.config import ConfigError  # (the CLI prints it as one line)
-
             raise ConfigError(f"algo.compile=on: torch.compile failed ({why}); set algo.compile=off")
         warnings.warn(f"torch.compile of the {self.name} failed ({why}); running it eagerly", stacklevel=3)
         self.compiled = False
         return self.step(*args)
-
-
-class HandWritten:
-    """Base of the hand-written updates: the ``CompiledStep`` s in ``steps`` compile together."""
-
-    steps: tuple[CompiledStep, ...] = ()
-
-    @property
-    def compiled(self) -> bool:
-        return bool(self.steps) and all(s.compiled for s in self.steps)
-
-    def compile(self, strict: bool = False) -> None:
-        for s in self.steps:
-            s.compile(strict)
-
-
-def compile_update(hand_written: HandWritten | None, mode: str, total_updates: int | None,
-                   min_updates: int = COMPILE_MIN_UPDATES) -> bool:
-    """A learner's ``compile_update``: compile its hand-written update as ``algo.compile`` says (``should_compile``);
-    returns whether it is compiled."""
-    if not should_compile(mode, total_updates, hand_written is not None, min_updates):
-        return False
-    hand_written.compile(strict=mode == "on")
-    return True

@@ -1,0 +1,476 @@
+"""The agent object as Stable-Baselines3 users know it: ``softac.SAC(env).learn(n)``, ``predict``, ``save``, ``load``.
+
+A thin face over the same config and loop as ``softac train``: the settings become a :class:`~softac.config.Config`
+(checked as the CLI's overrides are), ``learn`` trains through one :class:`~softac.train.loop.TrainingSession`
+kept open across calls (one run directory, ``runs/<env>__<algo>__<seed>__<time>`` by default), ``save`` writes the
+trainer's checkpoint without its replay buffer, and ``load`` reads any softac checkpoint or run directory.
+
+Unlike SB3 there is no policy name (``SAC("MlpPolicy", env)``): the networks follow the env's observation leaves
+(vectors go through an MLP, uint8 frame stacks through a CNN; ``algo.actor_keys`` / ``critic_keys`` choose the
+leaves), so a policy string could only repeat or contradict what the env already says, and is refused with a
+line saying what to pass instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+import shutil
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, from_dict, load_raw, to_dict
+from softac.envs.make import env_factory, env_spec, import_env_modules
+from softac.envs.spec import EnvSpec
+from softac.policy import actor_encoder, load_learner, run_spec
+from softac.train.checkpoint import FORMAT, find_checkpoint, save_checkpoint
+from softac.train.evaluate import evaluate
+from softac.train.loop import EVAL_SEED_OFFSET, Results, TrainingSession, run_dir_for
+
+SECTIONS = ("env", "algo", "buffer", "run")
+SB3_POLICIES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
+SUFFIX = ".pt"
+"""Added to a saved agent's path that has no suffix (as SB3 adds .zip), and tried by ``load``."""
+
+
+class Agent:
+    """A learner with its env, config and run: ``learn``, ``predict``, ``save``, ``load``.
+
+    ``env``: a registered Gymnasium id (also ``module:Env-vN``), a ``gymnasium.Env`` instance (the template of the
+    run's envs) or a function making one; it may be left out when ``preset`` names the env. ``preset``: a preset
+    name or YAML file to start from (``softac presets``). ``settings``: the learner's own keys by name
+    (``batch_size=512``), other sections as mappings (``run={"eval_every": 5000}``, ``buffer={...}``,
+    ``env={...}``) or dotted keys (``**{"run.eval_every": 5000}``); ``softac keys`` lists them all. ``seed`` and
+    ``device`` are ``run.seed`` and ``run.device`` (None keeps the preset's, else 0 and cpu); ``progress`` is
+    ``run.progress`` (off unless asked, as in SB3). ``run_dir``: the run directory (default
+    ``<run.out_dir>/<env>__<algo>__<seed>__<time>``, with ``-2``, ``-3`` added where that is taken), made when
+    the agent first needs its learner: at the first ``learn`` (or a ``predict`` / ``save`` before it), so that the
+    run's length, which ``algo.compile: auto`` decides on, is the first ``learn``'s.
+    """
+
+    algo_name: str = ""
+    """``algo.name`` of this class's learner."""
+    defaults: tuple[tuple[str, object], ...] = ()
+    """Settings this class starts from, before the user's (DDPG's on TD3)."""
+
+    def __init__(self, env=None, /, *args, preset: str | None = None, run_dir: str | Path | None = None,
+                 seed: int | None = None, device: str | None = None, progress: bool = False, **settings):
+        name = type(self).__name__
+        if not self.algo_name:
+            raise TypeError("softac.Agent is the base of the agents: make softac.SAC, TD3, DDPG, PPO or SARSA")
+        if isinstance(env, str) and env in SB3_POLICIES:
+            raise ConfigError(f"softac.{name}({env!r}, env): softac takes no policy name, its networks follow the "
+                              f"env's observation leaves; pass the env first: softac.{name}(env, **settings)")
+        if args:
+            raise ConfigError(f"softac.{name}: one positional argument, the env; give settings by name "
+                              f"(e.g. batch_size=256, run={{'eval_every': 5000}})")
+        if env is None and not isinstance(settings.get("env", {}), dict):
+            env = settings.pop("env")  # env=... by name
+        if env is None and preset is None:
+            raise ConfigError(f"softac.{name}: no env; pass one (softac.{name}('Pendulum-v1'), an env instance or "
+                              f"a function making one) or a preset that names it (preset='pendulum')")
+        overrides = list(self.defaults) + [("run.progress", bool(progress))]
+        if seed is not None:
+            overrides.append(("run.seed", seed))
+        if device is not None:
+            overrides.append(("run.device", device))
+        if isinstance(env, str):
+            overrides.append(("env.id", env))
+        cfg = from_dict(apply_overrides(self._start(preset), overrides + settings_overrides(settings, self.algo_name)))
+        self._setup(cfg, env if not isinstance(env, str) else None, run_dir)
+        if self._factory is None:
+            check_env_id(cfg)
+
+    def _start(self, preset: str | None) -> dict:
+        """The raw config this learner starts from: the preset's (switched to this learner if it names another,
+        keeping the settings both learners have) or the defaults."""
+        data = load_raw(preset) if preset is not None else {}
+        algo = data.get("algo")
+        if not isinstance(algo, dict) or algo.get("name", "sac") != self.algo_name:
+            data = apply_overrides(data, [("algo", self.algo_name)])
+        return data
+
+    def _setup(self, cfg: Config, env, run_dir, loaded: tuple | None = None) -> None:
+        self._config = cfg
+        self._env = env
+        self._factory = env_factory(env, cfg.env)  # a wrong kind of env fails here, not at the first learn
+        self._run_dir = Path(run_dir) if run_dir is not None else None
+        self._session: TrainingSession | None = None
+        self._loaded = loaded  # (algo, state, spec) of a loaded agent until it trains
+        self.results: Results | None = None
+        """What the last ``learn`` returned (final evaluation, evaluations, ``stopped_by_callback``)."""
+
+    # -- what the agent is
+    @property
+    def config(self) -> Config:
+        """The run's config (as ``config.yaml`` in its run directory holds it)."""
+        return self._session.cfg if self._session is not None else self._config
+
+    @property
+    def learner(self):
+        """The learner object (``softac.algos.*``): its ``actor``, critics, optimizers, ``update``."""
+        if self._loaded is not None and self._session is None:
+            return self._loaded[0]
+        return self._open().trainer.algo
+
+    @property
+    def spec(self) -> EnvSpec:
+        """The env's spec: observation leaves and the env's own action bounds."""
+        if self._loaded is not None and self._session is None:
+            return self._loaded[2]
+        return self._open().trainer.spec
+
+    @property
+    def run_dir(self) -> Path | None:
+        """The run directory this agent trains in (None until it is made, if no ``run_dir`` was given)."""
+        return self._session.run_dir if self._session is not None else self._run_dir
+
+    @property
+    def num_timesteps(self) -> int:
+        """Env steps trained so far (a loaded agent's count goes on from its checkpoint's)."""
+        if self._session is not None:
+            return self._session.step
+        return int(self._loaded[1]["step"]) if self._loaded is not None else 0
+
+    @property
+    def device(self) -> torch.device:
+        return torch.device(self.config.run.device)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config.env.id!r}, steps={self.num_timesteps}, run_dir={self.run_dir})"
+
+    # -- training
+    def learn(self, total_steps: int | None = None, callbacks=None, *, total_timesteps: int | None = None,
+              callback=None) -> "Agent":
+        """Train ``total_steps`` more env steps (SB3's ``total_timesteps`` too; default ``run.total_steps``).
+
+        ``callbacks``: a :class:`softac.callbacks.Callback` or a list of them (SB3's ``callback`` too). A second
+        call goes on in the same run directory where the first stopped; ``results`` holds what the call returned.
+        """
+        if total_timesteps is not None:
+            if total_steps is not None:
+                raise ConfigError("learn: give total_steps or total_timesteps, not both")
+            total_steps = total_timesteps
+        if callback is not None:
+            if callbacks is not None:
+                raise ConfigError("learn: give callbacks or callback, not both")
+            callbacks = callback
+        n = self.config.run.total_steps if total_steps is None else total_steps
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ConfigError(f"learn: total_steps must be a whole number of env steps >= 1, got {n!r}")
+        target = self.num_timesteps + int(n)
+        session = self._open(target)
+        self.results = session.learn(target, callbacks)
+        return self
+
+    def _open(self, total_steps: int | None = None) -> TrainingSession:
+        """The run, opened at the first need (with the first ``learn``'s length)."""
+        if self._session is not None:
+            return self._session
+        cfg = self.config
+        if total_steps is not None and total_steps != cfg.run.total_steps:
+            cfg = from_dict(apply_overrides(to_dict(cfg), [("run.total_steps", int(total_steps))]))
+        session = TrainingSession(cfg, self._env, run_dir=self._run_dir or free_run_dir(cfg))
+        try:
+            if self._loaded is not None:
+                _, state, spec = self._loaded
+                check_same_spec(spec, session.trainer.spec, "env")
+                # As a resumed run: weights, step count and the env's episode; without a saved replay the
+                # trainer refills it with learning_starts steps of this policy before updating.
+                session.trainer.load_state_dict(state)
+        except BaseException:
+            session.close()
+            shutil.rmtree(session.run_dir)  # new and refused: nothing in it but what this call wrote
+            raise
+        self._session, self._loaded = session, None
+        return session
+
+    def close(self) -> None:
+        """Close the run's envs and logs (``learn`` opens them again in a new run directory if called after)."""
+        if self._session is not None:
+            session, self._session = self._session, None
+            self._config = session.cfg
+            self._loaded = (session.trainer.algo, {**session.trainer.state_dict(), "buffer": None},
+                            session.trainer.spec)
+            self._run_dir = None
+            session.close()
+
+    def __enter__(self) -> "Agent":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- acting
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = False):
+        """``(action, state)`` as in SB3: ``obs`` as the env gives it (numpy), one ``[...]`` or a batch ``[B, ...]``
+        (a dict of leaves for a dict env, a bare array for a plain Box env); the action in the env's own bounds,
+        ``[A]`` or ``[B, A]``. ``deterministic``: the mean action. ``state`` stays None (no recurrent learners)."""
+        spec, algo = self.spec, self.learner
+        actor = algo.actor
+        batch, single = as_batch(obs, spec, actor_leaves(actor, spec))
+        tensors = {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+        with torch.inference_mode():
+            normalized = actor.act(tensors, deterministic).float().cpu().numpy()
+        action = spec.to_action(normalized.reshape(len(normalized), *spec.action_low.shape))
+        return (action[0] if single else action), None
+
+    # -- files
+    def save(self, path: str | Path) -> Path:
+        """Write the agent to one file (config, env spec, learner, step count; no replay buffer), atomically.
+
+        A path without a suffix gets ``.pt``. An existing softac agent or checkpoint there is replaced; any
+        other file is refused. Returns the path written.
+        """
+        path = Path(path)
+        if not path.suffix:
+            path = path.with_suffix(SUFFIX)
+        if path.is_dir():
+            raise ConfigError(f"save: {path} is a directory; give a file path, e.g. {path / ('agent' + SUFFIX)}")
+        if path.exists() and not is_softac_file(path):
+            raise ConfigError(f"save: {path} exists and is not a softac agent or checkpoint; not overwritten "
+                              f"(give another path, or remove that file)")
+        if self._session is not None:
+            state = {**self._session.trainer.state_dict(), "buffer": None}
+        elif self._loaded is not None:
+            state = {**self._loaded[1], "buffer": None}
+        else:
+            state = {**self._open().trainer.state_dict(), "buffer": None}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint({k: v for k, v in state.items() if k != "format"}, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, env=None, device: str = "cpu", run_dir: str | Path | None = None) -> "Agent":
+        """An agent from a file ``save`` wrote, or from any run directory / checkpoint ``softac train`` wrote.
+
+        Read with ``torch.load(weights_only=True)``; ready to ``predict`` without an env. ``env``: the env to go on
+        training or evaluating on (default: the config's ``env.id``); ``learn`` goes on from the saved weights and
+        step count in a new run directory (``run_dir``). Called on a learner's class (``softac.SAC.load``), the file
+        must hold that learner.
+        """
+        path = Path(path)
+        if not path.exists() and not path.suffix and path.with_suffix(SUFFIX).exists():
+            path = path.with_suffix(SUFFIX)
+        cfg, algo, state = load_learner(path, device)
+        spec = run_spec(state, cfg)
+        changes = [("run.device", device)] + ([("env.id", env)] if isinstance(env, str) else [])
+        cfg = from_dict(apply_overrides(to_dict(cfg), changes))
+        kind = agent_class(cfg)
+        if not issubclass(kind, cls):
+            raise ConfigError(f"{cls.__name__}.load: {find_checkpoint(path)} holds a {kind.__name__} agent "
+                              f"(algo.name {cfg.algo.name}); use softac.{kind.__name__}.load or softac.load")
+        agent = kind.__new__(kind)
+        agent._setup(cfg, None if isinstance(env, str) else env, run_dir, loaded=(algo, state, spec))
+        return agent
+
+
+class SAC(Agent):
+    """Soft Actor-Critic (``algo=sac``): squashed-Gaussian actor, N critics, fixed or learned temperature."""
+
+    algo_name = "sac"
+
+
+class TD3(Agent):
+    """TD3 (``algo=td3``): deterministic actor, twin critics, delayed actor updates, target smoothing."""
+
+    algo_name = "td3"
+
+
+class DDPG(TD3):
+    """DDPG: TD3 with one critic, no delay and no target smoothing (``n_critics=1 policy_delay=1 target_noise=0``)."""
+
+    defaults = (("algo.n_critics", 1), ("algo.policy_delay", 1), ("algo.target_noise", 0.0))
+
+
+class PPO(Agent):
+    """PPO (``algo=ppo``): clipped surrogate, GAE(lambda), observation and reward normalisation."""
+
+    algo_name = "ppo"
+
+
+class SARSA(Agent):
+    """Linear SARSA on one-hot binned states (``algo=sarsa``), report 002's feature association."""
+
+    algo_name = "sarsa"
+
+
+AGENTS = {"sac": SAC, "td3": TD3, "ppo": PPO, "sarsa": SARSA}
+
+
+def agent_class(cfg: Config) -> type[Agent]:
+    """The agent class of a config's learner (DDPG for TD3 with DDPG's settings)."""
+    a = cfg.algo
+    if a.name == "td3" and (a.n_critics, a.policy_delay, a.target_noise) == (1, 1, 0.0):
+        return DDPG
+    return AGENTS[a.name]
+
+
+def load(path: str | Path, env=None, device: str = "cpu", run_dir: str | Path | None = None) -> Agent:
+    """The agent saved at ``path`` (``agent.save``), or a run directory / checkpoint ``softac train`` wrote, as an
+    agent of its learner's class (see :meth:`Agent.load`)."""
+    return Agent.load(path, env=env, device=device, run_dir=run_dir)
+
+
+def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic: bool = True,
+                    return_episode_rewards: bool = False):
+    """SB3's ``evaluate_policy``: ``(mean, std)`` of the episode returns, or ``(returns, lengths)`` per episode.
+
+    ``env``: a registered id, an instance, a function making one, or None for the agent's own env. Episodes are
+    seeded as the run's evaluations are, so on the agent's own env this gives its run's evaluation figures.
+    Returns are the task's own score (report 003's refined reward is for training only).
+    """
+    if not isinstance(agent, Agent):
+        raise ConfigError(f"evaluate_policy: expected a softac agent (softac.SAC(...), softac.load(...)), "
+                          f"got {type(agent).__name__}")
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
+        raise ConfigError(f"evaluate_policy: n_episodes must be a whole number >= 1, got {n_episodes!r}")
+    cfg = agent.config
+    env_cfg, factory = cfg.env, agent._factory
+    if isinstance(env, str):
+        if env != cfg.env.id:
+            env_cfg = type(cfg.env)(id=env, imports=cfg.env.imports)
+        factory = None
+    elif env is not None:
+        factory = env_factory(env, cfg.env)
+    if env is not None:
+        check_same_spec(agent.spec, env_spec(env_cfg, factory), "evaluate_policy: env")
+    res = evaluate(agent.learner.actor, env_cfg, int(n_episodes), cfg.run.seed + EVAL_SEED_OFFSET, agent.device,
+                   deterministic, factory=factory)
+    if return_episode_rewards:
+        return list(res["returns"]), list(res["lengths"])
+    return res["return_mean"], res["return_std"]
+
+
+# --------------------------------------------------------------------------- helpers
+def settings_overrides(settings: dict, learner: str) -> list[tuple[str, object]]:
+    """Keyword settings as ``(dotted key, value)`` overrides: section mappings flattened, plain names the learner's."""
+    algo_keys = {f.name for f in dataclasses.fields(ALGO_CONFIGS[learner])}
+    top = {f.name for f in dataclasses.fields(Config)} - set(SECTIONS)
+    out: list[tuple[str, object]] = []
+    for key, value in settings.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{key}: expected a mapping of {key} settings (e.g. run={{'eval_every': 5000}}), "
+                                  f"got {value!r}")
+            out += _flatten(value, key)
+        elif "." in key or key in top:
+            out.append((key, value))
+        elif key in algo_keys:
+            out.append((f"algo.{key}", value))
+        else:
+            out.append((_other_section(key, learner), value))
+    for key, value in out:
+        if key == "algo.name" and value != learner:
+            raise ConfigError(f"algo.name: this agent's learner is {learner!r}; for {value!r} use its class "
+                              f"(softac.{value.upper()}) or softac.load")
+    return out
+
+
+def _flatten(mapping: dict, prefix: str) -> list[tuple[str, object]]:
+    out = []
+    for k, v in mapping.items():
+        if isinstance(v, dict) and k != "kwargs":  # env.kwargs is one setting, a mapping of its own
+            out += _flatten(v, f"{prefix}.{k}")
+        else:
+            out.append((f"{prefix}.{k}", v))
+    return out
+
+
+def _other_section(key: str, learner: str) -> str:
+    """A plain name that is not the learner's: refused, naming its section where it has one."""
+    for section in ("run", "buffer", "env"):
+        cls = type(getattr(Config(), section))
+        if key in {f.name for f in dataclasses.fields(cls)}:
+            raise ConfigError(f"{key!r} is a {section} setting, not {learner}'s: pass {section}={{{key!r}: ...}} "
+                              f"or **{{'{section}.{key}': ...}}")
+    return f"algo.{key}"  # the config's own error then says which of the learner's keys is closest
+
+
+def check_env_id(cfg: Config) -> None:
+    """A registered id's typo fails when the agent is made, not at its first ``learn``."""
+    if cfg.env.id.startswith("parking"):
+        return  # highway-env's, imported only when asked for
+    from softac.envs.make import _check_id
+
+    import_env_modules(cfg.env.imports)
+    _check_id(cfg.env.id)
+
+
+def check_same_spec(expected: EnvSpec, got: EnvSpec, what: str) -> None:
+    """The agent's networks read ``expected``'s leaves and act in its action shape: refuse another env's."""
+    def leaves(spec):
+        return {k: (tuple(s.shape), np.dtype(s.dtype).name) for k, s in spec.observation_space.spaces.items()}
+
+    want, have = leaves(expected), leaves(got)
+    if want != have or expected.action_low.shape != got.action_low.shape:
+        raise ConfigError(f"{what}: {got.id} has observations {have} and actions of shape "
+                          f"{got.action_low.shape}; this agent was made for {expected.id}: {want}, actions "
+                          f"{expected.action_low.shape}")
+
+
+def actor_leaves(actor, spec: EnvSpec) -> tuple[str, ...]:
+    """The observation leaves the deployed actor reads: its encoder's, plus those PPO's normaliser reads."""
+    keys = list(getattr(actor_encoder(actor), "keys", None) or spec.observation_space.spaces)
+    norm = getattr(actor, "obs_norm", None)
+    if norm is not None:
+        keys += [k for k in norm.stats.keys() if k not in keys]
+    return tuple(keys)
+
+
+def as_batch(obs, spec: EnvSpec, needed: tuple[str, ...]) -> tuple[dict[str, np.ndarray], bool]:
+    """``obs`` as a dict of ``[B, ...]`` arrays of the leaves' dtypes, and whether it was one observation."""
+    space = spec.observation_space.spaces
+    shapes = ", ".join(f"{k}: {tuple(s.shape)}" for k, s in space.items())
+    if not isinstance(obs, dict):
+        if len(space) != 1:
+            raise ValueError(f"predict: this agent's env has dict observations ({shapes}); pass a dict of them")
+        obs = {next(iter(space)): obs}
+    missing = [k for k in needed if k not in obs]
+    if missing:
+        raise ValueError(f"predict: observation leaves {missing} missing; expected {', '.join(needed)} ({shapes})")
+    out, sizes = {}, set()
+    for k in needed:
+        want = tuple(space[k].shape)
+        x = np.asarray(obs[k])
+        if x.shape == want:
+            sizes.add(None)
+            x = x[None]
+        elif x.ndim == len(want) + 1 and x.shape[1:] == want:
+            sizes.add(x.shape[0])
+        else:
+            batched = "(" + ", ".join(["B", *map(str, want)]) + ")"
+            raise ValueError(f"predict: observation {k!r} has shape {x.shape}; expected {want} or {batched}")
+        out[k] = np.ascontiguousarray(x, dtype=space[k].dtype)
+    if len(sizes) > 1:
+        sizes_text = ", ".join("one observation" if b is None else f"a batch of {b}" for b in sorted(sizes, key=str))
+        raise ValueError(f"predict: the leaves disagree on one observation or a batch ({sizes_text})")
+    return out, sizes == {None}
+
+
+def free_run_dir(cfg: Config) -> Path:
+    """``run_dir_for(cfg)``, or with ``-2``, ``-3``, ... where that directory is taken (two agents of one
+    env, learner and seed made within the same second)."""
+    base = run_dir_for(cfg)
+    path, i = base, 1
+    while path.exists() and any(path.iterdir()):
+        i += 1
+        path = base.with_name(f"{base.name}-{i}")
+    return path
+
+
+def is_softac_file(path: Path) -> bool:
+    """Whether ``path`` holds a softac checkpoint (an agent file is one), read without loading its tensors."""
+    if not zipfile.is_zipfile(path):
+        return False
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, ValueError, OSError):
+        return False
+    return isinstance(state, dict) and state.get("format") == FORMAT and "config" in state
+
+
+__all__ = ["Agent", "SAC", "TD3", "DDPG", "PPO", "SARSA", "load", "evaluate_policy"]

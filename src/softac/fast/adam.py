@@ -1,0 +1,64 @@
+"""Adam as the hand-written updates take it: torch's fused kernel called directly, or its equations when compiled.
+
+The state is torch's own (``exp_avg``, ``exp_avg_sq``, ``step`` in ``opt.state``), so checkpoints and a later
+``opt.step()`` read what a hand-written update wrote.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def is_plain_fused_adam(opt) -> bool:
+    """Whether ``opt`` is torch's fused Adam over one param group with nothing on top (no amsgrad, hooks,
+    tensor lr, ...): its step is then exactly one ``fused_adam_`` call."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1:
+        return False
+    g = opt.param_groups[0]
+    return bool(g.get("fused")) and not (g["amsgrad"] or g["maximize"] or g["capturable"] or g["differentiable"]
+                                         or g.get("decoupled_weight_decay") or opt._optimizer_step_pre_hooks
+                                         or opt._optimizer_step_post_hooks or isinstance(g["lr"], torch.Tensor))
+
+
+def adam_hyper(opt: torch.optim.Adam) -> tuple:
+    """``(lr, beta1, beta2, eps, weight_decay)`` of a one-group Adam, in ``fused_adam_``'s order."""
+    g = opt.param_groups[0]
+    return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
+
+
+def fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
+    """One Adam step in torch's fused kernel (the call ``Adam.step`` makes for a plain fused Adam), steps included."""
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=lr, beta1=beta1,
+                       beta2=beta2, weight_decay=weight_decay, eps=eps, maximize=False, grad_scale=None,
+                       found_inf=None)
+
+
+def adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
+    """Adam in place. Eager: torch's fused kernel (the step ``Adam.step`` takes). Compiled: the same
+    equations as tensor ops, which Inductor fuses into the update's kernels (it cannot trace the fused one):
+        m <- b1 m + (1 - b1) g,   v <- b2 v + (1 - b2) g^2,
+        theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)."""
+    if not torch.compiler.is_compiling():
+        fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay)
+        return
+    torch._foreach_add_(steps, 1)
+    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+        if weight_decay:
+            g = g + weight_decay * p
+        m.lerp_(g, 1 - beta1)
+        v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+        denom = v.sqrt() / (1 - beta2 ** t).sqrt() + eps
+        p.sub_(m / denom * (lr / (1 - beta1 ** t)))
+
+
+def adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):
+    """``(exp_avgs, exp_avg_sqs, steps)`` of ``params`` in ``opt``'s state, created as torch's fused Adam
+    creates them on its first step (so checkpoints and a later ``opt.step()`` read them unchanged)."""
+    for p in params:
+        if not opt.state.get(p):
+            opt.state[p] = {"step": torch.zeros((), dtype=torch.float32, device=p.device),
+                            "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
+                            "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format)}
+    states = [opt.state[p] for p in params]
+    return [s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states]
