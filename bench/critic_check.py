@@ -1,4 +1,4 @@
-"""A pixel run's critic and encoder, read from its checkpoint's replay (BENCHMARKS.md, "The restart with stalls
+"""A pixel run's critic and encoder, read from its checkpoint's replay (docs/notes/benchmarks-log-2026-12.md, "The restart with stalls
 terminated"; "Both asymmetric agents collapsed").
 
     .venv/bin/python bench/critic_check.py runs/report000-racing/asymmetric/seed0 [more runs] [--n 2048]

@@ -1,4 +1,4 @@
-"""CPU time of one SAC update from pixels (BENCHMARKS.md, racing: "The pixel update").
+"""CPU time of one SAC update from pixels (docs/notes/benchmarks-log-2026-12.md, racing: "The pixel update").
 
     .venv/bin/python bench/pixel_update.py                       # racing-asymmetric, fp32 and bf16, 1 thread
     .venv/bin/python bench/pixel_update.py --preset racing-symmetric --precision fp32 --rounds 3

@@ -1,4 +1,4 @@
-"""Where one SAC update's time goes (BENCHMARKS.md, "Speed (SAC, CPU)"): op count and profile, two updates
+"""Where one SAC update's time goes (docs/notes/benchmarks-log-2026-12.md, "Speed (SAC, CPU)"): op count and profile, two updates
 in two threads, the critic and actor passes at B and 2B rows, and SAC+HER's per-step parts on parking-v0.
 
     .venv/bin/python bench/update_anatomy.py                 # all four, 1 thread

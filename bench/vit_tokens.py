@@ -1,4 +1,4 @@
-"""Do a random-init ViT-S/16's tokens still tell racing frames apart? (BENCHMARKS.md, "The first DINO-asymmetric run")
+"""Do a random-init ViT-S/16's tokens still tell racing frames apart? (docs/notes/benchmarks-log-2026-12.md, "The first DINO-asymmetric run")
 
     .venv/bin/python bench/vit_tokens.py [--frames 50] [--blocks 0 2 5 8 11]
 

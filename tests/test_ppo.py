@@ -231,3 +231,26 @@ def test_compiled_minibatch_step_matches_autograd():
     for k, v in ref.actor.state_dict().items():
         torch.testing.assert_close(fast.actor.state_dict()[k], v, rtol=1e-4, atol=1e-6)
     assert fast._hand_written.compiled  # it did not fall back to eager
+
+
+def test_ppo_from_frames_acts_in_the_rollout_as_the_deployed_actor_does():
+    """uint8 frames stay uint8 in the rollout and the update, so the CNN scales them the same way in the rollout's
+    policy step, the minibatch update and the deployed (deterministic) actor."""
+    import gymnasium as gym
+
+    from softac.algos import PPO
+
+    space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 40, 40), np.uint8),
+                             "state": gym.spaces.Box(-1.0, 1.0, (3,), np.float32)})
+    cfg = load_config("inverted-pendulum-ppo", ["algo.precision=fp32", "algo.n_steps=8"]).algo
+    ppo = PPO(cfg, space, 2, "cpu")
+    rng = np.random.default_rng(0)
+    obs = {"image": torch.as_tensor(rng.integers(0, 256, (1, 4, 40, 40), dtype=np.uint8)),
+           "state": torch.as_tensor(rng.uniform(-1, 1, (1, 3)).astype(np.float32))}
+    x = ppo.actor.obs_norm.normalize_numpy({k: v.numpy() for k, v in obs.items()}, update=False)
+    mean, _ = ppo._policy_step(x)
+    with torch.no_grad():
+        deployed = ppo.actor.act(obs, deterministic=True).numpy()
+    assert np.allclose(np.clip(mean, -1, 1), deployed, atol=1e-5)
+    rollout = ppo._rollout(1)
+    assert rollout.obs["image"].dtype == torch.uint8 and rollout.obs["state"].dtype == torch.float32

@@ -210,12 +210,13 @@ class PPO:
     def _rollout(self, n_envs: int) -> RolloutBuffer:
         if self.rollout is None:
             shapes = {k: tuple(s.shape) for k, s in self.obs_space.spaces.items()}
-            self.rollout = RolloutBuffer(self.cfg.n_steps, n_envs, shapes, self.action_dim, self.device)
+            frames = {k: torch.uint8 for k, s in self.obs_space.spaces.items() if s.dtype == np.uint8}
+            self.rollout = RolloutBuffer(self.cfg.n_steps, n_envs, shapes, self.action_dim, self.device, frames)
             self.discounted_return = np.zeros(n_envs)
         return self.rollout
 
     # -- the rollout's steps run in numpy: a step's work is a few small ops, each ~1 us in numpy against
-    # ~5-10 us in torch, which made the per-step overhead most of PPO's time with one env (BENCHMARKS.md).
+    # ~5-10 us in torch, which made the per-step overhead most of PPO's time with one env (docs/notes/benchmarks-log-2026-12.md).
     def _policy_step(self, x: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """mu(s) and log sigma of the normalised observation, as numpy arrays."""
         policy = self.actor.policy
@@ -233,7 +234,9 @@ class PPO:
             return self.value(self._as_tensors(x)).numpy(force=True)
 
     def _as_tensors(self, x: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-        return {k: torch.as_tensor(v, device=self.device).float() for k, v in x.items()}  # as the rollout stores them
+        # As the rollout stores them: uint8 frames stay uint8 (the CNN scales them), every other leaf float32.
+        as_stored = lambda t: t if t.dtype == torch.uint8 else t.float()
+        return {k: as_stored(torch.as_tensor(v, device=self.device)) for k, v in x.items()}
 
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
         """Sample a ~ pi(.|s) for every env (remembering log pi(a|s) and V(s)); the env gets clip(a, -1, 1)."""

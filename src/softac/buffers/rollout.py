@@ -28,10 +28,15 @@ class RolloutBuffer:
 
     FIELDS = ("action", "log_prob", "value", "reward", "terminated", "done", "next_value")
 
-    def __init__(self, n_steps: int, n_envs: int, obs_shapes: dict[str, tuple], action_dim: int, device="cpu"):
+    def __init__(self, n_steps: int, n_envs: int, obs_shapes: dict[str, tuple], action_dim: int, device="cpu",
+                 obs_dtypes: dict[str, torch.dtype] | None = None):
         self.n_steps, self.n_envs, self.device = n_steps, n_envs, torch.device(device)
         t, n = n_steps, n_envs
-        self.obs = {k: torch.zeros((t, n, *s), device=self.device) for k, s in obs_shapes.items()}
+        # Leaves keep their dtype where given (uint8 frames stay uint8: the CNN scales uint8 frames to [0, 1], so
+        # a frame stored as a float would reach it unscaled in the update and scaled when the policy acts).
+        dtypes = obs_dtypes or {}
+        self.obs = {k: torch.zeros((t, n, *s), dtype=dtypes.get(k, torch.float32), device=self.device)
+                    for k, s in obs_shapes.items()}
         self.action = torch.zeros((t, n, action_dim), device=self.device)
         self.log_prob, self.value, self.reward = (torch.zeros((t, n), device=self.device) for _ in range(3))
         self.terminated, self.done, self.next_value = (torch.zeros((t, n), device=self.device) for _ in range(3))
@@ -46,7 +51,7 @@ class RolloutBuffer:
         return self.pos == self.n_steps
 
     def add(self, obs: dict, action, log_prob, value, reward, terminated, done, next_value) -> None:
-        """One step of every env: numpy arrays (or tensors), cast to the storage's float32."""
+        """One step of every env: numpy arrays (or tensors), cast to the storage's dtypes."""
         t = self.pos
         if self._views is not None:
             obs_views, field_views = self._views

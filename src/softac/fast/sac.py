@@ -152,7 +152,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
 
 class HandWrittenSACUpdate(HandWritten):
     """``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
-    turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, BENCHMARKS.md)."""
+    turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, docs/notes/benchmarks-log-2026-12.md)."""
 
     @classmethod
     def fits(cls, sac) -> bool:

@@ -43,7 +43,7 @@ class NatureCNN(nn.Module):
             layers += [nn.Conv2d(c, width, k, s), nn.ReLU()]
             c = width
         # channels_last (NHWC): oneDNN's convolutions on the CPU run ~1.7x faster forward + backward in it here
-        # than in NCHW, which they reorder to and from at every call (BENCHMARKS.md, racing).
+        # than in NCHW, which they reorder to and from at every call (docs/notes/benchmarks-log-2026-12.md, racing).
         self.convs = nn.Sequential(*layers).to(memory_format=torch.channels_last)
         self.project = nn.Sequential(nn.Linear(c * conv_out(size) ** 2, out_dim), nn.LayerNorm(out_dim), nn.Tanh())
         self.out_dim = out_dim
@@ -52,7 +52,7 @@ class NatureCNN(nn.Module):
         self.compute_dtype: torch.dtype | None = None
         # Frames read as x - 0.5 (DrQ, SAC-AE) instead of x in [0, 1]. Every pixel is positive, so without it each
         # first-layer filter sees inputs of one sign: its ReLU is on or off almost everywhere at once, and most
-        # filters die early in training (BENCHMARKS.md, racing). The convolutions have no padding, so
+        # filters die early in training (docs/notes/benchmarks-log-2026-12.md, racing). The convolutions have no padding, so
         # conv(x - 0.5) = conv(x) with the bias b - 0.5 * sum(w): taken as a function of w, it gives the centred
         # input's gradients too, without another pass over the batch.
         self.centred = centred

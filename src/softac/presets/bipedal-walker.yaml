@@ -3,7 +3,7 @@ env:
   id: BipedalWalker-v3
   bipedal:
     # Report 003's refined reward (fall -10, the rest x10) for training; evaluation reports the true score.
-    # Side by side at seed 0 (BENCHMARKS.md) it reached 201 at 50k steps where the raw reward was still at -100.
+    # Side by side at seed 0 (docs/notes/benchmarks-log-2026-12.md) it reached 201 at 50k steps where the raw reward was still at -100.
     refined_reward: true
 algo:
   name: sac

@@ -16,10 +16,10 @@ algo:
   lr_alpha: 3.0e-4
   learning_starts: 2000
   # DrQ's random shift of the sampled frames: without it every pixel critic here diverged by 100k-130k steps
-  # (BENCHMARKS.md, report 000); with it the asymmetric agent drove at 30k
+  # (docs/notes/benchmarks-log-2026-12.md, report 000); with it the asymmetric agent drove at 30k
   image_shift: 4
   # the CNN reads x - 0.5, as DrQ and SAC-AE do: on frames in [0, 1] it lost 31 of its 32 first-layer filters by 30k
-  # steps; centred, none (BENCHMARKS.md, report 000)
+  # steps; centred, none (docs/notes/benchmarks-log-2026-12.md, report 000)
   frames_centred: true
   update_every: 2
   precision: auto  # bf16 convolutions and MLP matmuls where the CPU has them (fp32 masters): ~1.6x a pixel update

@@ -1,6 +1,6 @@
 description: Report 000's asymmetric agent - which setting keeps its critic from diverging past ~100k steps (seed 0, 150k steps)
 # The first two seed-0 runs of `racing-asymmetric` drove from pixels by 40k-70k steps and then, at ~85k-105k, lost
-# their returns while the critics' Q rose (BENCHMARKS.md, "Both asymmetric agents collapsed"). The symmetric agent,
+# their returns while the critics' Q rose (docs/notes/benchmarks-log-2026-12.md, "Both asymmetric agents collapsed"). The symmetric agent,
 # whose actor also reads the car state, held out to ~130k and then began to go the same way. At 130k the asymmetric
 # critic's Q on replayed batches reached 239-300 (99.9 % quantile / max; rewards lie in [-0.55, 2.95], a lap's
 # discounted return is ~25) and its median |TD error| was 1.1 against a mean reward of 0.18 (491-528 and 1.26 at
