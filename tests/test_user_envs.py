@@ -55,6 +55,11 @@ SOURCE = textwrap.dedent(f'''
             return frame
 
 
+    class TenfoldReward(gym.RewardWrapper):
+        def reward(self, reward):
+            return 10.0 * reward
+
+
     gym.register(id="{ENV_ID}", entry_point=f"{{__name__}}:UserPoint")
 ''')
 
@@ -80,7 +85,8 @@ def fresh_softac(args, cwd) -> subprocess.CompletedProcess:
 
 
 def test_a_module_colon_id_trains_and_every_command_of_a_fresh_process_sees_the_env(project, capsys):
-    assert main(["train", "pendulum", f"env.id={MODULE}:{ENV_ID}", *TINY, "--run-dir", "r"]) == 0
+    assert main(["train", "pendulum", f"env.id={MODULE}:{ENV_ID}", f"env.wrappers=[{MODULE}:TenfoldReward]", *TINY,
+                 "--run-dir", "r"]) == 0
     assert (project / "r" / "checkpoint.pt").exists()
     # The policy acts in [-1, 1]; the spec keeps the env's own bounds for deployment.
     import yaml
@@ -160,3 +166,19 @@ def test_train_takes_a_factory_or_an_instance_of_an_unregistered_env(project, ca
     assert main(["eval", str(project / "f"), "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "unknown env 'UserPoint'" in err and "env.imports" in err and "\n" not in err
+
+
+def test_the_users_wrappers_go_around_the_task_and_a_bad_one_is_one_line(project):
+    from softac.config import EnvConfig
+    from softac.envs import make_env
+
+    plain = make_env(EnvConfig(id=f"{MODULE}:{ENV_ID}"))
+    wrapped = make_env(EnvConfig(id=f"{MODULE}:{ENV_ID}", wrappers=(f"{MODULE}:TenfoldReward",)))
+    plain.reset(seed=3)
+    wrapped.reset(seed=3)
+    action = np.array([0.5], np.float32)
+    assert wrapped.step(action)[1] == pytest.approx(10 * plain.step(action)[1])
+    for bad, why in [(f"{MODULE}:Nope", "has no 'Nope'"), ("TenfoldReward", "not 'module:Name'"),
+                     ("no_such_mod_zz:W", "no module 'no_such_mod_zz'")]:
+        with pytest.raises(ConfigError, match=why):
+            make_env(EnvConfig(id=f"{MODULE}:{ENV_ID}", wrappers=(bad,)))

@@ -126,6 +126,9 @@ class EnvConfig:
     """Modules imported before the env is made, in every process that makes one (train, eval, video, export,
     inspect, compare's runs, async env workers): where the user's own envs and wrappers are registered.
     Looked for on sys.path, then in the working directory."""
+    wrappers: tuple[str, ...] = ()
+    """The user's own wrappers, ``module:Name`` each (a ``gymnasium.Wrapper`` class or a function env -> env), applied
+    in order around the task before softac's own (actions to [-1, 1], dict leaves), so they see the env's own spaces."""
     max_episode_steps: Optional[int] = bounded(None, 1)
     """Time limit in env steps; null keeps the env's own limit."""
     n_envs: int = bounded(1, 1)

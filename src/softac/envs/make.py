@@ -40,15 +40,17 @@ def import_env_modules(modules, key: str = "env.imports") -> None:
         if name in sys.modules:
             continue
         try:
-            importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name.split(".")[0] or os.getcwd() in sys.path:
-                raise ConfigError(f"{key}: importing {name!r} failed: {e}") from None
-            sys.path.append(os.getcwd())
             try:
                 importlib.import_module(name)
-            except ModuleNotFoundError:
+            except ModuleNotFoundError as e:
+                if e.name != name.split(".")[0] or os.getcwd() in sys.path:
+                    raise
+                sys.path.append(os.getcwd())
+                importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name.split(".")[0]:
                 raise ConfigError(f"{key}: no module {name!r} (looked on sys.path and in {os.getcwd()})") from None
+            raise ConfigError(f"{key}: importing {name!r} failed: {e}") from None
         except Exception as e:  # the user's module itself failed: say which, in one line
             raise ConfigError(f"{key}: importing {name!r} raised {type(e).__name__}: {e}") from None
 
@@ -133,6 +135,22 @@ def make_env(cfg: EnvConfig, render_mode: str | None = None, factory: EnvFactory
     return _wrap(cfg, env)
 
 
+def _user_wrapper(name: str):
+    """``module:Name`` of ``env.wrappers``: the module imported as ``env.imports`` are, then its attribute."""
+    module, sep, attr = name.partition(":")
+    if not sep or not module or not attr:
+        raise ConfigError(f"env.wrappers: {name!r} is not 'module:Name' (e.g. mypkg.wrappers:ClipReward)")
+    import_env_modules([module], "env.wrappers")
+    obj = sys.modules[module]
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"env.wrappers: module {module!r} has no {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ConfigError(f"env.wrappers: {name} is not a wrapper class or a function env -> env")
+    return obj
+
+
 def _call_factory(factory: EnvFactory, render_mode: str | None) -> gym.Env:
     env = factory(render_mode=render_mode) if render_mode is not None else factory()
     if not isinstance(env, gym.Env):
@@ -145,6 +163,10 @@ def _wrap(cfg: EnvConfig, env: gym.Env) -> gym.Env:
     family = task_family(cfg, env.spec.id if env.spec else cfg.id)
     if family is not None and family.wrap is not None:
         env = family.wrap(env, getattr(cfg, family.section))
+    for name in cfg.wrappers:
+        env = _user_wrapper(name)(env)
+        if not isinstance(env, gym.Env):
+            raise ConfigError(f"env.wrappers: {name} returned a {type(env).__name__}, not a gymnasium.Env")
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
         raise ConfigError(f"env.id: {cfg.id} has a {type(space).__name__} action space; softac needs a continuous Box")
