@@ -90,7 +90,9 @@ def test_inspect_writes_feature_and_attention_pictures(cnn_run, dino_run, capsys
     assert len(pngs) == 3
     for p in pngs:
         assert Image.open(p).size[0] > 200
-    assert main(["inspect", str(cnn_run), "--frames", "0"]) == 2
+    with pytest.raises(SystemExit) as refused:  # argparse's usage error, before the run is opened
+        main(["inspect", str(cnn_run), "--frames", "0"])
+    assert refused.value.code == 2
 
 
 STATE_TINY = ["run.total_steps=60", "run.eval_every=60", "run.eval_episodes=1", "run.progress=false",

@@ -101,7 +101,7 @@ def test_an_older_key_and_its_new_one_disagreeing_is_an_error(tmp_path, env, nee
 @pytest.mark.parametrize("override,needle", [
     ("env.racing.sise=40", "unknown key 'env.racing.sise': did you mean 'size'?"),
     ("env.kwargs.sise=40", "unknown key 'env.racing.sise': did you mean 'size'?"),
-    ("env.racing.size=4", "env.racing.size: 4 is out of range; valid: [8, inf]"),
+    ("env.racing.size=4", "env.racing.size: 4 is out of range; valid: [8, inf)"),
     ("env.racing.rules=f1", "env.racing.rules: 'f1' is not valid; expected one of 'softac', 'carracing'"),
     ("env.racing.vit_dtype=fp16", "env.racing.vit_dtype: 'fp16' is not valid; expected one of 'auto', 'bf16', 'fp32'"),
     ("env.bipedal.terrain=flat", "env.bipedal.terrain: 'flat' is not valid; expected one of 'random', 'fixed'"),

@@ -215,6 +215,10 @@ class Agent:
         tensors = {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
         with torch.inference_mode():
             normalized = actor.act(tensors, deterministic).float().cpu().numpy()
+        if not np.isfinite(normalized).all():  # an env stepped with NaN goes on silently; say why instead
+            from softac.policy import nonfinite_action
+
+            raise nonfinite_action(actor, "predict")
         action = spec.to_action(normalized.reshape(len(normalized), *spec.action_low.shape))
         return (action[0] if single else action), None
 

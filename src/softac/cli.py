@@ -7,22 +7,30 @@ import dataclasses
 import os
 import re
 import select
+import signal
 import sys
 import typing
 from pathlib import Path
 
 from softac import config as C
-from softac.train.checkpoint import CheckpointError
+from softac.store import RunDirInUse, WriteError
+from softac.train.checkpoint import CheckpointError, find_checkpoint
 
 
 def cmd_train(args) -> None:
-    from softac.train.loop import NonFiniteLoss, load_run_config, train
+    from softac.train.loop import NonFiniteLoss, resume_config, sigterm_as_sigint, train
 
     target = Path(args.target)
     if args.resume and target.is_dir():
         # `softac train --resume RUN_DIR [overrides]`: the run's own config, overrides for its length.
         run_dir = target
-        cfg = C.from_dict(C.apply_overrides(C.to_dict(load_run_config(run_dir)), args.overrides))
+        if args.run_dir and Path(args.run_dir).resolve() != target.resolve():
+            raise C.ConfigError(f"--resume {target} goes on in {target}, but --run-dir names {args.run_dir}; "
+                                f"drop --run-dir (or give the same directory)")
+        saved, note = resume_config(run_dir)
+        cfg = C.from_dict(C.apply_overrides(C.to_dict(saved), args.overrides))
+        if note:
+            print(note, file=sys.stderr)
     else:
         raw = C.load_raw(args.target)
         # Only a comparison, no run of its own (a saved run config carries an empty one; report000-racing
@@ -35,10 +43,14 @@ def cmd_train(args) -> None:
             if cfg.run.name is None:
                 raise C.ConfigError("--resume needs the run: `softac train --resume RUN_DIR`, or set run.name")
             run_dir = Path(cfg.run.out_dir) / cfg.run.name
+    old_term = sigterm_as_sigint()  # a scheduler's or `kill`'s stop is handled as Ctrl-C: message, checkpoint
     try:
         res = train(cfg, resume=args.resume, force=args.force, run_dir=run_dir)
     except NonFiniteLoss as e:
         raise SystemExit(f"error: {e}")
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     from softac.train.evaluate import format_eval
 
     print(f"run: {res.run_dir}")
@@ -63,14 +75,38 @@ def cmd_eval(args) -> None:
     print(f"{cfg.env.id} {cfg.algo.name} at {state['step']} env steps: {format_eval(res)}")
 
 
+def _beside_run(args, name: str) -> Path:
+    """``--out``, or ``name`` beside the run (its directory, or the checkpoint file's folder)."""
+    if args.out:
+        return Path(args.out)
+    run = find_checkpoint(args.run).parent  # a missing run is said as such, not as an unwritable output
+    return run / name
+
+
+def check_out(path: Path, what: str = "--out", folder: bool = False, suffixes: tuple[str, ...] = ()) -> Path:
+    """Refuse, before any work, an output that could not be written: one line naming it and what is valid. A file
+    goes into an existing folder (a typo in it makes no new folders); a folder may be new, in an existing one."""
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise C.ConfigError(f"{what} {path}: expected a file ending in {', '.join(suffixes)}")
+    if path.is_dir() != folder and path.exists():
+        raise C.ConfigError(f"{what} {path}: is a {'file' if folder else 'directory'}; give a "
+                            f"{'folder' if folder else 'file path'}")
+    parent = path if path.is_dir() else path.parent
+    if not parent.is_dir():
+        why = f"{parent} is a file, not a folder" if parent.exists() else f"there is no folder {parent}"
+        raise C.ConfigError(f"{what} {path}: {why}; give a path in an existing folder")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.is_file() and not os.access(path, os.W_OK)):
+        raise C.ConfigError(f"{what} {path}: not writable (permission denied); give a path you can write")
+    return path
+
+
 def cmd_video(args) -> None:
     _import_env_modules(args)
     from softac.policy import load_learner
     from softac.video import record
 
+    out = check_out(_beside_run(args, "video.mp4"), suffixes=(".mp4", ".gif"))
     cfg, algo, _ = load_learner(args.run)
-    run = Path(args.run)
-    out = Path(args.out) if args.out else (run if run.is_dir() else run.parent) / "video.mp4"
     info = record(algo.actor, cfg.env, out, args.episodes, args.seed, args.fps)
     print(f"wrote {info['path']} ({info['frames']} frames, returns {', '.join(f'{r:.1f}' for r in info['returns'])})")
 
@@ -78,6 +114,9 @@ def cmd_video(args) -> None:
 def cmd_plot(args) -> None:
     from softac.plot import plot_runs
 
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    check_out(Path(args.out), suffixes=tuple(f".{s}" for s in FigureCanvasBase.get_supported_filetypes()))
     try:
         out = plot_runs(args.runs, Path(args.out), args.title, labels=args.labels)
     except FileNotFoundError as e:
@@ -113,7 +152,7 @@ def cmd_export(args) -> None:
     _import_env_modules(args)
     from softac.export import export_onnx
 
-    info = export_onnx(args.run, args.out)
+    info = export_onnx(args.run, check_out(_beside_run(args, "actor.onnx")))
     print(f"wrote {info['path']}: actor + encoder, {info['parameters']} parameters, inputs {', '.join(info['inputs'])}; "
           f"onnxruntime matches PyTorch to {info['max_abs_diff']:.1e}")
 
@@ -122,16 +161,18 @@ def cmd_inspect(args) -> None:
     _import_env_modules(args)
     from softac.inspect import inspect_run
 
-    paths = inspect_run(args.run, args.frames, args.out, args.seed)
+    paths = inspect_run(args.run, args.frames, check_out(_beside_run(args, "inspect"), folder=True), args.seed)
     print(f"wrote {len(paths)} PNGs to {paths[0].parent}")
 
 
 def cmd_compare(args) -> None:
     from softac.compare import compare
 
+    if args.out_dir:
+        check_out(Path(args.out_dir), "--out-dir", folder=True)
     try:
         out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds,
-                              learners=args.learners)
+                              learners=args.learners, ray=args.ray)
     except KeyboardInterrupt:
         raise SystemExit("interrupted; every run keeps its last checkpoint and the same `softac compare` "
                          "command resumes them (finished runs are skipped)") from None
@@ -140,6 +181,66 @@ def cmd_compare(args) -> None:
     if failed:
         raise SystemExit(f"error: {len(failed)} runs failed (their logs are in {out['md'].parent / 'jobs'}); "
                          f"run the same command again to retry them")
+
+
+def _sweep_command(args) -> str:
+    """The command line as the sweep's tables quote it."""
+    parts = ["softac sweep", args.sweep_file, *args.overrides]
+    for flag, value in (("--jobs", args.jobs if args.jobs != 1 else None), ("--n-trials", args.n_trials),
+                        ("--max-total-trials", args.max_total_trials), ("--storage", args.storage),
+                        ("--out-dir", args.out_dir)):
+        parts += [flag, str(value)] if value is not None else []
+    if args.ray is not None:
+        parts += ["--ray"] + ([] if args.ray == "local" else [args.ray])
+    return " ".join(parts)
+
+
+def cmd_sweep(args) -> None:
+    from softac.sweep import load_sweep, run_worker, sweep, trial_threads
+    from softac.train.loop import sigterm_as_sigint
+
+    old_term = sigterm_as_sigint()  # a `kill` stops the running trial at a whole step, with its checkpoint
+    try:
+        if args.worker is not None:
+            # One of `softac sweep --jobs N`'s processes: it runs trials; the first process prints and writes tables.
+            sw = load_sweep(args.sweep_file, args.overrides)
+            run_worker(sw, args.until, args.worker, trial_threads(sw, args.jobs))
+            return
+        out = sweep(args.sweep_file, args.overrides, args.jobs, args.n_trials, args.max_total_trials, args.storage,
+                    args.out_dir, args.ray, args.cpus_per_trial, command=_sweep_command(args))
+    except KeyboardInterrupt:
+        raise SystemExit("interrupted; the running trial kept its checkpoint, and the same `softac sweep` command "
+                         "goes on with it (finished trials are kept in the storage)") from None
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    print(f"wrote {', '.join(str(p) for p in out.values())}")
+    print(out["md"].read_text())
+
+
+def cmd_report(args) -> None:
+    from softac.report import make_report
+
+    out = make_report(args.dir, args.out)
+    print(f"wrote {out['html']} and {out['md']}")
+
+
+def at_least(lo: int):
+    """An argparse ``type``: a whole number >= ``lo``. Anything else is argparse's one error line (after the usage),
+    naming the option, before any work starts."""
+    def whole_number(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {text!r}") from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"{n} is out of range; valid: a whole number >= {lo}")
+        return n
+    return whole_number
+
+
+COUNT = at_least(1)  # episodes, frames, frames per second, CPUs
+SEED = at_least(0)   # numpy's rule: a seed is a non-negative integer
 
 
 def _imports_option(p: argparse.ArgumentParser) -> None:
@@ -163,8 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
     e.add_argument("run", help="run directory or checkpoint file")
-    e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--seed", type=int, default=10_000_000, help="first episode seed")
+    e.add_argument("--episodes", type=COUNT, default=100)
+    e.add_argument("--seed", type=SEED, default=10_000_000, help="first episode seed")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
     _imports_option(e)
     e.set_defaults(fn=cmd_eval)
@@ -172,9 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("video", help="write an mp4 or gif of the policy")
     v.add_argument("run", help="run directory or checkpoint file")
     v.add_argument("--out", help="output file, .mp4 or .gif (default RUN/video.mp4)")
-    v.add_argument("--episodes", type=int, default=1)
-    v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--fps", type=int, default=50)
+    v.add_argument("--episodes", type=COUNT, default=1)
+    v.add_argument("--seed", type=SEED, default=0)
+    v.add_argument("--fps", type=COUNT, default=50)
     _imports_option(v)
     v.set_defaults(fn=cmd_video)
 
@@ -212,11 +313,40 @@ def build_parser() -> argparse.ArgumentParser:
 
     ins = sub.add_parser("inspect", help="PNGs of the CNN's feature maps / the ViT's attention over the agent's frames")
     ins.add_argument("run", help="run directory or checkpoint file")
-    ins.add_argument("--frames", type=int, default=8, help="steps of the deterministic policy to picture")
+    ins.add_argument("--frames", type=COUNT, default=8, help="steps of the deterministic policy to picture")
     ins.add_argument("--out", help="output folder (default RUN/inspect)")
-    ins.add_argument("--seed", type=int, default=0)
+    ins.add_argument("--seed", type=SEED, default=0)
     _imports_option(ins)
     ins.set_defaults(fn=cmd_inspect)
+
+    rp = sub.add_parser("report", help="one self-contained HTML page (and Markdown) of a run, comparison or sweep")
+    rp.add_argument("dir", help="a run directory (softac train), a comparison's out_dir (softac compare) or a "
+                    "sweep's directory (softac sweep)")
+    rp.add_argument("--out", help="an .html file (the .md is written beside it) or a folder for report.html and "
+                    "report.md (default: DIR)")
+    rp.set_defaults(fn=cmd_report)
+
+    sw = sub.add_parser("sweep", help="search config keys with Optuna (TPE, pruning; resumable, --jobs processes, "
+                        "--ray); Markdown + CSV table, best.yaml, PNG plots")
+    sw.add_argument("sweep_file", help="a YAML config with a 'sweep:' section (or a packaged sweep's name, e.g. "
+                    "report004-sweep)")
+    sw.add_argument("overrides", nargs="*", help="key=value applied to every trial, e.g. run.total_steps=50000")
+    sw.add_argument("--jobs", type=int, default=1, help="processes sharing the storage, one trial each at a time "
+                    "(with --ray: trials at a time)")
+    sw.add_argument("--n-trials", type=int, help="trials this command runs at most (default: the file's n_trials)")
+    sw.add_argument("--max-total-trials", type=int, help="trials in the storage in all, finished or running "
+                    "(default: the file's max_total_trials, else n_trials, so the same command resumes)")
+    sw.add_argument("--storage", help="sqlite (SWEEP_DIR/sweep.db, the default), journal (SWEEP_DIR/sweep.journal), "
+                    "an Optuna storage URL or a .db / .journal file")
+    sw.add_argument("--out-dir", help="the sweep directory (default: the file's out_dir, else runs/<file name>)")
+    sw.add_argument("--cpus-per-trial", type=COUNT, default=1, help="with --ray: CPUs (= torch threads) per trial")
+    sw.add_argument("--worker", type=int, help=argparse.SUPPRESS)
+    sw.add_argument("--until", type=int, help=argparse.SUPPRESS)
+    for ray_parser in (sw, sub.choices["compare"]):
+        ray_parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                                help="run on Ray: the cluster at ADDRESS (host:port, ray://host:port, auto), or a "
+                                "local Ray when no address is given (pip install 'softac[ray]')")
+    sw.set_defaults(fn=cmd_sweep)
     return p
 
 
@@ -282,10 +412,13 @@ def main(argv=None) -> int:
         # 141 = 128 + SIGPIPE, what a shell reports for a writer its pipe's reader left.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except (C.ConfigError, CheckpointError, ValueError) as e:
+    except (C.ConfigError, CheckpointError, ValueError, WriteError, RunDirInUse) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        if getattr(e, "signum", None):  # softac.train.loop.Interrupted: stopped at a whole step, checkpointed
+            print(e, file=sys.stderr)
+            return 128 + e.signum
         print("interrupted; the last checkpoint is intact (resume with `softac train --resume RUN_DIR`)", file=sys.stderr)
         return 130
     return 0

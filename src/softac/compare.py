@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from softac import config as C
 from softac.log import read_csv
@@ -109,11 +108,8 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
             raise C.ConfigError(f"no experiment {name_or_path!r}: give a YAML file with a 'compare:' section "
                                 f"(e.g. experiments/report001-bipedal.yaml)")
         path = presets[name_or_path]
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise C.ConfigError(f"{path}: not valid YAML: {getattr(e, 'problem', e)}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("compare"), dict):
+    data = C._read_yaml(path, empty_ok=True)  # an empty file is "not an experiment", below
+    if not isinstance(data.get("compare"), dict):
         raise C.ConfigError(f"{path}: not an experiment (no 'compare:' section); `softac train` runs single presets")
     spec = data["compare"]
     _check_keys(spec, COMPARE_KEYS, f"{path}: compare")
@@ -194,10 +190,17 @@ def _progress(job: Job) -> str:
     return f"{job.label}__seed{job.seed}: {step:,} / {job.cfg.run.total_steps:,} steps{last}"
 
 
-def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every: float = 600.0) -> list[Job]:
+def _popen(job: Job, cmd: list[str], out, env: dict) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+
+
+def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every: float = 600.0,
+             launch=None) -> list[Job]:
     """Run the unfinished jobs (of ``learners`` only, if given), at most ``jobs`` at a time, each a
     ``softac train`` process on one thread; every ``status_every`` seconds one line says where each running job
-    is (its last evaluation). Returns the jobs that failed (their logs say why)."""
+    is (its last evaluation). Returns the jobs that failed (their logs say why). ``launch(job, cmd, out, env)``
+    starts a run and returns what ``subprocess.Popen`` would (a process here by default; a Ray task with
+    :class:`softac.ray_cluster.RayLauncher`)."""
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
     pending = sorted((j for j in chosen if not is_finished(j)), key=lambda j: exp.seeds.index(j.seed))
@@ -234,8 +237,7 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
                 out = open(spool / f"{stem}.log", "a")
                 cmd = _command(job, config_path)
                 log(f"start {stem} ({'resume' if '--resume' in cmd else 'new'})")
-                running.append((job, subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env),
-                                time.perf_counter(), out))
+                running.append((job, (launch or _popen)(job, cmd, out, env), time.perf_counter(), out))
             time.sleep(0.5)
             if running and time.perf_counter() - last_status >= status_every:
                 last_status = time.perf_counter()
@@ -417,20 +419,31 @@ def write_report(exp: Experiment) -> dict[str, Path]:
 
 
 def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: str | None = None, seeds=None,
-            log=print, learners=None, status_every: float = 600.0) -> tuple[dict[str, Path], list[Job]]:
+            log=print, learners=None, status_every: float = 600.0,
+            ray: str | None = None) -> tuple[dict[str, Path], list[Job]]:
     """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs).
 
     ``learners`` restricts which runs start; the table and plot still cover every run of the experiment
-    that has an evaluation, so a grid can be run a few learners at a time."""
+    that has an evaluation, so a grid can be run a few learners at a time. ``ray``: run them as Ray tasks on the
+    cluster at that address (``"local"``: a Ray started here), as many at a time as it has CPUs by default."""
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise C.ConfigError(f"--jobs: runs at a time, an integer >= 1 (or leave it out for one per core), got {jobs!r}")
     exp = load_experiment(name_or_path, overrides, out_dir, seeds)
     chosen = select_learners(exp, learners)
-    n = jobs or os.cpu_count() or 1
+    launcher = None
+    if ray is not None:
+        from softac.ray_cluster import RayLauncher
+
+        launcher = RayLauncher(ray)
+    n = jobs or (launcher.slots if launcher else os.cpu_count()) or 1
     plural = lambda n, word: f"{n} {word}" + ("" if n == 1 else "s")
     only = f" (learners {', '.join(learners)}: {plural(len(chosen), 'run')})" if learners is not None else ""
     log(f"{exp.path}: {plural(len(exp.labels), 'learner')} x {plural(len(exp.seeds), 'seed')} = "
         f"{plural(len(select_learners(exp, None)), 'run')}{only}, "
         f"{n} at a time, in {exp.out_dir}")
-    failed = run_jobs(exp, n, log, learners, status_every)
+    try:
+        failed = run_jobs(exp, n, log, learners, status_every, launch=launcher)
+    finally:
+        if launcher is not None:
+            launcher.close()
     return write_report(exp), failed

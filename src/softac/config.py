@@ -11,10 +11,11 @@ import ast
 import dataclasses
 import difflib
 import inspect
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, Callable, Literal, Optional
 
 import yaml
 
@@ -26,9 +27,11 @@ class ConfigError(ValueError):
     """A config problem, worded as one line for the user (key, what was wrong, what is valid)."""
 
 
-def bounded(default, lo=None, hi=None, *, lo_open=False):
-    """A field with a numeric range, checked at build time (``lo_open``: ``lo`` itself is invalid)."""
-    return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open})
+def bounded(default, lo=None, hi=None, *, lo_open=False, inf_ok=False):
+    """A field with a numeric range, checked at build time (``lo_open``: ``lo`` itself is invalid); a list field's
+    range holds for each of its numbers. Every float field, bounded or not, refuses nan, and inf unless ``inf_ok``
+    (its docstring then says what inf means)."""
+    return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "inf_ok": inf_ok})
 
 
 # --------------------------------------------------------------------------- sections
@@ -62,7 +65,7 @@ class BipedalConfig:
     the env's own reward)."""
     terrain: Literal["random", "fixed"] = "random"
     """A new random terrain each episode, or one fixed terrain (report 003)."""
-    terrain_seed: int = 0
+    terrain_seed: int = bounded(0, 0)
     """The seed k of the fixed terrain when ``terrain: fixed``."""
 
 
@@ -176,9 +179,9 @@ class NeuralLearnerConfig(LearnerConfig):
 
     batch_size: int = bounded(256, 1)
     """Transitions per gradient step (PPO: per minibatch of the rollout)."""
-    hidden_sizes: tuple[int, ...] = (256, 256)
+    hidden_sizes: tuple[int, ...] = bounded((256, 256), 1)
     """Hidden layer widths of the actor and the critics (PPO: of the policy and the value function; report 002's
-    PPO uses 512, 256)."""
+    PPO uses 512, 256); an empty list makes them linear."""
     activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
     """Hidden activation (report 002's PPO uses tanh)."""
     actor_keys: Optional[tuple[str, ...]] = None
@@ -186,7 +189,7 @@ class NeuralLearnerConfig(LearnerConfig):
     critic_keys: Optional[tuple[str, ...]] = None
     """Observation leaves the critics (PPO: the value function) read; null means all leaves (asymmetric SAC: add
     privileged ones)."""
-    cnn_channels: tuple[int, ...] = (32, 64, 64)
+    cnn_channels: tuple[int, ...] = bounded((32, 64, 64), 1)
     """Widths of the CNN's three convolutions (8x8/4, 4x4/2, 3x3/1) over uint8 frame stacks."""
     encoder_features: int = bounded(256, 1)
     """Output width of each image leaf's encoder (the CNN, or the trainable head over frozen ViT tokens)."""
@@ -252,7 +255,7 @@ class SACConfig(OffPolicyConfig):
     loss at the same parameters, then every step, as in the original SAC code; one stacked critic pass,
     a slightly faster update (BENCHMARKS.md has its 3-seed BipedalWalker check)."""
     log_std_min: float = -20.0
-    """Lower clamp of the actor's log sigma."""
+    """Lower clamp of the actor's log sigma (below log_std_max)."""
     log_std_max: float = 2.0
     """Upper clamp of the actor's log sigma."""
     share_encoder: bool = True
@@ -283,7 +286,7 @@ class BufferConfig:
 class RunConfig:
     total_steps: int = bounded(100_000, 1)
     """Env steps to train for."""
-    seed: int = 0
+    seed: int = bounded(0, 0)
     """Seeds torch, numpy and the envs (in one place: softac.envs.make.seed_everything)."""
     eval_every: int = bounded(10_000, 1)
     """Evaluate the deterministic policy every N env steps."""
@@ -372,10 +375,10 @@ class PPOConfig(NeuralLearnerConfig):
     """Running mean/std observation normalisation; the statistics are saved and used by the deployed actor."""
     normalize_reward: bool = True
     """Scale rewards by the running std of the discounted return (statistics saved with the checkpoint)."""
-    clip_obs: float = bounded(10.0, 0.0, lo_open=True)
-    """Normalised observations are clipped to [-c, c]."""
-    clip_reward: float = bounded(10.0, 0.0, lo_open=True)
-    """Normalised rewards are clipped to [-c, c]."""
+    clip_obs: float = bounded(10.0, 0.0, lo_open=True, inf_ok=True)
+    """Normalised observations are clipped to [-c, c]; inf: not clipped."""
+    clip_reward: float = bounded(10.0, 0.0, lo_open=True, inf_ok=True)
+    """Normalised rewards are clipped to [-c, c]; inf: not clipped."""
 
 
 # SARSA has a discount and no networks: it takes LearnerConfig alone, so that `softac keys` lists no batch, layer,
@@ -503,7 +506,10 @@ def _coerce(value, tp, key):
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond any float
+            raise bad from None
     if tp is str:
         if not isinstance(value, str):
             raise bad
@@ -543,15 +549,39 @@ def _build(cls, data: dict, prefix: str):
             kwargs[name] = build_algo(data[name])
             continue
         value = _coerce(data[name], tp, key)
-        lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
-        if value is not None and (lo is not None or hi is not None):
-            lo_bad = lo is not None and (value <= lo if f.metadata.get("lo_open") else value < lo)
-            if lo_bad or (hi is not None and value > hi):
-                left = "(" if f.metadata.get("lo_open") else "["
-                rng = f"{left}{'' if lo is None else lo}, {'inf' if hi is None else hi}]"
-                raise ConfigError(f"{key}: {value!r} is out of range; valid: {rng}")
+        for i, number in enumerate(value if isinstance(value, tuple) else (value,)):
+            _check_range(number, f"{key}[{i}]" if isinstance(value, tuple) else key, f.metadata)
         kwargs[name] = value
-    return cls(**kwargs)
+    section = cls(**kwargs)
+    for owner, holds, valid in RULES:
+        if isinstance(section, owner) and not holds(section):
+            raise ConfigError(valid.format(p=prefix, **{k: to_dict(getattr(section, k)) for k in fields}))
+    return section
+
+
+def _check_range(value, key: str, meta) -> None:
+    """A number within its field's range (``bounded``); a float also finite (inf only where ``inf_ok``)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    lo, hi, lo_open, inf_ok = (meta.get(k) for k in ("lo", "hi", "lo_open", "inf_ok"))
+    rng = (f"{'(' if lo_open or lo is None else '['}{'-inf' if lo is None else lo}, "
+           f"{'inf' if hi is None else hi}{']' if hi is not None or inf_ok else ')'}")
+    if math.isnan(value) or (math.isinf(value) and not inf_ok):
+        valid = rng if (lo, hi) != (None, None) else "a finite number"
+        raise ConfigError(f"{key}: {value!r} is not a finite number; valid: {valid}")
+    if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
+        raise ConfigError(f"{key}: {value!r} is out of range; valid: {rng}")
+
+
+# What one field's range cannot say, as rules over a built section: (section, holds, what is valid), checked by
+# `_build` (a base's rules hold for its subclasses); the message names keys as {p}key and values as {key}.
+RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
+    (SACConfig, lambda c: c.log_std_min < c.log_std_max,
+     "{p}log_std_min = {log_std_min} is not below {p}log_std_max = {log_std_max}; valid: min < max (the actor's "
+     "log sigma is clamped to [min, max])"),
+    (NeuralLearnerConfig, lambda c: len(c.cnn_channels) == 3,
+     "{p}cnn_channels: {cnn_channels} is not valid; expected 3 widths, one per convolution (8x8/4, 4x4/2, 3x3/1)"),
+)
 
 
 def build_algo(data) -> Any:
@@ -669,13 +699,57 @@ def preset_paths() -> dict[str, Path]:
     return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"))}
 
 
-def _read_yaml(path: Path) -> dict:
+class DuplicateKeyError(yaml.constructor.ConstructorError):
+    """A key given twice in one YAML mapping."""
+
+
+class UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping: plain PyYAML keeps the last value
+    silently, so a setting written twice in a long file would take whichever came later without a word."""
+
+    def construct_mapping(self, node, deep=False):
+        first: dict = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # `<<: *base` keys are overridden on purpose
+            key = self.construct_object(key_node, deep=True)
+            try:
+                if key in first:
+                    raise DuplicateKeyError(None, None, f"key {key!r} is given twice (first on line "
+                                            f"{first[key] + 1})", key_node.start_mark)
+                first[key] = key_node.start_mark.line
+            except TypeError:  # an unhashable key: the base class says so
+                continue
+        return super().construct_mapping(node, deep)
+
+
+def load_yaml(text: str):
+    """YAML text as data, as ``yaml.safe_load`` reads it but refusing duplicate keys (``UniqueKeyLoader``)."""
+    return yaml.load(text, Loader=UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
+
+
+def _read_yaml(path: Path, empty_ok: bool = False) -> dict:
+    """A YAML file's top-level mapping; any file that is not one (unreadable, invalid, a duplicate key, empty
+    unless ``empty_ok``) is one line."""
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        text = Path(path).read_text()
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a YAML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a YAML file (not UTF-8 text)") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror or e})") from None
+    try:
+        data = load_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark else ""
         raise ConfigError(f"{path}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
+    if data is None and not empty_ok:
+        # Training the defaults in its place would run 100k steps of something nobody asked for.
+        raise ConfigError(f"{path}: the file holds no settings (it is empty or only comments); give at least "
+                          f"`extends: PRESET` or one key")
+    data = {} if data is None else data
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
     return data
@@ -701,7 +775,7 @@ def load_raw(name_or_path: str, _seen: tuple[Path, ...] = (), _asked_by: Optiona
     presets = preset_paths()
     is_file = Path(name_or_path).suffix in (".yaml", ".yml")
     path = _asked_by.parent / name_or_path if _asked_by is not None else Path(name_or_path)
-    if not (is_file and path.is_file()):
+    if not (is_file and path.exists()):  # a directory or unreadable file named .yaml: _read_yaml says which
         if is_file or name_or_path not in presets:
             close = difflib.get_close_matches(Path(name_or_path).stem, list(presets), 1)
             hint = f"did you mean {close[0]!r}? " if close else ""
@@ -727,7 +801,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         raise ConfigError(f"override {text!r}: expected key=value, e.g. algo.batch_size=512")
     key, raw = text.split("=", 1)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_yaml(raw) if raw.strip() else ""
+    except DuplicateKeyError as e:
+        raise ConfigError(f"override {text!r}: {e.problem}") from None
     except yaml.YAMLError:
         value = raw
     return key.strip().split("."), value
@@ -760,7 +836,10 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
 
 
 def save_yaml(cfg: Config, path: Path) -> None:
-    Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    """Write ``cfg`` as YAML atomically: a kill mid-write leaves the previous file (``--resume`` reads it)."""
+    from softac.store import atomic_write
+
+    atomic_write(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
 def replace(cfg: Config, **changes) -> Config:

@@ -10,6 +10,7 @@ the graph, so the exported actor still takes camera frames (``image``), not feat
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from torch import nn
 
 from softac.config import ConfigError
 from softac.nets.cnn import set_compute_dtype
-from softac.policy import actor_encoder
+from softac.policy import NonFinitePolicy, actor_encoder
 
 
 class DeployedActor(nn.Module):
@@ -77,12 +78,28 @@ def deployed_actor(run: str | Path):
 
 
 def export_onnx(run: str | Path, out: str | Path | None = None, atol: float = 1e-4) -> dict:
-    """Write ``actor.onnx`` beside the run (or to ``out``) and check it with onnxruntime; returns a summary."""
-    import onnxruntime as ort
+    """Write ``actor.onnx`` beside the run (or to ``out``) and check it with onnxruntime; returns a summary.
 
+    The model is written to a temporary file beside ``out`` and renamed only once onnxruntime agrees with
+    PyTorch on finite actions, so a model that fails the check is never left where a user would deploy it."""
     model, example, cfg = deployed_actor(run)
     run = Path(run)
     out = Path(out) if out else (run if run.is_dir() else run.parent) / "actor.onnx"
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        worst = _write_checked(model, example, tmp, atol)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    params = sum(p.numel() for p in model.parameters())
+    return {"path": str(out), "inputs": list(model.input_keys), "max_abs_diff": worst, "parameters": params,
+            "bytes": out.stat().st_size, "env": cfg.env.id}
+
+
+def _write_checked(model: DeployedActor, example: tuple, out: Path, atol: float) -> float:
+    """Export ``model`` to ``out`` and return the largest difference of onnxruntime's actions from PyTorch's."""
+    import onnxruntime as ort
+
     names = list(model.input_keys)
     with torch.no_grad():
         torch.onnx.export(model, example, str(out), input_names=names, output_names=["action", "action_normalized"],
@@ -98,9 +115,10 @@ def export_onnx(run: str | Path, out: str | Path | None = None, atol: float = 1e
         with torch.no_grad():
             want = model(*inputs)[0].numpy()
         got = session.run(["action"], {n: x.numpy() for n, x in zip(names, inputs)})[0]
+        if not (np.isfinite(want).all() and np.isfinite(got).all()):
+            # NaN - NaN is NaN, and max() over NaNs reports 0: a broken model would "match" exactly.
+            raise NonFinitePolicy("the actor's actions on sample observations hold NaN or inf; no model written")
         worst = max(worst, float(np.abs(got - want).max()))
     if worst > atol:
         raise RuntimeError(f"exported actor differs from PyTorch by {worst:.2e} (> {atol:.0e})")
-    params = sum(p.numel() for p in model.parameters())
-    return {"path": str(out), "inputs": names, "max_abs_diff": worst, "parameters": params,
-            "bytes": out.stat().st_size, "env": cfg.env.id}
+    return worst

@@ -80,13 +80,13 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
                           f"{', '.join(getattr(actor_encoder(algo.actor), 'keys', ()))}); nothing to picture")
     run = Path(run)
     out = Path(out) if out else (run if run.is_dir() else run.parent) / "inspect"
-    out.mkdir(parents=True, exist_ok=True)
     env = make_env(cfg.env)
     paths = []
     try:
         obs, _ = env.reset(seed=seed)
         if image_key not in obs:
             raise ConfigError(f"{run}: the env has no {image_key!r} leaf to picture; leaves: {', '.join(obs)}")
+        out.mkdir(parents=True, exist_ok=True)
         for t in range(frames):
             stack = np.asarray(obs[image_key])
             batch = obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, torch.device("cpu"))
@@ -99,6 +99,10 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
             paths.append(path)
             with torch.inference_mode():
                 action = algo.actor.act(batch, True)[0].numpy()
+            if not np.isfinite(action).all():
+                from softac.policy import nonfinite_action
+
+                raise nonfinite_action(algo.actor, f"inspect step {t}")
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 obs, _ = env.reset()

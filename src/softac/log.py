@@ -3,50 +3,75 @@
 from __future__ import annotations
 
 import bisect
+import contextlib
 import csv
+import io
 import time
 from pathlib import Path
 
+from softac.store import append, atomic_write, fsync_file, os_error, write_failure
+
 
 class CSVLog:
-    """Append-only CSV whose columns are fixed by the first row written."""
+    """Append-only CSV whose columns are fixed by the first row written.
+
+    A row is appended whole or not at all; the file is rewritten (a column added, rows dropped on resume) only
+    through a temporary file and a rename, so a kill or a full disk never leaves a half-written log."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
         self.fields: list[str] | None = None
         if self.path.exists() and self.path.stat().st_size:
-            with open(self.path) as f:
+            with open(self.path, newline="") as f:
                 self.fields = next(csv.reader(f), None)
 
     def write(self, row: dict) -> None:
         new = self.fields is None
         if not new and any(k not in self.fields for k in row):
             # A column that appears later (losses once updates start) widens the file instead of being dropped.
-            with open(self.path) as f:
-                rows = list(csv.DictReader(f))
-            self.fields += [k for k in row if k not in self.fields]
-            with open(self.path, "w", newline="") as f:
-                w = csv.DictWriter(f, self.fields)
-                w.writeheader()
-                w.writerows(rows)
+            fields = self.fields + [k for k in row if k not in self.fields]
+            self._rewrite(fields, self._rows())
+            self.fields = fields
         if new:
+            self._rewrite(list(row), [])
             self.fields = list(row)
-        with open(self.path, "a", newline="") as f:
-            w = csv.DictWriter(f, self.fields, extrasaction="ignore")
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        append(self.path, _csv_text(self.fields, [row]).encode())
+
+    def _rows(self) -> list[dict]:
+        with open(self.path, newline="") as f:
+            return list(csv.DictReader(f))
+
+    def _rewrite(self, fields: list[str], rows: list[dict]) -> None:
+        atomic_write(self.path, _csv_text(fields, rows, header=True))
 
     def truncate_after(self, step: int) -> None:
         """Drop rows past ``step`` (a resumed run rewrites them)."""
         if not self.path.exists() or self.fields is None:
             return
-        with open(self.path) as f:
-            rows = [r for r in csv.DictReader(f) if float(r["step"]) <= step]
-        with open(self.path, "w", newline="") as f:
-            w = csv.DictWriter(f, self.fields)
-            w.writeheader()
-            w.writerows(rows)
+        rows = self._rows()
+        kept = [r for r in rows if _step(r) <= step]
+        if len(kept) < len(rows):
+            self._rewrite(self.fields, kept)
+
+    def sync(self) -> None:
+        fsync_file(self.path)
+
+
+def _step(row: dict) -> float:
+    """A row's step; a row cut short by a crash (no step) counts as past any checkpoint, so it is dropped."""
+    try:
+        return float(row["step"])
+    except (TypeError, ValueError, KeyError):
+        return float("inf")
+
+
+def _csv_text(fields: list[str], rows: list[dict], header: bool = False) -> str:
+    out = io.StringIO()
+    w = csv.DictWriter(out, fields, extrasaction="ignore")
+    if header:
+        w.writeheader()
+    w.writerows(rows)
+    return out.getvalue()
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -74,15 +99,30 @@ class RunLogger:
         for f in (self.train, self.eval, self.episodes):
             f.truncate_after(step)
 
+    def sync(self) -> None:
+        """fsync the CSVs: a checkpoint written after this finds every row up to its step on disk."""
+        for f in (self.train, self.eval, self.episodes):
+            f.sync()
+
     def log(self, kind: str, step: int, values: dict) -> None:
         getattr(self, kind).write({"step": step, **values})
         if self.tb is not None:
-            for k, v in values.items():
-                self.tb.add_scalar(f"{kind}/{k}", v, step)
+            try:
+                for k, v in values.items():
+                    self.tb.add_scalar(f"{kind}/{k}", v, step)
+            except Exception as e:  # TensorBoard's writer thread hands on the error of a write that failed
+                cause = os_error(e)
+                if cause is None:
+                    raise
+                raise write_failure(self.tb.log_dir, cause) from None
 
     def close(self) -> None:
         if self.tb is not None:
-            self.tb.close()
+            tb, self.tb = self.tb, None
+            # TensorBoard's files are a view of the CSVs: a failure to finish them (a full disk) must not hide the
+            # error that stopped the run, which has been raised already.
+            with contextlib.suppress(Exception):
+                tb.close()
 
 
 class Progress:

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from softac.buffers.replay import Batch, torch_dtype
+from softac.buffers.replay import Batch, check_fits, leaf_bytes, torch_dtype
 
 FRAME_SLACK = 0.04  # extra frame slots per transition: episode ends and starts
 CHECKED_ADDS = 64   # adds whose stacks are checked to slide by one frame (a wrong frame-leaf declaration fails early)
@@ -50,6 +50,9 @@ class FrameReplayBuffer:
         self._margin = (self.stack - 1) * n_envs * (self.stack + 1) + 1
         self.n_frames = int(capacity * (1 + FRAME_SLACK)) + self._margin + n_envs * (self.stack + 1)
         dev = self.device
+        frame = leaf_bytes(obs_space, self.frame_keys) // self.stack
+        per_slot = 2 * leaf_bytes(obs_space, self.vector_keys) + 3 * 8 + 4 * action_dim + 4 + 4
+        check_fits(self.n_frames * (frame + 8 + 8) + capacity * per_slot, capacity, dev)
         self.frames = {k: torch.empty((self.n_frames, *obs_space[k].shape[1:]), dtype=torch_dtype(obs_space[k].dtype),
                                       device=dev) for k in self.frame_keys}
         self.prev = torch.zeros(self.n_frames, dtype=torch.long, device=dev)  # the frame before, in its episode

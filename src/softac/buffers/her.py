@@ -40,6 +40,8 @@ class HindsightReplayBuffer(ReplayBuffer):
     (the parent's ring) and one env's episode is a stride-``n_envs`` run of slots.
     """
 
+    SLOT_EXTRA_BYTES = 4 + 4 + 8 + 8 + 8  # reward_free, crashed, step_of, ep_start, ep_end
+
     def __init__(self, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float, batch_size: int,
                  goal: GoalSpec, strategy: str = "future", k: int = 4, n_envs: int = 1, device="cpu", seed: int = 0):
         if strategy not in STRATEGIES:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 import torch
+
+from softac.config import ConfigError
 
 
 @dataclass
@@ -24,16 +27,48 @@ def torch_dtype(np_dtype) -> torch.dtype:
     return torch.from_numpy(np.zeros(0, dtype=np_dtype)).dtype
 
 
+def leaf_bytes(obs_space: gym.spaces.Dict, keys) -> int:
+    """Bytes of one observation's ``keys`` leaves as the replay stores them (each in its own dtype)."""
+    return sum(int(np.prod(obs_space[k].shape, dtype=np.int64)) * np.dtype(obs_space[k].dtype).itemsize for k in keys)
+
+
+def memory_bytes(device: torch.device) -> int | None:
+    """The memory a replay on ``device`` allocates from: the machine's RAM, or the GPU's; None where unknown."""
+    try:
+        if device.type == "cuda":
+            return torch.cuda.get_device_properties(device).total_memory
+        if device.type == "cpu":
+            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError, RuntimeError):  # no sysconf (Windows), no such GPU
+        pass
+    return None
+
+
+def check_fits(nbytes: int, capacity: int, device: torch.device) -> None:
+    """Refuse, before allocating, a replay larger than the memory it would live in: preallocated, it would
+    otherwise fail at once with an allocator traceback, or be overcommitted and kill the run once it fills."""
+    total = memory_bytes(device)
+    if total is not None and nbytes > total:
+        gib = lambda n: f"{n / 2**30:,.1f} GiB"
+        raise ConfigError(f"buffer.capacity: {capacity:,} transitions need {gib(nbytes)} of replay memory, and "
+                          f"{'this machine' if device.type == 'cpu' else str(device)} has {gib(total)}; valid here: "
+                          f"at most about {capacity * total // nbytes:,}")
+
+
 class ReplayBuffer:
     """Stores ``(s, a, r, s', terminated)``; ``s'`` is the true next observation, also at a time limit.
 
     ``sample`` gathers into tensors allocated once, so a batch is valid until the next ``sample``.
     """
 
+    SLOT_EXTRA_BYTES = 0  # what a subclass stores per slot besides (s, a, r, s', terminated)
+
     def __init__(self, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float,
                  batch_size: int, device="cpu", seed: int = 0):
         self.capacity, self.gamma, self.batch_size = capacity, gamma, batch_size
         self.device = torch.device(device)
+        per_slot = 2 * leaf_bytes(obs_space, obs_space.spaces) + 4 * action_dim + 4 + 4 + self.SLOT_EXTRA_BYTES
+        check_fits(capacity * per_slot, capacity, self.device)
         leaves = {k: (tuple(s.shape), torch_dtype(s.dtype)) for k, s in obs_space.spaces.items()}
         self.obs = {k: torch.empty((capacity, *shape), dtype=dt, device=self.device) for k, (shape, dt) in leaves.items()}
         self.next_obs = {k: torch.empty_like(v) for k, v in self.obs.items()}

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
-import os
 import pickle
 import zipfile
 from pathlib import Path
 
 import torch
 
+from softac.store import atomic_write
+
 CHECKPOINT = "checkpoint.pt"
 FORMAT = 1
+# What every reader of a checkpoint needs (eval, export, video: the config, the learner and its step), and what
+# a resumed run needs besides; a file without them is refused in one line naming what is missing.
+POLICY_KEYS = ("config", "algo", "step")
+RESUME_KEYS = POLICY_KEYS + ("updates", "elapsed", "evals", "collector", "rng", "buffer")
 
 
 class CheckpointError(RuntimeError):
@@ -18,19 +23,9 @@ class CheckpointError(RuntimeError):
 
 
 def save_checkpoint(state: dict, path: Path) -> None:
-    """Write, fsync, rename: a run killed at any moment leaves the previous checkpoint intact."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save({"format": FORMAT, **state}, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    """Write, fsync, rename (:func:`softac.store.atomic_write`): a run killed at any moment leaves the previous
+    checkpoint intact, and a failed write (disk full) removes its partial file and raises ``WriteError``."""
+    atomic_write(path, lambda f: torch.save({"format": FORMAT, **state}, f))
 
 
 def find_checkpoint(run_or_file: str | Path) -> Path:
@@ -42,7 +37,8 @@ def find_checkpoint(run_or_file: str | Path) -> Path:
     return p
 
 
-def load_checkpoint(run_or_file: str | Path, device="cpu") -> dict:
+def load_checkpoint(run_or_file: str | Path, device="cpu", need: tuple[str, ...] = POLICY_KEYS) -> dict:
+    """The checkpoint's state, read with ``weights_only=True``; it must hold the keys in ``need``."""
     p = find_checkpoint(run_or_file)
     try:
         state = torch.load(p, map_location=device, weights_only=True)
@@ -51,4 +47,11 @@ def load_checkpoint(run_or_file: str | Path, device="cpu") -> dict:
         raise CheckpointError(f"{p} is truncated or not a softac checkpoint ({first[:120]})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT or "config" not in state:
         raise CheckpointError(f"{p} is not a softac checkpoint (format {FORMAT})")
+    missing = [k for k in need if k not in state]
+    if missing:
+        raise CheckpointError(f"{p} lacks {', '.join(map(repr, missing))}: a softac checkpoint holds "
+                              f"{', '.join(need)}")
+    if "step" in need and (isinstance(state["step"], bool) or not isinstance(state["step"], int)
+                           or state["step"] < 0):
+        raise CheckpointError(f"{p} has step {state['step']!r}; a softac checkpoint's step is a whole number >= 0")
     return state

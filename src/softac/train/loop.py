@@ -9,8 +9,11 @@ Off-policy learners may also have ``observe`` (TD3 resets its exploration noise 
 
 from __future__ import annotations
 
-import os
+import contextlib
+import math
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -28,8 +31,9 @@ from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
 from softac.envs.make import EnvFactory, env_factory, env_spec
 from softac.log import Progress, RunLogger
-from softac.train.checkpoint import CHECKPOINT, CheckpointError, load_checkpoint, save_checkpoint
-from softac.train.collector import Collector
+from softac.store import LOCK, TMP, RunLock, WriteError, atomic_write, check_not_in_use
+from softac.train.checkpoint import CHECKPOINT, RESUME_KEYS, CheckpointError, load_checkpoint, save_checkpoint
+from softac.train.collector import Collector, Episode
 from softac.train.evaluate import evaluate, format_eval
 from softac.video import TrainingVideos
 
@@ -41,8 +45,26 @@ RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "ru
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
 
 
+# The files a run writes; a directory holding none of SIGNATURE is not a softac run, and --force refuses it.
+SIGNATURE = ("config.yaml", CHECKPOINT, "train.csv")
+RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt")
+
+
 class NonFiniteLoss(RuntimeError):
     pass
+
+
+class NonFiniteState(NonFiniteLoss):
+    """The learner's weights or optimiser state hold NaN or inf at a checkpoint: the run stops, nothing is saved."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped the training loop, which wrote a checkpoint at ``step`` first."""
+
+    def __init__(self, signum: int, step: int, run_dir: Path):
+        self.signum, self.step, self.run_dir = signum, step, run_dir
+        super().__init__(f"interrupted by {signal.Signals(signum).name} at step {step}: checkpoint written to "
+                         f"{run_dir / CHECKPOINT}; `softac train --resume {run_dir}` goes on from there")
 
 
 @dataclass
@@ -109,17 +131,109 @@ def run_dir_for(cfg: Config) -> Path:
     return Path(cfg.run.out_dir) / name
 
 
-def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
+def _entries(run_dir: Path) -> list[Path]:
+    """What a run directory holds besides its lock file."""
+    return [p for p in run_dir.iterdir() if p.name != LOCK] if run_dir.is_dir() else []
+
+
+def is_run_dir(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a softac run (or the start of one a kill cut short)."""
+    return any((run_dir / name).exists() or (run_dir / (name + TMP)).exists() for name in SIGNATURE)
+
+
+def _check_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
+    """Refuse ``run_dir`` for this run in one line, before anything in it is made, removed or written."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"run directory {run_dir} is a file, not a directory; give another --run-dir")
     if resume:
-        if not (run_dir / CHECKPOINT).exists():
+        if not (run_dir / CHECKPOINT).is_file():
             raise CheckpointError(f"cannot resume {run_dir}: it holds no {CHECKPOINT}")
-        return
-    if run_dir.exists() and any(run_dir.iterdir()):
+    elif _entries(run_dir):
         if not force:
             raise ConfigError(f"run directory {run_dir} already exists; pass --resume to continue it "
                               f"or --force to overwrite it")
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+        if not is_run_dir(run_dir):
+            raise ConfigError(f"--force: {run_dir} is not a softac run (it holds none of {', '.join(SIGNATURE)}), "
+                              f"so nothing in it was deleted; give a run directory, or a new or empty one")
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> RunLock:
+    """Check that ``run_dir`` can take this run, make it and lock it; returns the lock (held until released).
+
+    Nothing is removed here: with ``force`` the old run is cleared only once the new run's config, env and
+    learner have been built (:class:`TrainingSession`)."""
+    run_dir = Path(run_dir)
+    try:
+        _check_run_dir(run_dir, resume, force)
+    except (ConfigError, CheckpointError):
+        check_not_in_use(run_dir)  # a run directory that another process trains in says so first
+        raise
+    try:
+        lock = RunLock(run_dir)
+    except OSError as e:
+        raise ConfigError(f"cannot make run directory {run_dir}: {e.strerror or e}") from None
+    try:
+        _check_run_dir(run_dir, resume, force)  # again under the lock: another process may have written since
+    except BaseException:
+        _give_up(lock, remove=lock.created and not _entries(run_dir))
+        raise
+    return lock
+
+
+def _give_up(lock: RunLock, remove: bool) -> None:
+    """Release a run directory this process will not train in; ``remove``: take it away too (a refused new run)."""
+    try:
+        if remove:
+            shutil.rmtree(lock.run_dir, ignore_errors=True)
+    finally:
+        lock.release()
+
+
+def _clear_run_dir(run_dir: Path) -> None:
+    """Remove the old run's files (--force), keeping the lock file, which other processes may hold open."""
+    for p in _entries(run_dir):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def _remove_stale_tmp(run_dir: Path) -> None:
+    """Temporary files a killed write left (under the lock no other writer has them open)."""
+    for name in RUN_FILES:
+        (run_dir / (name + TMP)).unlink(missing_ok=True)
+
+
+def _floats(state, prefix: str = ""):
+    """(dotted name, value) of every floating-point tensor and float in a nested state dict."""
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() or state.is_complex():
+            yield prefix, state
+    elif isinstance(state, float):
+        yield prefix, state
+    elif isinstance(state, dict):
+        for k, v in state.items():
+            yield from _floats(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(state, (list, tuple)):
+        for i, v in enumerate(state):
+            yield from _floats(v, f"{prefix}.{i}" if prefix else str(i))
+
+
+def first_non_finite(state) -> str | None:
+    """The name of the first NaN- or inf-holding value in ``state`` (a learner's state dict), None if none does.
+
+    Cheap where all is well: one sum per tensor and a single host sync (a sum is NaN or inf wherever an element
+    is; ~0.3 ms for a bipedal-walker SAC with its Adam moments, ``bench/finite_check.py``). Only where a sum is not
+    finite, which a sum of huge but finite values can also be, is each tensor checked element by element."""
+    entries = list(_floats(state))
+    tensors = [v for _, v in entries if isinstance(v, torch.Tensor) and v.numel()]
+    floats_ok = all(math.isfinite(v) for _, v in entries if isinstance(v, float))
+    if floats_ok and (not tensors or bool(torch.stack([t.sum() for t in tensors]).isfinite().all())):
+        return None
+    for name, v in entries:
+        if not (math.isfinite(v) if isinstance(v, float) else bool(torch.isfinite(v).all())):
+            return name
+    return None
 
 
 class Trainer:
@@ -157,6 +271,11 @@ class Trainer:
         self.updates_from = 0  # no updates before this env step (besides learning_starts)
         self.evals: list[tuple[int, float]] = []
         self.loss_sum = torch.zeros((), device=self.device)  # non-finite once any loss was; checked without syncs
+        self.last_checkpoint: int | None = None  # the step of the last checkpoint written or resumed from
+        # What the next train.csv row averages and reports: the episodes since the last row and the latest
+        # learner metrics. The checkpoint keeps them, so a run resumed between two rows logs the same row.
+        self._recent: list[Episode] = []
+        self._row_metrics: dict = {}
 
     # -- state
     def state_dict(self) -> dict:
@@ -165,7 +284,9 @@ class Trainer:
                 "collector": self.collector.state_dict(),
                 "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
                 "videos": self.videos.state_dict() if self.videos else None,
-                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state}}
+                "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state},
+                "log": {"episodes": [[e.ret, e.length] for e in self._recent],
+                        "metrics": {k: float(v) for k, v in self._row_metrics.items()}}}
 
     def load_state_dict(self, state: dict) -> None:
         self.step, self.updates, self.elapsed = state["step"], state["updates"], state["elapsed"]
@@ -184,11 +305,33 @@ class Trainer:
         self.rng.bit_generator.state = state["rng"]["numpy"]
         if self.videos and state.get("videos"):
             self.videos.load_state_dict(state["videos"])
+        pending = state.get("log") or {}  # absent from checkpoints written before it was kept
+        self._recent = [Episode(ret, length, None) for ret, length in pending.get("episodes", [])]
+        self._row_metrics = dict(pending.get("metrics", {}))
 
     def checkpoint(self) -> Path:
-        self._check_finite()
-        save_checkpoint(self.state_dict(), self.run_dir / CHECKPOINT)
-        return self.run_dir / CHECKPOINT
+        """Write ``RUN/checkpoint.pt`` at the current step, if the learner's state is finite (else the last good
+        checkpoint stays and :class:`NonFiniteState` stops the run)."""
+        self._check_finite()  # the losses: the early warning, at every log row
+        state = self.state_dict()
+        # The weights and optimiser state themselves: an update can write NaN after the last finite loss.
+        bad = first_non_finite(state["algo"])
+        if bad is not None:
+            kept = (f"the last good checkpoint (step {self.last_checkpoint}) in {self.run_dir} is kept"
+                    if self.last_checkpoint is not None else f"no checkpoint was written to {self.run_dir}")
+            raise NonFiniteState(f"the learner's state holds NaN or inf at step {self.step} (first in "
+                                 f"{bad}); stopped, {kept} (try a lower learning rate or reward scale)")
+        path = self.run_dir / CHECKPOINT
+        save_checkpoint(state, path)
+        self.last_checkpoint = self.step
+        return path
+
+    def _stopped(self, e: WriteError) -> WriteError:
+        """A failed write (checkpoint, log) as the line that ends the run: which file, why, what is kept."""
+        if self.last_checkpoint is None:
+            return WriteError(f"{e}; the run stopped at step {self.step} before its first checkpoint")
+        return WriteError(f"{e}; the run stopped at step {self.step} and the checkpoint of step {self.last_checkpoint} "
+                          f"is kept (once that is fixed, `softac train --resume {self.run_dir}` goes on from it)")
 
     def _check_finite(self) -> None:
         if not bool(torch.isfinite(self.loss_sum)):
@@ -226,16 +369,18 @@ class Trainer:
         # A resumed run's elapsed time carries the earlier processes' time; its rate counts this process alone.
         t_start, step_start, elapsed_start = time.perf_counter() - self.elapsed, self.step, self.elapsed
         last_eval = self.evals[-1][1] if self.evals else None
-        recent: list = []
-        metrics: dict = {}
+        recent = self._recent
+        metrics = self._row_metrics
         learning_starts = cfg.algo.learning_starts if self.off_policy else 0
         updates_from = max(learning_starts, self.updates_from)
         updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
         observe = getattr(algo, "observe", None)
         beside = self.off_policy and cfg.env.step_beside_update
         self._metrics = {}
+        stop = _StopSignals()
         cb.on_training_start(self)
         try:
+            stop.install()
             while self.step < total_steps and go_on:
                 if self.step < learning_starts:
                     action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
@@ -262,7 +407,7 @@ class Trainer:
                         self.loss_sum += _loss_total(metrics)
                 if not beside and self._update_due(self.step, updates_from):
                     self._run_updates(updates_per_call)
-                metrics = self._metrics or metrics
+                metrics = self._row_metrics = self._metrics or metrics
                 go_on = cb.on_step(self) is not False and go_on
                 # A stop asked for by a callback ends the run as its last step would: logged and checkpointed.
                 crossed = lambda every: self.step // every > prev // every or self.step >= total_steps or not go_on
@@ -276,7 +421,7 @@ class Trainer:
                     row.update(time=self.elapsed, steps_per_s=(self.step - step_start)
                                / max(self.elapsed - elapsed_start, 1e-9))
                     log.log("train", self.step, row)
-                    recent = []
+                    recent.clear()
                 if self.step // cfg.run.eval_every > prev // cfg.run.eval_every or self.step >= total_steps:
                     res = self.evaluate()
                     self.elapsed = time.perf_counter() - t_start
@@ -286,11 +431,22 @@ class Trainer:
                     log.log("eval", self.step, {**{k: v for k, v in res.items() if isinstance(v, float)},
                                                 "time": self.elapsed})
                     go_on = cb.on_eval(self, res) is not False and go_on
-                if crossed(cfg.run.checkpoint_every) or not go_on:
+                if crossed(cfg.run.checkpoint_every) or not go_on or stop.signum is not None:
                     self.elapsed = time.perf_counter() - t_start
-                    go_on = cb.on_checkpoint(self, self.checkpoint()) is not False and go_on
+                    with stop.deferred():
+                        log.sync()  # every row up to the checkpoint's step is on disk before the checkpoint is
+                        path = self.checkpoint()
+                    if stop.signum is not None:
+                        # SIGINT / SIGTERM: stopped at a whole step, with its checkpoint, as a resumable run.
+                        raise Interrupted(stop.signum, self.step, self.run_dir)
+                    go_on = cb.on_checkpoint(self, path) is not False and go_on
                 progress.update(self.step, last_eval)
+            if stop.signum is not None:  # came after the last step's checkpoint: stop before the final evaluation
+                raise Interrupted(stop.signum, self.step, self.run_dir)
+        except WriteError as e:
+            raise self._stopped(e) from None
         finally:
+            stop.uninstall()
             progress.close()
         cb.on_training_end(self)
         final = self.evaluate()
@@ -301,6 +457,60 @@ class Trainer:
 
     def close(self) -> None:
         self.envs.close()
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+class _StopSignals:
+    """While the loop trains, SIGINT and SIGTERM ask it to stop at the end of the current step, where it writes a
+    checkpoint: a signal that raised mid-step would leave half an update or an unstored transition, and the run
+    would not resume as it would have gone on. A second signal stops at once (the last checkpoint is kept),
+    except during a checkpoint write, which it lets finish.
+
+    Installed from the main thread only (Python runs signal handlers there), and only over the default handlers
+    (or the CLI's SIGTERM-as-SIGINT one): a program that ignores or handles these signals itself keeps its way."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._writing = False
+        self._old: dict = {}
+
+    def install(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
+            if signal.getsignal(sig) in (default, _raise_interrupt):
+                self._old[sig] = signal.signal(sig, self._handle)
+
+    def uninstall(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+        elif not self._writing:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A block (a checkpoint write) that a second signal does not cut short."""
+        self._writing = True
+        try:
+            yield
+        finally:
+            self._writing = False
+
+
+def sigterm_as_sigint():
+    """Make SIGTERM raise KeyboardInterrupt, as Ctrl-C does, for the CLI's whole command (main thread only):
+    the message and exit of an interrupt instead of a silent death. Returns the handler to restore, or None."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        return None
+    return signal.signal(signal.SIGTERM, _raise_interrupt)
 
 
 class TrainingSession:
@@ -320,10 +530,22 @@ class TrainingSession:
         if factory is not None:
             cfg = with_env_id(cfg, factory)
         run_dir = Path(run_dir) if run_dir is not None else run_dir_for(cfg)
-        prepare_run_dir(run_dir, resume, force)
+        # This process owns the directory from here until close(), before anything in it is written.
+        self.lock = prepare_run_dir(run_dir, resume, force)
+        self.cfg, self.run_dir = cfg, run_dir
+        try:
+            self._open(factory, resume, force)
+        except BaseException:
+            # A refused new run leaves no directory behind (only what this call made was in it); a refused
+            # resume or --force leaves the directory as it was.
+            _give_up(self.lock, remove=self.lock.created and not resume)
+            raise
+
+    def _open(self, factory: EnvFactory | None, resume: bool, force: bool) -> None:
+        cfg, run_dir = self.cfg, self.run_dir
         state = None
         if resume:
-            state = load_checkpoint(run_dir, cfg.run.device)
+            state = load_checkpoint(run_dir, cfg.run.device, need=RESUME_KEYS)
             # Through from_dict first: a setting added since the checkpoint was written takes its default
             # (every new setting's default keeps the earlier behaviour), so older runs still resume.
             try:
@@ -333,18 +555,26 @@ class TrainingSession:
             diff = config_diff(saved, to_dict(cfg))
             if diff:
                 raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
-        save_yaml(cfg, run_dir / "config.yaml")
+            if cfg.run.total_steps < state["step"]:
+                raise ConfigError(f"run.total_steps={cfg.run.total_steps} is below the step of the checkpoint in "
+                                  f"{run_dir} ({state['step']}); give run.total_steps >= {state['step']} to go on")
+        # Everything is built, and the checkpoint loaded, before anything in the directory is written or removed:
+        # a config or env that fails to build (or --force on a typo) costs the old run nothing.
+        self.trainer = Trainer(cfg, run_dir, factory)
         try:
-            self.trainer = Trainer(cfg, run_dir, factory)
-        except (ConfigError, CheckpointError):
-            if state is None and [p.name for p in run_dir.iterdir()] == ["config.yaml"]:
-                shutil.rmtree(run_dir)  # a refused new run leaves no directory behind
-            raise
-        self.cfg, self.run_dir = cfg, run_dir
-        try:
-            write_env_spec(self.trainer.spec, run_dir)
             if state is not None:
-                self.trainer.load_state_dict(state)
+                try:
+                    self.trainer.load_state_dict(state)
+                except (KeyError, TypeError, ValueError, RuntimeError) as e:
+                    first = (str(e).strip().splitlines() or [type(e).__name__])[0][:120]
+                    raise CheckpointError(f"{run_dir / CHECKPOINT} does not load into its run "
+                                          f"({type(e).__name__}: {first})") from None
+                self.trainer.last_checkpoint = state["step"]
+            elif force:
+                _clear_run_dir(run_dir)
+            _remove_stale_tmp(run_dir)
+            save_yaml(cfg, run_dir / "config.yaml")
+            write_env_spec(self.trainer.spec, run_dir)
             self.log = RunLogger(run_dir)
             if state is not None:
                 self.log.truncate_after(state["step"])  # rows past the checkpoint are rewritten by the resumed run
@@ -365,14 +595,17 @@ class TrainingSession:
                                                                     [("run.total_steps", total_steps)]))
             save_yaml(self.cfg, self.run_dir / "config.yaml")
         results = self.trainer.run(self.log, callbacks, total_steps)
-        (self.run_dir / "final_eval.txt").write_text(format_eval(results.final_eval) + "\n")
+        atomic_write(self.run_dir / "final_eval.txt", format_eval(results.final_eval) + "\n")
         return results
 
     def close(self) -> None:
         try:
-            self.log.close()
+            try:
+                self.log.close()
+            finally:
+                self.trainer.close()
         finally:
-            self.trainer.close()
+            self.lock.release()
 
     def __enter__(self) -> "TrainingSession":
         return self
@@ -415,15 +648,53 @@ def write_env_spec(spec, run_dir: Path) -> None:
             "frame_stacks": list(spec.frame_stacks),
             "metrics": [{"info_key": m.info_key, "name": m.name, "label": m.label, "percent": m.percent}
                         for m in spec.metrics]}
-    tmp = run_dir / "env_spec.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-    os.replace(tmp, run_dir / "env_spec.yaml")
+    atomic_write(run_dir / "env_spec.yaml", yaml.safe_dump(data, sort_keys=False))
+
+
+class DamagedConfig(ConfigError):
+    """A run's config.yaml is missing, cut short or not YAML."""
+
+
+def _read_run_yaml(path: Path) -> dict:
+    """``RUN/config.yaml`` as a mapping; a missing, cut or unreadable file is a one-line :class:`DamagedConfig`."""
+    import yaml
+
+    if not path.is_file():
+        raise DamagedConfig(f"{path.parent} is not a run directory (no config.yaml)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise DamagedConfig(f"{path} is unreadable ({first[:120]})") from None
+    if not isinstance(data, dict):
+        raise DamagedConfig(f"{path} holds no config (a YAML mapping of sections), but {type(data).__name__}")
+    return data
 
 
 def load_run_config(run_dir: str | Path) -> Config:
-    import yaml
+    """The config in ``RUN/config.yaml`` (one-line ConfigError where it is missing, damaged or invalid)."""
+    return from_dict(_read_run_yaml(Path(run_dir) / "config.yaml"))
 
+
+def resume_config(run_dir: str | Path) -> tuple[Config, str | None]:
+    """The config to resume ``run_dir`` with, and a line to print where it is not ``config.yaml``'s.
+
+    ``config.yaml`` is what the run was last started with (a resume may have lengthened it since the last
+    checkpoint). Where it is missing or damaged, the checkpoint's own config, which holds it in full, is used, and
+    the run rewrites config.yaml from it. A config.yaml that reads but does not validate is the user's edit: its
+    one-line error stands."""
     path = Path(run_dir) / "config.yaml"
-    if not path.exists():
-        raise ConfigError(f"{run_dir} is not a run directory (no config.yaml)")
-    return from_dict(yaml.safe_load(path.read_text()))
+    try:
+        return load_run_config(run_dir), None
+    except DamagedConfig as e:
+        if not (Path(run_dir) / CHECKPOINT).is_file():
+            raise
+        problem = f"{path} is missing" if not path.exists() else str(e)
+    state = load_checkpoint(run_dir, need=("config",))
+    try:
+        cfg = from_dict(state["config"])
+    except ConfigError as e:
+        raise CheckpointError(f"{problem}, and the config in {Path(run_dir) / CHECKPOINT} does not build "
+                              f"either ({e})") from None
+    return cfg, (f"{problem}: resuming with the config kept in {Path(run_dir) / CHECKPOINT} (config.yaml is "
+                 f"rewritten from it)")

@@ -1,0 +1,253 @@
+"""Every bad input is one line naming it and what is valid, with nothing created; nothing non-finite passes.
+
+Each case runs the command as a user would (``softac.cli.main``): exit status 2 and one error line, and no run
+directory or output file left behind. Options refused by argparse print its usage first, then the one error line.
+"""
+
+import os
+import shutil
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import softac
+from softac.cli import main
+from softac.config import ConfigError, load_config
+from softac.train.checkpoint import load_checkpoint, save_checkpoint
+
+TINY = ["algo.hidden_sizes=[16,16]", "algo.batch_size=16", "algo.learning_starts=100", "run.total_steps=200",
+        "run.eval_every=100000", "run.eval_episodes=1", "run.checkpoint_every=200", "run.progress=false",
+        "buffer.capacity=1000"]
+
+
+def refused(capsys, *argv) -> str:
+    """Run ``softac ARGV``; assert it exits 2 with one error line (after argparse's usage, if argparse refused it)
+    and return that line."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse: usage, then `softac CMD: error: argument --x: ...`
+        code, by_argparse = e.code, True
+    else:
+        by_argparse = False
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, lines
+    errors = [line for line in lines if "error:" in line]
+    assert len(errors) == 1 and lines[-1] == errors[0], lines
+    assert by_argparse or len(lines) == 1, lines
+    return errors[0]
+
+
+def poisoned(run, into, fill) -> None:
+    """A copy of ``run`` whose actor's float tensors are replaced by ``fill(tensor)``, saved as softac saves."""
+    shutil.copytree(run, into)
+    state = load_checkpoint(into)
+    for t in state["algo"]["actor"].values():
+        if t.is_floating_point():
+            t.copy_(fill(t))
+    save_checkpoint({k: v for k, v in state.items() if k != "format"}, into / "checkpoint.pt")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One small trained Pendulum run, a copy with NaN in its actor, and a copy with finite weights so large
+    (+-3e38, alternating) that the actor's sums overflow to inf - inf = NaN."""
+    root = tmp_path_factory.mktemp("runs")
+    assert main(["train", "pendulum", *TINY, "--run-dir", str(root / "good")]) == 0
+    poisoned(root / "good", root / "nan", lambda t: torch.full_like(t, float("nan")))
+    alternating = lambda t: (3e38 * (1 - 2 * (torch.arange(t.numel()) % 2))).reshape(t.shape).to(t.dtype)
+    poisoned(root / "good", root / "overflow", alternating)
+    return root
+
+
+# --------------------------------------------------------------------------- settings
+@pytest.mark.parametrize("overrides, message", [
+    (["algo.lr_actor=inf"], "algo.lr_actor: inf is not a finite number; valid: (0.0, inf)"),
+    (["algo.tau=nan"], "algo.tau: nan is not a finite number; valid: (0.0, 1.0]"),
+    (["algo.gamma=nan"], "algo.gamma: nan is not a finite number; valid: [0.0, 1.0]"),
+    (["algo.lr_critic=1e999"], "algo.lr_critic: inf is not a finite number"),
+    (["algo.target_entropy=-inf"], "algo.target_entropy: -inf is not a finite number; valid: a finite number"),
+    (["algo=td3", "algo.target_noise_clip=inf"], "algo.target_noise_clip: inf is not a finite number"),
+    (["env.parking.reward_weights=[1, .inf, 0, 0, 0.02, 0.02]"], "env.parking.reward_weights[1]: inf is not a finite"),
+    (["algo.log_std_min=5", "algo.log_std_max=-5"],
+     "algo.log_std_min = 5.0 is not below algo.log_std_max = -5.0; valid: min < max"),
+    (["algo.log_std_min=3"], "algo.log_std_min = 3.0 is not below algo.log_std_max = 2.0"),  # the default max
+    (["algo.hidden_sizes=[0]"], "algo.hidden_sizes[0]: 0 is out of range; valid: [1, inf)"),
+    (["algo.hidden_sizes=[64, -1]"], "algo.hidden_sizes[1]: -1 is out of range; valid: [1, inf)"),
+    (["algo.cnn_channels=[32, 64]"], "algo.cnn_channels: [32, 64] is not valid; expected 3 widths"),
+    (["run.seed=-1"], "run.seed: -1 is out of range; valid: [0, inf)"),
+    # Pendulum's replay: s and s' of 3 float32, a of 1, r and terminated: 36 bytes x 1e12 = 33,527.6 GiB.
+    (["buffer.capacity=1e12"], "buffer.capacity: 1,000,000,000,000 transitions need 33,527.6 GiB of replay memory"),
+], ids=lambda v: v[0] if isinstance(v, list) else None)
+def test_bad_setting_is_one_line_and_creates_no_run(overrides, message, tmp_path, capsys):
+    err = refused(capsys, "train", "pendulum", *overrides, "run.total_steps=1", "--run-dir", tmp_path / "run")
+    assert message in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_inf_is_a_setting_only_where_its_docstring_says_what_it_means():
+    cfg = load_config("pendulum", ["algo=ppo", "algo.clip_obs=inf", "algo.clip_reward=inf"])
+    assert cfg.algo.clip_obs == cfg.algo.clip_reward == float("inf")
+    with pytest.raises(ConfigError, match=r"algo.clip_obs: nan is not a finite number; valid: \(0.0, inf\]"):
+        load_config("pendulum", ["algo=ppo", "algo.clip_obs=nan"])
+    assert load_config("pendulum", ["algo.hidden_sizes=[]"]).algo.hidden_sizes == ()  # linear networks
+
+
+# --------------------------------------------------------------------------- YAML files
+@pytest.mark.parametrize("text, message", [
+    ("", "the file holds no settings (it is empty or only comments)"),
+    ("# a config, someday\n\n", "the file holds no settings (it is empty or only comments)"),
+    ("extends: pendulum\nrun:\n  seed: 1\n  seed: 2\n",
+     "not valid YAML (line 4): key 'seed' is given twice (first on line 3)"),
+    ("extends: pendulum\nrun: {seed: 1}\nrun: {seed: 2}\n",
+     "not valid YAML (line 3): key 'run' is given twice (first on line 2)"),
+], ids=["empty", "comments", "duplicate", "duplicate-section"])
+def test_yaml_file_that_says_nothing_or_says_a_key_twice_is_refused(text, message, tmp_path, capsys):
+    path = tmp_path / "exp.yaml"
+    path.write_text(text)
+    err = refused(capsys, "train", path, "run.total_steps=1", "--run-dir", tmp_path / "run")
+    assert f"{path}: {message}" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_duplicate_keys_are_refused_in_experiment_files_and_overrides_too(tmp_path, capsys):
+    path = tmp_path / "exp.yaml"
+    path.write_text("compare:\n  seeds: [0]\n  learners:\n    a: {preset: pendulum}\n    a: {preset: pendulum-td3}\n")
+    err = refused(capsys, "compare", path)
+    assert f"{path}: not valid YAML (line 5): key 'a' is given twice (first on line 4)" in err
+    err = refused(capsys, "train", "pendulum", "env.kwargs={g: 1, g: 2}", "run.total_steps=1",
+                  "--run-dir", tmp_path / "run")
+    assert "override 'env.kwargs={g: 1, g: 2}': key 'g' is given twice" in err
+    assert not (tmp_path / "run").exists() and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("command", ["train", "compare"])
+def test_yaml_path_that_is_a_directory_is_one_line(command, tmp_path, capsys):
+    (tmp_path / "configs.yaml").mkdir()
+    err = refused(capsys, command, tmp_path / "configs.yaml", *(["--run-dir", tmp_path / "run"] * (command == "train")))
+    assert f"{tmp_path / 'configs.yaml'}: is a directory, not a YAML file" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["configs.yaml"]
+
+
+# --------------------------------------------------------------------------- command-line arguments
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "{run}", "--episodes", "0"], "argument --episodes: 0 is out of range; valid: a whole number >= 1"),
+    (["eval", "{run}", "--episodes", "-1"], "argument --episodes: -1 is out of range; valid: a whole number >= 1"),
+    (["eval", "{run}", "--episodes", "two"], "argument --episodes: expected a whole number >= 1, got 'two'"),
+    (["eval", "{run}", "--seed", "-1"], "argument --seed: -1 is out of range; valid: a whole number >= 0"),
+    (["video", "{run}", "--fps", "0"], "argument --fps: 0 is out of range; valid: a whole number >= 1"),
+    (["video", "{run}", "--episodes", "0"], "argument --episodes: 0 is out of range"),
+    (["video", "{run}", "--seed", "-3"], "argument --seed: -3 is out of range; valid: a whole number >= 0"),
+    (["inspect", "{run}", "--frames", "0"], "argument --frames: 0 is out of range; valid: a whole number >= 1"),
+    (["inspect", "{run}", "--seed", "-1"], "argument --seed: -1 is out of range"),
+    (["sweep", "x.yaml", "--cpus-per-trial", "0"], "argument --cpus-per-trial: 0 is out of range"),
+    (["compare", "{tmp}/x.yaml", "--jobs", "0"], "--jobs: runs at a time, an integer >= 1 (or leave it out for one "
+                                              "per core), got 0"),
+    (["video", "{run}", "--out", "{tmp}/missing/v.gif"],
+     "there is no folder {tmp}/missing; give a path in an existing folder"),
+    (["video", "{run}", "--out", "{tmp}/v.txt"], "--out {tmp}/v.txt: expected a file ending in .mp4, .gif"),
+    (["video", "{run}", "--out", "{tmp}/a_file/v.gif"], "{tmp}/a_file is a file, not a folder"),
+    (["export", "{run}", "--out", "{tmp}/missing/actor.onnx"], "there is no folder {tmp}/missing"),
+    (["export", "{run}", "--out", "{tmp}"], "--out {tmp}: is a directory; give a file path"),
+    (["plot", "{run}", "--out", "{tmp}/missing/c.png"], "there is no folder {tmp}/missing"),
+    (["plot", "{run}", "--out", "{tmp}/c.txt"], "--out {tmp}/c.txt: expected a file ending in .eps, "),
+    (["inspect", "{run}", "--out", "{tmp}/a_file"], "--out {tmp}/a_file: is a file; give a folder"),
+    (["inspect", "{run}", "--out", "{tmp}/missing/pictures"], "there is no folder {tmp}/missing"),
+    (["compare", "{tmp}/x.yaml", "--out-dir", "{tmp}/a_file"], "--out-dir {tmp}/a_file: is a file; give a folder"),
+    (["eval", "{tmp}/no-run"], "no checkpoint at {tmp}/no-run: give a run directory"),
+], ids=lambda v: "-".join(v[0:1] + v[2:3]) if isinstance(v, list) else None)
+def test_bad_argument_is_one_line_before_any_work(argv, message, runs, tmp_path, capsys):
+    (tmp_path / "a_file").write_text("not a folder")
+    (tmp_path / "x.yaml").write_text("compare:\n  seeds: [0]\n  learners:\n    a: {preset: pendulum}\n")
+    before = sorted(tmp_path.rglob("*")), sorted((runs / "good").rglob("*"))
+    fill = lambda s: s.format(run=runs / "good", tmp=tmp_path)
+    assert fill(message) in refused(capsys, *map(fill, argv))
+    assert (sorted(tmp_path.rglob("*")), sorted((runs / "good").rglob("*"))) == before  # nothing written anywhere
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")
+def test_output_into_a_folder_without_write_permission_is_one_line(runs, tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    try:
+        err = refused(capsys, "export", runs / "good", "--out", locked / "a.onnx")
+        assert f"--out {locked / 'a.onnx'}: not writable" in err
+    finally:
+        locked.chmod(0o700)
+    assert list(locked.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- a non-finite policy
+@pytest.mark.parametrize("command", ["eval", "video", "export", "inspect"])
+def test_a_policy_of_nan_weights_is_refused_by_every_command(command, runs, capsys):
+    before = sorted((runs / "nan").iterdir())
+    err = refused(capsys, command, runs / "nan", *(["--episodes", "1"] if command == "eval" else []))
+    assert f"{runs / 'nan' / 'checkpoint.pt'}: the policy's weights hold NaN or inf (trunk.0.weight, " in err
+    assert sorted((runs / "nan").iterdir()) == before  # no video.mp4, actor.onnx or inspect/
+
+
+def test_softac_load_refuses_nan_weights_and_predict_a_nan_action(runs):
+    with pytest.raises(softac.policy.NonFinitePolicy, match="the policy's weights hold NaN or inf"):
+        softac.load(runs / "nan")
+    agent = softac.load(runs / "good")
+    obs = np.array([1.0, 0.0, 0.0], np.float32)
+    assert np.isfinite(agent.predict(obs, deterministic=True)[0]).all()
+    with pytest.raises(softac.policy.NonFinitePolicy, match="predict: the policy's action is NaN or inf: its "
+                                                            "weights are finite, so the observation holds NaN"):
+        agent.predict(np.array([np.nan, 0.0, 0.0], np.float32), deterministic=True)
+    with torch.no_grad():
+        next(agent.learner.actor.parameters()).fill_(float("inf"))
+    with pytest.raises(softac.policy.NonFinitePolicy, match=r"its weights hold NaN or inf \(trunk.0.weight\)"):
+        agent.predict(obs, deterministic=True)
+
+
+@pytest.mark.parametrize("command, message", [
+    ("eval", "evaluation episode 0 (seed 10000000), step 0: the policy's action is NaN or inf: its weights are finite"),
+    ("export", "the actor's actions on sample observations hold NaN or inf; no model written"),
+])
+def test_finite_weights_whose_actions_overflow_are_refused_too(command, message, runs, capsys):
+    before = sorted((runs / "overflow").iterdir())
+    assert message in refused(capsys, command, runs / "overflow", *(["--episodes", "1"] if command == "eval" else []))
+    assert sorted((runs / "overflow").iterdir()) == before  # no actor.onnx, no temporary file
+
+
+# --------------------------------------------------------------------------- the replay's memory check
+def _allocated(buffer) -> int:
+    """Bytes of every array the buffer holds but the batch it samples into (``_out``, ``_idx``)."""
+    total = 0
+    for name, value in vars(buffer).items():
+        for v in (value.values() if isinstance(value, dict) else [value]):
+            if isinstance(v, torch.Tensor) and name != "_idx":
+                total += v.numel() * v.element_size()
+            elif isinstance(v, np.ndarray) and v.ndim == 1 and len(v) >= buffer.capacity:
+                total += v.nbytes
+    return total
+
+
+@pytest.mark.parametrize("kind", ["plain", "frames", "hindsight"])
+def test_replay_memory_check_counts_exactly_what_it_allocates(kind, monkeypatch):
+    from softac.buffers import replay
+    from softac.buffers.frames import FrameReplayBuffer
+    from softac.buffers.her import HindsightReplayBuffer
+    from softac.envs.goal import GoalSpec
+
+    box = lambda *shape, dtype=np.float32: gym.spaces.Box(0, 255, shape, dtype)
+    if kind == "frames":
+        space = gym.spaces.Dict({"image": box(4, 16, 16, dtype=np.uint8), "state": box(5)})
+        make = lambda: FrameReplayBuffer(500, space, 2, 0.99, 8, frame_keys=("image",))
+    elif kind == "hindsight":
+        space = gym.spaces.Dict({"observation": box(6), "achieved_goal": box(2), "desired_goal": box(2)})
+        goal = GoalSpec(lambda a, d: -(a - d).abs().sum(-1), lambda a, d: (a - d).abs().sum(-1) < 0.1, True)
+        make = lambda: HindsightReplayBuffer(500, space, 2, 0.99, 8, goal, n_envs=2)
+    else:
+        space = gym.spaces.Dict({"obs": box(3)})
+        make = lambda: replay.ReplayBuffer(500, space, 1, 0.99, 8)
+    monkeypatch.setattr(replay, "memory_bytes", lambda device: None)
+    need = _allocated(make())
+    monkeypatch.setattr(replay, "memory_bytes", lambda device: need)
+    make()  # exactly fits
+    monkeypatch.setattr(replay, "memory_bytes", lambda device: need - 1)
+    with pytest.raises(ConfigError, match=r"buffer.capacity: 500 transitions need .* valid here: at most about 499"):
+        make()
+
