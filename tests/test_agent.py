@@ -350,3 +350,13 @@ def test_readme_python_api_example_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
     assert list((tmp_path / "runs").iterdir())
+
+
+def test_save_refuses_a_nan_policy_and_writes_nothing(tmp_path):
+    agent = softac.SAC("Pendulum-v1", run_dir=tmp_path / "run", **TINY)
+    with torch.no_grad():
+        next(agent.learner.actor.parameters()).fill_(float("nan"))
+    with pytest.raises(ConfigError, match=r"holds NaN or inf \(first in actor\..*nothing written"):
+        agent.save(tmp_path / "nan")
+    assert not (tmp_path / "nan.pt").exists()
+    agent.close()

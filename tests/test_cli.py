@@ -84,3 +84,15 @@ def test_overrides_may_follow_the_flags(capsys):
         with pytest.raises(SystemExit):
             parse_args(bad)
         assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_presets_lists_the_sweeps_and_train_sends_a_sweep_to_softac_sweep(capsys):
+    from softac.cli import main
+
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    sweep = [line for line in lines if line.startswith("report004-sweep ")]
+    assert len(sweep) == 1 and "(softac sweep)" in sweep[0]
+    assert main(["train", "experiments/sweeps/report004-sweep.yaml"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a sweep of many runs: `softac sweep experiments/sweeps/report004-sweep.yaml`" in err and "\n" not in err

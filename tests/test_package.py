@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from softac import cli
-from softac.config import ConfigError, load_config, preset_paths, replace
+from softac.config import EXPERIMENTS_DIR, ConfigError, load_config, preset_paths, replace
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,8 @@ def test_installed_wheel_lists_presets_and_trains_outside_the_repository(wheel, 
     p = run(exe, "presets")
     assert p.returncode == 0, p.stderr
     listed = [line.split()[0] for line in p.stdout.splitlines() if line.strip()]
-    assert listed == list(preset_paths()) and "(broken:" not in p.stdout
+    sweeps = sorted(p.stem for p in (EXPERIMENTS_DIR / "sweeps").glob("*.yaml"))  # the wheel has the sweeps too
+    assert sweeps and listed == [*preset_paths(), *sweeps] and "(broken:" not in p.stdout
 
     p = run(exe, "train", "pendulum", "run.total_steps=300", "algo.learning_starts=100", "run.eval_every=300",
             "run.eval_episodes=1", "algo.compile=off", "run.progress=false", "--run-dir", elsewhere / "run")

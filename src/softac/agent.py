@@ -243,6 +243,11 @@ class Agent:
             state = {**self._loaded[1], "buffer": None}
         else:
             state = {**self._open().trainer.state_dict(), "buffer": None}
+        from softac.train.loop import first_non_finite
+
+        bad = first_non_finite(state["algo"])
+        if bad is not None:  # a NaN policy is never written as a usable one (as a run's checkpoint is not)
+            raise ConfigError(f"save: the learner's state holds NaN or inf (first in {bad}); nothing written to {path}")
         path.parent.mkdir(parents=True, exist_ok=True)
         save_checkpoint({k: v for k, v in state.items() if k != "format"}, path)
         return path

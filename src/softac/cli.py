@@ -37,6 +37,9 @@ def cmd_train(args) -> None:
         # is a run and a comparison): training it would silently train the defaults.
         if raw.get("compare") and not any(k in raw for k in ("env", "algo")):
             raise C.ConfigError(f"{args.target} is a comparison of several runs: `softac compare {args.target}`")
+        if isinstance(raw.get("sweep"), dict):
+            raise C.ConfigError(f"{args.target} is a sweep of many runs: `softac sweep {args.target}` (its best trial's "
+                                f"config, best.yaml in the sweep directory, trains with `softac train`)")
         cfg = C.load_config(args.target, args.overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None
         if args.resume and run_dir is None:
@@ -126,13 +129,15 @@ def cmd_plot(args) -> None:
 
 def cmd_presets(args) -> None:
     paths = C.preset_paths()
-    width = max(map(len, paths)) if paths else 0
-    for name in paths:
+    # The packaged sweep files too (`softac sweep NAME`), marked as such: `softac train` does not run them.
+    sweeps = {p.stem: p for p in sorted((C.EXPERIMENTS_DIR / "sweeps").glob("*.yaml"))}
+    width = max(map(len, [*paths, *sweeps])) if paths or sweeps else 0
+    for name, path, tag in [*((n, n, "") for n in paths), *((n, str(p), "(softac sweep) ") for n, p in sweeps.items())]:
         try:
-            desc = C.load_raw(name).get("description", "")
+            desc = C.load_raw(path).get("description", "")
         except C.ConfigError as e:
             desc = f"(broken: {e})"
-        print(f"{name:<{width}}  {desc}")
+        print(f"{name:<{width}}  {tag}{desc}")
 
 
 def cmd_keys(args) -> None:
@@ -350,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_OVERRIDE_COMMANDS = ("train", "compare")  # the subcommands with a key=value `overrides` positional
+_OVERRIDE_COMMANDS = ("train", "compare", "sweep")  # the subcommands with a key=value `overrides` positional
 _OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
 
 

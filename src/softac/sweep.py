@@ -168,7 +168,7 @@ def _read_sweep(path: Path) -> tuple[dict, dict]:
     if path.suffix not in (".yaml", ".yml"):
         raise C.ConfigError(f"{path}: not a sweep file: a sweep is a YAML config (.yaml) with a 'sweep:' section")
     try:
-        raw = yaml.safe_load(path.read_text())
+        raw = C.load_yaml(path.read_text())  # duplicate keys refused, as in every config file
     except (yaml.YAMLError, UnicodeDecodeError) as e:
         raise C.ConfigError(f"{path}: not valid YAML: {getattr(e, 'problem', None) or type(e).__name__}") from None
     if not isinstance(raw, dict) or not isinstance(raw.get("sweep"), dict):

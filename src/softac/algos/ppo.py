@@ -338,4 +338,4 @@ class PPO:
         self.return_rms.load_state_dict(state["return_rms"])
         if state.get("rollout") is not None:
             self._rollout(state["n_envs"]).load_state_dict(state["rollout"])
-            self.discounted_return = np.array(state["discounted_return"].cpu(), dtype=np.float64)
+            self.discounted_return = state["discounted_return"].cpu().numpy().astype(np.float64)

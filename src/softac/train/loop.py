@@ -252,15 +252,11 @@ class Trainer:
         # The env is probed once; everything below reads the spec, never an env of its own.
         self.spec = env_spec(cfg.env, factory)
         self.envs = make_vector_env(cfg.env, factory=factory, checked=True)
-        self.action_dim = self.spec.action_dim
-        self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
-        self.off_policy = getattr(self.algo, "off_policy", True)
-        if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
-            self.algo.compile_update(planned_updates(cfg))
-        b = cfg.buffer
-        self.buffer = make_replay(self.spec, b.capacity, cfg.algo.gamma, cfg.algo.batch_size, self.device,
-                                  cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
-                                  read_keys(self.algo)) if self.off_policy else None
+        try:
+            self._build_learner(cfg)
+        except BaseException:
+            self.envs.close()  # a refused learner or replay (its size, its keys) leaves no env processes behind
+            raise
         if hasattr(self.algo, "summary"):
             print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
@@ -276,6 +272,17 @@ class Trainer:
         # learner metrics. The checkpoint keeps them, so a run resumed between two rows logs the same row.
         self._recent: list[Episode] = []
         self._row_metrics: dict = {}
+
+    def _build_learner(self, cfg: Config) -> None:
+        self.action_dim = self.spec.action_dim
+        self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
+        self.off_policy = getattr(self.algo, "off_policy", True)
+        if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
+            self.algo.compile_update(planned_updates(cfg))
+        b = cfg.buffer
+        self.buffer = make_replay(self.spec, b.capacity, cfg.algo.gamma, cfg.algo.batch_size, self.device,
+                                  cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
+                                  read_keys(self.algo)) if self.off_policy else None
 
     # -- state
     def state_dict(self) -> dict:
