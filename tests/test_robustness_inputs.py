@@ -251,3 +251,15 @@ def test_replay_memory_check_counts_exactly_what_it_allocates(kind, monkeypatch)
     with pytest.raises(ConfigError, match=r"buffer.capacity: 500 transitions need .* valid here: at most about 499"):
         make()
 
+
+
+def test_a_refused_new_run_leaves_not_even_the_parent_folders_it_made(tmp_path, monkeypatch, capsys):
+    from softac.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "pendulum", "env.id=Nope-v0", "--run-dir", "a/b/run"]) == 2
+    assert main(["train", "pendulum", "buffer.capacity=1e12", "run.out_dir=results-new"]) == 2
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "kept").mkdir()
+    assert main(["train", "pendulum", "env.id=Nope-v0", "--run-dir", "kept/new/run"]) == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and list((tmp_path / "kept").iterdir()) == []

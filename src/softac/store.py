@@ -159,6 +159,8 @@ class RunLock:
     def __init__(self, run_dir: str | Path):
         self.run_dir = Path(run_dir)
         self.created = False
+        # The parents this lock's mkdir makes too (nearest first): a refused new run takes away the empty ones.
+        self.made_parents = [p for p in self.run_dir.parents if not p.exists()]
         self._fd: int | None = None
         if fcntl is None:
             self.created = not self.run_dir.exists()

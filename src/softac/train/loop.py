@@ -185,6 +185,11 @@ def _give_up(lock: RunLock, remove: bool) -> None:
     try:
         if remove:
             shutil.rmtree(lock.run_dir, ignore_errors=True)
+            for parent in lock.made_parents:  # e.g. runs/ made for this run alone: nothing is left behind
+                try:
+                    parent.rmdir()
+                except OSError:
+                    break
     finally:
         lock.release()
 
