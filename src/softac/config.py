@@ -595,6 +595,17 @@ def build_algo(data) -> Any:
     return _build(ALGO_CONFIGS[name], data, "algo.")
 
 
+def flatten(data: dict, prefix: str = "") -> dict:
+    """A nested config mapping as ``{dotted.key: value}`` (``env.kwargs`` and empty mappings stay one value)."""
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, dict) and v and k != "kwargs":
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def to_dict(obj) -> Any:
     """A config as plain YAML-able data (tuples become lists)."""
     if dataclasses.is_dataclass(obj):

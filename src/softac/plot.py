@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from softac.config import ConfigError
+from softac.config import ConfigError, flatten
 from softac.log import read_csv
 
 # What cannot change a learning curve: the seed (seeds of one setting are one curve, their spread its band), where
@@ -18,16 +18,6 @@ from softac.log import read_csv
 NOT_SETTINGS = ("run.seed", "run.name", "run.out_dir", "run.progress", "run.log_every", "run.checkpoint_every",
                 "buffer.save_with_checkpoint", "description", "compare")
 WRAP = 48  # characters per legend line: a long label wraps instead of being cut off
-
-
-def _flat(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v and k != "kwargs":
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = _text(v)
-    return out
 
 
 def _text(v) -> str:
@@ -43,7 +33,7 @@ def _settings(run_dir: Path) -> dict[str, str] | None:
     """The run's flattened config without what cannot change its curve; None for a directory without one."""
     if not (run_dir / "config.yaml").exists():
         return None
-    flat = _flat(yaml.safe_load((run_dir / "config.yaml").read_text()) or {})
+    flat = {k: _text(v) for k, v in flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).items()}
     return {k: v for k, v in flat.items() if not any(k == n or k.startswith(n + ".") for n in NOT_SETTINGS)}
 
 

@@ -135,19 +135,9 @@ class Sweep:
 
     def fingerprint(self) -> dict:
         """What the trials of this sweep mean; a storage holding another sweep's trials is refused."""
-        flat = {k: v for k, v in _flatten(C.to_dict(self.base_cfg)).items() if k not in FREE_KEYS}
+        flat = {k: v for k, v in C.flatten(C.to_dict(self.base_cfg)).items() if k not in FREE_KEYS}
         return {"config": flat, "space": self.section["space"], "seeds": self.seeds,
                 "objective": self.objective.__dict__}
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v and k != "kwargs":
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _sweep_path(name_or_path: str) -> Path:

@@ -26,7 +26,7 @@ from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
 from softac.buffers import make_replay
 from softac.callbacks import as_callback
-from softac.config import Config, ConfigError, apply_overrides, from_dict, save_yaml, to_dict
+from softac.config import Config, ConfigError, apply_overrides, flatten, from_dict, save_yaml, to_dict
 from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
 from softac.envs.make import EnvFactory, env_factory, env_spec
@@ -87,16 +87,6 @@ def _loss_total(metrics: dict):
     return sum(v for k, v in metrics.items() if k.startswith("loss_"))
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and k != "kwargs":
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def planned_updates(cfg: Config) -> int:
     """The gradient steps a run of ``cfg.run.total_steps`` env steps makes (PPO: its minibatch steps)."""
     a, total = cfg.algo, cfg.run.total_steps
@@ -119,7 +109,7 @@ def read_keys(algo) -> tuple[str, ...] | None:
 
 
 def config_diff(a: dict, b: dict) -> list[str]:
-    fa, fb = _flatten(a), _flatten(b)
+    fa, fb = flatten(a), flatten(b)
     return [f"{k}: {fa.get(k)!r} -> {fb.get(k)!r}" for k in sorted(set(fa) | set(fb))
             if fa.get(k) != fb.get(k) and k not in RESUMABLE_CHANGES]
 
