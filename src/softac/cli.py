@@ -73,9 +73,21 @@ def cmd_eval(args) -> None:
     from softac.policy import load_learner
     from softac.train.evaluate import evaluate, format_eval
 
-    cfg, algo, state = load_learner(args.run)
+    cfg, algo, state = load_learner(args.run, best=args.best)
+    if args.best:
+        _check_not_picked_on(state, args)
     res = evaluate(algo.actor, cfg.env, args.episodes, args.seed, deterministic=not args.stochastic)
-    print(f"{cfg.env.id} {cfg.algo.name} at {state['step']} env steps: {format_eval(res)}")
+    which = "best policy (best.pt)" if args.best else "policy"
+    print(f"{cfg.env.id} {cfg.algo.name} {which} at {state['step']} env steps: {format_eval(res)}")
+
+
+def _check_not_picked_on(state: dict, args) -> None:
+    """A test of best.pt on the episodes that picked it would report the luck of the pick: refused in one line."""
+    picked = (state.get("eval") or {}).get("seeds")
+    if picked and args.seed <= picked[1] and picked[0] <= args.seed + args.episodes - 1:
+        raise C.ConfigError(f"--seed {args.seed} with --episodes {args.episodes} tests best.pt on episode seeds "
+                            f"{args.seed}..{args.seed + args.episodes - 1}, which include those it was picked on "
+                            f"({picked[0]}..{picked[1]}); give a --seed outside them (the default {C.TEST_SEED} is)")
 
 
 def _beside_run(args, name: str) -> Path:
@@ -108,20 +120,30 @@ def cmd_video(args) -> None:
     from softac.policy import load_learner
     from softac.video import record
 
-    out = check_out(_beside_run(args, "video.mp4"), suffixes=(".mp4", ".gif"))
-    cfg, algo, _ = load_learner(args.run)
+    out = check_out(_beside_run(args, "video-best.mp4" if args.best else "video.mp4"), suffixes=(".mp4", ".gif"))
+    cfg, algo, _ = load_learner(args.run, best=args.best)
     info = record(algo.actor, cfg.env, out, args.episodes, args.seed, args.fps)
     print(f"wrote {info['path']} ({info['frames']} frames, returns {', '.join(f'{r:.1f}' for r in info['returns'])})")
 
 
 def cmd_plot(args) -> None:
-    from softac.plot import plot_runs
+    from softac.plot import plot_runs, plot_terms
 
     from matplotlib.backend_bases import FigureCanvasBase
 
-    check_out(Path(args.out), suffixes=tuple(f".{s}" for s in FigureCanvasBase.get_supported_filetypes()))
+    if args.terms and len(args.runs) != 1:
+        raise C.ConfigError(f"--terms draws one run's policy, got {len(args.runs)} runs; give one run directory")
+    if args.terms:
+        _import_env_modules(args)
+        if args.out is None:  # beside the run; a missing run is said as such, not as an unwritable output
+            args.out = str(find_checkpoint(args.runs[0]).parent / "terms.png")
+    out_path = Path(args.out or "curves.png")
+    check_out(out_path, suffixes=tuple(f".{s}" for s in FigureCanvasBase.get_supported_filetypes()))
     try:
-        out = plot_runs(args.runs, Path(args.out), args.title, labels=args.labels)
+        if args.terms:
+            out = plot_terms(args.runs[0], out_path, args.seed, args.title)
+        else:
+            out = plot_runs(args.runs, out_path, args.title, labels=args.labels)
     except FileNotFoundError as e:
         raise C.ConfigError(str(e)) from None
     print(f"wrote {out}")
@@ -142,7 +164,7 @@ def cmd_presets(args) -> None:
 
 def cmd_keys(args) -> None:
     sections = {"env": C.EnvConfig, **{f"env.{name}": cls for name, cls in C.TASK_OPTIONS.items()},
-                "buffer": C.BufferConfig, "run": C.RunConfig,
+                "env.pomdp": C.PomdpConfig, "buffer": C.BufferConfig, "run": C.RunConfig,
                 **{f"algo ({name})": cls for name, cls in C.ALGO_CONFIGS.items()}}
     for title, cls in sections.items():
         prefix = title.split()[0]
@@ -157,17 +179,96 @@ def cmd_export(args) -> None:
     _import_env_modules(args)
     from softac.export import export_onnx
 
-    info = export_onnx(args.run, check_out(_beside_run(args, "actor.onnx")))
+    info = export_onnx(args.run, check_out(_beside_run(args, "actor-best.onnx" if args.best else "actor.onnx")),
+                       best=args.best)
     print(f"wrote {info['path']}: actor + encoder, {info['parameters']} parameters, inputs {', '.join(info['inputs'])}; "
           f"onnxruntime matches PyTorch to {info['max_abs_diff']:.1e}")
 
 
 def cmd_inspect(args) -> None:
     _import_env_modules(args)
-    from softac.inspect import inspect_run
+    from softac.inspect import inspect_run, inspect_vit
 
-    paths = inspect_run(args.run, args.frames, check_out(_beside_run(args, "inspect"), folder=True), args.seed)
+    if args.vit is not None:
+        # A backbone alone (softac pretrain dino's weights, published DINO ones, or random): its attention heads.
+        if args.run is not None:
+            raise C.ConfigError(f"inspect: give a run or --vit, not both ({args.run}, --vit {args.vit})")
+        vit = None if args.vit == "random" else args.vit
+        out = check_out(Path(args.out or (Path(vit).parent if vit else Path(".")) / "attention"), folder=True)
+        paths = inspect_vit(vit, out, args.frames, args.data, args.arch, args.vit_size, args.seed)
+    else:
+        if args.run is None:
+            raise C.ConfigError("inspect: give a run directory (or checkpoint), or --vit WEIGHTS for a backbone alone")
+        paths = inspect_run(args.run, args.frames, check_out(_beside_run(args, "inspect"), folder=True), args.seed)
     print(f"wrote {len(paths)} PNGs to {paths[0].parent}")
+
+
+def cmd_pretrain(args) -> None:
+    from softac.pretrain import config as P
+    from softac.pretrain.run import pretrain_dino, resumed_config
+    from softac.train.loop import sigterm_as_sigint
+
+    if args.keys:
+        print(P.keys_text())
+        return
+    if args.resume:
+        run_dir = Path(args.resume)
+        if args.config is not None:
+            raise C.ConfigError(f"--resume {run_dir} goes on with the run's own config.yaml; drop {args.config} "
+                                f"(key=value overrides may change {', '.join(sorted(P.RESUMABLE))})")
+        cfg = resumed_config(run_dir, args.overrides)
+    else:
+        cfg = P.load(args.config, args.overrides)
+        run_dir = Path(cfg.out_dir)
+    old_term = sigterm_as_sigint()
+    try:
+        res = pretrain_dino(cfg, resume=bool(args.resume), force=args.force, until=args.until, run_dir=run_dir)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    print(f"run: {res.run_dir}")
+    print(f"step {res.step} of {res.total_steps}: DINO loss {res.first_loss:.4f} -> {res.last_loss:.4f} "
+          f"({res.images_per_second:.1f} frames/s)")
+    if res.step == res.total_steps:
+        print(f"weights: {res.weights} (env.racing.vit_path={res.weights} env.racing.vit_arch={cfg.arch})")
+    else:
+        print(f"stopped at step {res.step}; `softac pretrain dino --resume {res.run_dir}` goes on")
+
+
+def cmd_probe(args) -> None:
+    from softac.pretrain.config import DinoConfig
+    from softac.pretrain.frames import FrameSet, collect
+    from softac.probe import probe, table
+
+    if not args.vit and not args.run:
+        raise C.ConfigError("probe: name at least one encoder: --vit WEIGHTS (or --vit random) and/or --run RUN_DIR")
+    if args.data and Path(args.data).exists():
+        fs = FrameSet.load(args.data)
+    else:
+        env = DinoConfig().env
+        if args.run:
+            from softac.train.checkpoint import load_checkpoint
+
+            env = C.from_dict(load_checkpoint(args.run[0])["config"]).env
+            # The frames alone: the run's frozen ViT (if any) is run on them by the probe, not by the env per step.
+            env = dataclasses.replace(env, racing=dataclasses.replace(env.racing, features=None))
+        fs = collect(env, args.collect, "scripted", args.seed, args.episode_steps)
+        if args.data:
+            fs.save(check_out(Path(args.data), "--data", suffixes=(".npz",)))
+    encoders = [("vit", None if v == "random" else v) for v in args.vit] + [("run", r) for r in args.run]
+    rows = probe(fs, encoders, tuple(args.targets), args.held_out, args.seed, args.stack,
+                 vit_options={"arch": args.arch, "block": args.vit_block, "pool": args.vit_pool,
+                              "image_size": args.vit_size})
+    from softac.pretrain.frames import split_episodes
+
+    fit, held = split_episodes(fs, args.held_out, args.seed)
+    text = table(rows, tuple(args.targets), len(fit), len(held))
+    print(text)
+    if args.out:
+        from softac.store import atomic_write
+
+        atomic_write(check_out(Path(args.out), suffixes=(".md",)), text)
+        print(f"wrote {args.out}")
 
 
 def cmd_compare(args) -> None:
@@ -254,6 +355,12 @@ def _imports_option(p: argparse.ArgumentParser) -> None:
                         "as env.imports=[MODULE, ...], so the run's config keeps it")
 
 
+def _best_option(p: argparse.ArgumentParser, default_out: str | None = None) -> None:
+    p.add_argument("--best", action="store_true", help="the best policy the run passed through (RUN/best.pt, written at "
+                   "each evaluation that beat the best so far) instead of the final checkpoint"
+                   + (f"; the default --out is then {default_out}" if default_out else ""))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -270,8 +377,10 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
     e.add_argument("run", help="run directory or checkpoint file")
     e.add_argument("--episodes", type=COUNT, default=100)
-    e.add_argument("--seed", type=SEED, default=10_000_000, help="first episode seed")
+    e.add_argument("--seed", type=SEED, default=C.TEST_SEED, help="first episode seed (the default's episodes never "
+                   "share a seed with the evaluations during training, which pick best.pt)")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
+    _best_option(e)
     _imports_option(e)
     e.set_defaults(fn=cmd_eval)
 
@@ -281,15 +390,20 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--episodes", type=COUNT, default=1)
     v.add_argument("--seed", type=SEED, default=0)
     v.add_argument("--fps", type=COUNT, default=50)
+    _best_option(v, "RUN/video-best.mp4")
     _imports_option(v)
     v.set_defaults(fn=cmd_video)
 
     pl = sub.add_parser("plot", help="PNG learning curves (mean ± std over seeds) against steps and wall time")
     pl.add_argument("runs", nargs="+", help="run directories")
-    pl.add_argument("--out", default="curves.png")
+    pl.add_argument("--out", help="output image (default curves.png; with --terms RUN/terms.png)")
     pl.add_argument("--title")
     pl.add_argument("--labels", nargs="+", help="one legend label per curve, in the order of the runs' groups "
                     "(the seeds of one setting are one curve); default: the config keys that differ")
+    pl.add_argument("--terms", action="store_true", help="instead: every reward term of one run's task over one "
+                    "evaluation episode of its policy (report 001's fig. 4a)")
+    pl.add_argument("--seed", type=SEED, default=0, help="with --terms: the episode's seed")
+    _imports_option(pl)
     pl.set_defaults(fn=cmd_plot)
 
     cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table and one PNG")
@@ -313,16 +427,65 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="write the actor alone with its encoder as ONNX, checked with onnxruntime")
     ex.add_argument("run", help="run directory or checkpoint file")
     ex.add_argument("--out", help="output .onnx file (default RUN/actor.onnx)")
+    _best_option(ex, "RUN/actor-best.onnx")
     _imports_option(ex)
     ex.set_defaults(fn=cmd_export)
 
     ins = sub.add_parser("inspect", help="PNGs of the CNN's feature maps / the ViT's attention over the agent's frames")
-    ins.add_argument("run", help="run directory or checkpoint file")
+    ins.add_argument("run", nargs="?", help="run directory or checkpoint file")
     ins.add_argument("--frames", type=COUNT, default=8, help="steps of the deterministic policy to picture")
     ins.add_argument("--out", help="output folder (default RUN/inspect)")
     ins.add_argument("--seed", type=SEED, default=0)
     _imports_option(ins)
+    ins.add_argument("--vit", metavar="WEIGHTS", help="picture a ViT alone instead of a run: a weights directory or "
+                     "file (softac pretrain dino's OUT_DIR/vit, published DINO weights), or random; each head's CLS "
+                     "attention of the last block")
+    ins.add_argument("--data", help="with --vit: a frames file (.npz, softac pretrain dino's frames.npz); default: "
+                     "frames of the scripted driver")
+    ins.add_argument("--arch", default="dino-vits16", help="with --vit random or a weights file: the backbone's shape")
+    ins.add_argument("--vit-size", type=COUNT, help="with --vit: frames resized to this before the ViT "
+                     "(env.racing.vit_size)")
     ins.set_defaults(fn=cmd_inspect)
+
+    pt = sub.add_parser("pretrain", help="self-supervised pretraining of the agent's ViT on the task's frames")
+    pts = pt.add_subparsers(dest="method", required=True)
+    dn = pts.add_parser("dino", help="DINO self-distillation (Caron et al. 2021): writes OUT_DIR/vit for "
+                        "env.racing.vit_path")
+    dn.add_argument("config", nargs="?", help="YAML file of settings (softac pretrain dino --keys lists them)")
+    dn.add_argument("overrides", nargs="*", help="key=value, e.g. arch=tiny epochs=10 data.frames=5000")
+    dn.add_argument("--resume", metavar="OUT_DIR", help="go on with the run in OUT_DIR from its last checkpoint")
+    dn.add_argument("--force", action="store_true", help="start the run in out_dir again, removing the old one")
+    dn.add_argument("--until", type=COUNT, metavar="STEP", help="stop after STEP steps in all (checkpointed); "
+                    "--resume goes on later")
+    dn.add_argument("--keys", action="store_true", help="list every setting with its default and meaning")
+    dn.set_defaults(fn=cmd_pretrain)
+
+    pb = sub.add_parser("probe", help="linear probe (ridge) from frozen features to the privileged car state: "
+                        "R^2 per target on held-out tracks")
+    pb.add_argument("--vit", action="append", default=[], metavar="WEIGHTS", help="a ViT weights directory or "
+                    "file (softac pretrain dino's OUT_DIR/vit), or random for the random-init backbone; repeatable")
+    pb.add_argument("--run", action="append", default=[], metavar="RUN_DIR", help="a run whose actor's trained "
+                    "image encoder (CNN, or head over frozen ViT tokens) to probe; repeatable")
+    pb.add_argument("--data", help="frames file (.npz): read if it exists, else the collected frames are written "
+                    "there")
+    pb.add_argument("--collect", type=at_least(8), default=3000, help="frames to collect with the scripted driver "
+                    "when there is no --data file")
+    pb.add_argument("--episode-steps", type=COUNT, default=100, help="steps per collected episode (one track and "
+                    "one target speed each: held-out R^2 needs many of them)")
+    pb.add_argument("--seed", type=SEED, default=1_000_000, help="seed of the collected tracks (pretraining "
+                    "collects on seed 0) and of the held-out split")
+    pb.add_argument("--targets", nargs="+", default=["speed", "heading_error", "lateral_offset"],
+                    help="state leaves to predict (softac/Racing-v0: speed, lateral_speed, heading_error, "
+                    "lateral_offset, progress, angular_velocity, steering_angle)")
+    pb.add_argument("--held-out", type=float, default=0.25, help="fraction of the episodes held out for R^2")
+    pb.add_argument("--stack", type=COUNT, default=4, help="frames per stack whose ViT tokens are probed "
+                    "(the agent's env.racing.frame_stack)")
+    pb.add_argument("--arch", default="dino-vits16", help="backbone shape for --vit random or a weights file")
+    pb.add_argument("--vit-block", type=int, default=-1, help="block whose tokens are taken (env.racing.vit_block)")
+    pb.add_argument("--vit-pool", type=COUNT, default=2, help="patch tokens pooled to N x N (env.racing.vit_pool)")
+    pb.add_argument("--vit-size", type=COUNT, help="frames resized to this before the ViT (env.racing.vit_size)")
+    pb.add_argument("--out", help="also write the table to this .md file")
+    pb.set_defaults(fn=cmd_probe)
 
     rp = sub.add_parser("report", help="one self-contained HTML page (and Markdown) of a run, comparison or sweep")
     rp.add_argument("dir", help="a run directory (softac train), a comparison's out_dir (softac compare) or a "
@@ -355,7 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_OVERRIDE_COMMANDS = ("train", "compare", "sweep")  # the subcommands with a key=value `overrides` positional
+_OVERRIDE_COMMANDS = ("train", "compare", "sweep", "pretrain")  # the subcommands with a key=value `overrides` positional
 _OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
 
 

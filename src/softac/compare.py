@@ -237,6 +237,8 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
                 out = open(spool / f"{stem}.log", "a")
                 cmd = _command(job, config_path)
                 log(f"start {stem} ({'resume' if '--resume' in cmd else 'new'})")
+                if "--resume" in cmd:  # where it stands: a 2M-step run may be on its third sitting
+                    log(f"  {_progress(job)}")
                 running.append((job, (launch or _popen)(job, cmd, out, env), time.perf_counter(), out))
             time.sleep(0.5)
             if running and time.perf_counter() - last_status >= status_every:
@@ -292,6 +294,18 @@ def _last(rows: list[dict], key: str) -> float:
     return math.nan
 
 
+def read_best_eval(run_dir: Path) -> dict | None:
+    """``RUN/best_eval.yaml`` (the figures of the evaluation that wrote best.pt), None where a run has none or it
+    does not read."""
+    import yaml
+
+    try:
+        data = yaml.safe_load((Path(run_dir) / "best_eval.yaml").read_text())
+        return data if isinstance(data, dict) and {"step", "return_mean"} <= set(data) else None
+    except (OSError, yaml.YAMLError):
+        return None
+
+
 def summarize(exp: Experiment) -> list[dict]:
     """One row per learner (x setting): figures over the seeds that have at least one evaluation.
 
@@ -325,6 +339,12 @@ def summarize(exp: Experiment) -> list[dict]:
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
         row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
+        # The best policy each run passed through (RUN/best.pt), with the figures of the evaluation that picked it.
+        bests = [b for b in map(read_best_eval, dirs) if b is not None]
+        if bests:
+            row.update(best_seeds=len(bests), best_return_mean=float(np.mean([b["return_mean"] for b in bests])),
+                       best_return_std=float(np.std([b["return_mean"] for b in bests])),
+                       best_step_mean=float(np.mean([b["step"] for b in bests])))
         for key in ("length_mean", *(m.name for m in declared_metrics(dirs))):
             if any(key in e for e in last_eval):
                 row[f"final_{key}"] = _mean_finite([e.get(key, math.nan) for e in last_eval])
@@ -355,6 +375,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     # The rates the runs declare, the episode length, then their other figures (CarRacing-v3's score).
     metrics = declared_metrics(j.run_dir for j in exp.jobs if (j.run_dir / "eval.csv").exists())
     rates = [m for m in metrics if m.percent and has(f"final_{m.name}")]
+    best = has("best_return_mean")
+    head += ["best policy's eval return (best.pt, mean ± std over seeds)", "best at env step (mean)"] if best else []
     figures = [m for m in metrics if not m.percent and has(f"final_{m.name}")]
     head += [_column(m) for m in rates]
     head += ["episode length (final eval)"] if has("final_length_mean") else []
@@ -368,7 +390,10 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
              f"{exp.jobs[0].cfg.env.id}; the final eval is the deterministic policy's mean return over "
              f"{exp.jobs[0].cfg.run.eval_episodes} episodes at the last evaluation; rates and lengths are means "
-             f"over seeds; losses are each run's last logged training value, averaged over seeds.", "",
+             f"over seeds; losses are each run's last logged training value, averaged over seeds."
+             + (" The best policy is each run's best.pt: of all its evaluations, the one with the highest mean return, "
+                "with that evaluation's own figure (the episodes it was picked on, so an optimistic one; "
+                "`softac eval RUN --best` tests it on other seeds)." if best else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
@@ -377,6 +402,11 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{span}{partial}",
                  f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}",
                  f"{r['recent_return_mean']:.1f} ± {r['recent_return_std']:.1f}"]
+        if best and "best_return_mean" in r:
+            few = f" ({r['best_seeds']} seeds)" if r["best_seeds"] != r["seeds"] else ""
+            cells += [f"{r['best_return_mean']:.1f} ± {r['best_return_std']:.1f}{few}", f"{r['best_step_mean']:,.0f}"]
+        elif best:
+            cells += ["—", "—"]
         cells += [pct(r.get(f"final_{m.name}", math.nan)) for m in rates]
         for key in ("final_length_mean", *(f"final_{m.name}" for m in figures)):
             if has(key):

@@ -34,6 +34,11 @@ def bounded(default, lo=None, hi=None, *, lo_open=False, inf_ok=False):
     return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "inf_ok": inf_ok})
 
 
+# Episode seeds come in disjoint ranges, so no episode is both picked on and tested on: the evaluations during
+# training (which pick best.pt) from SELECTION_SEED + run.seed, the final test (`softac eval`) from TEST_SEED.
+SELECTION_SEED = 1_000_000
+TEST_SEED = 10_000_000
+
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class ParkingConfig:
@@ -121,6 +126,67 @@ class RacingConfig:
 
 
 @dataclass(frozen=True)
+class Biped3DConfig:
+    """softac/Biped3D-v0's options (report 001 §3.2, MuJoCo): ``env.biped3d.*``. The reward is the sum of nine
+    weighted terms (each weight below; a penalty's weight is negative), each reported in ``info["reward_terms"]``."""
+
+    frame_skip: int = bounded(5, 1)
+    """Physics steps of 4 ms per action: the control period is 4 ms x frame_skip (5: 50 Hz)."""
+    episode_steps: int = bounded(2500, 1)
+    """Time limit in actions (report 001's fig. 4 shows 2,500-step episodes)."""
+    terminate_on_fall: bool = False
+    """End the episode when the robot falls. false (report 001): a fallen robot may get up again."""
+    fall_height: float = bounded(0.55, 0.0, lo_open=True)
+    """Pelvis height (m) below which the robot is fallen (standing with straight legs: 0.96)."""
+    flag_distance: tuple[float, float] = bounded((5.0, 10.0), 1.0)
+    """The flag's distance (m) from the pelvis is drawn uniformly from this range at each reset and each new flag;
+    at least 1 m, so it never appears inside the robot."""
+    flag_bearing: float = bounded(90.0, 0.0, 180.0)
+    """The flag's bearing is drawn uniformly from +- this many degrees around the pelvis heading (180: anywhere)."""
+    reach_radius: float = bounded(0.5, 0.0, lo_open=True)
+    """The flag is reached when the pelvis is within this horizontal distance (m) of it."""
+    after_reach: Literal["move", "end"] = "move"
+    """What reaching the flag does: ``move`` places a new flag (the episode goes on), ``end`` ends the episode."""
+    target_speed: float = bounded(1.0, 0.0, lo_open=True)
+    """Walking speed (m/s) at which the speed term saturates."""
+    reset_noise: float = bounded(0.02, 0.0)
+    """Uniform noise (rad, rad/s) on the standing pose's joint angles and velocities at reset."""
+    progress_weight: float = 10.0
+    """Per metre the pelvis travelled along its heading in the last step, while upright."""
+    speed_weight: float = 0.1
+    """Per step, times the forward speed over target_speed clipped to [-1, 1], while upright."""
+    fall_weight: float = -20.0
+    """Once, at the step the pelvis drops below fall_height."""
+    fallen_weight: float = -0.1
+    """Per step spent fallen."""
+    get_up_try_weight: float = 5.0
+    """Per metre of new pelvis height gained while fallen (the best height since the fall, up to fall_height)."""
+    get_up_weight: float = 5.0
+    """Once, at the step the pelvis rises back above fall_height."""
+    feet_contact_weight: float = 0.05
+    """Per step, times the share of feet touching the ground (0, 0.5, 1), while upright."""
+    approach_weight: float = 10.0
+    """Per metre the flag came closer in the last step."""
+    reach_weight: float = 100.0
+    """Once per flag reached."""
+
+
+@dataclass(frozen=True)
+class PomdpConfig:
+    """Partial observability as a setting of any Box-observation env (``env.pomdp.*``, softac.envs.pomdp): the
+    velocity- or position-masked tasks of pomdp-baselines and the RL Zoo's NoVel envs, flicker and noise."""
+
+    mask: Literal["none", "velocities", "positions"] = "none"
+    """Observation dims dropped: ``velocities`` (the RL Zoo's NoVel: Pendulum-v1 keeps cos, sin and drops the angular
+    velocity) or ``positions``, from a per-env table (Pendulum, InvertedPendulum, Hopper, Walker2d, HalfCheetah,
+    BipedalWalker); another env is refused."""
+    flicker_p: float = bounded(0.0, 0.0, 1.0)
+    """Probability that a whole observation is zeroed (flickering observations, Hausknecht & Stone 2015)."""
+    noise_std: float = bounded(0.0, 0.0)
+    """Std of Gaussian noise added to every observed dim (after the mask)."""
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     id: str = "Pendulum-v1"
     """Gymnasium id: any registered env (softac's own tasks included), or ``module:Env-vN``, which imports
@@ -149,11 +215,16 @@ class EnvConfig:
     """highway-env parking options (``env.id: parking-v0``, report 002)."""
     racing: RacingConfig = field(default_factory=RacingConfig)
     """Racing options (``env.id: softac/Racing-v0``, report 000)."""
+    biped3d: Biped3DConfig = field(default_factory=Biped3DConfig)
+    """MuJoCo 3D biped options (``env.id: softac/Biped3D-v0``, report 001 §3.2)."""
+    pomdp: PomdpConfig = field(default_factory=PomdpConfig)
+    """Partially observed variants of the task (masked dims, flicker, noise): any env with a Box observation."""
 
 
 # The sections of task options in EnvConfig: each applies to its family of envs only (softac.envs.tasks); set as
 # null in a file, a section takes its defaults (to drop options the preset it extends sets).
-TASK_OPTIONS: dict[str, type] = {"bipedal": BipedalConfig, "parking": ParkingConfig, "racing": RacingConfig}
+TASK_OPTIONS: dict[str, type] = {"bipedal": BipedalConfig, "parking": ParkingConfig, "racing": RacingConfig,
+                                 "biped3d": Biped3DConfig}
 
 
 def own_default(base, name: str, default):
@@ -211,6 +282,15 @@ class NeuralLearnerConfig(LearnerConfig):
     after a one-off compile of ~15 s (cached on disk). ``auto``: compiled when the run makes enough updates to pay
     that back (SAC, TD3: 10k updates; PPO: 50k minibatch steps); ``on`` always (it needs a C++ compiler); ``off``:
     eager."""
+    lr_schedule: Literal["constant", "linear", "cosine"] = "constant"
+    """How every learning rate of the learner (each of its Adams': SAC's actor, critics and alpha, TD3's actor and
+    critics, PPO's one) moves over the run, as RL Zoo's ``lin_`` schedules: from its setting at step 0 to
+    ``lr_floor`` times it at ``run.total_steps``, in a straight line (``linear``) or a half cosine (``cosine``);
+    ``constant`` keeps it (softac.schedules has the formulas). A function of the env step, so a resumed run continues
+    it exactly; lengthening a run on resume stretches what is left of it. The training log then has the rates."""
+    lr_floor: float = bounded(0.0, 0.0, 1.0)
+    """The learning rates at the end of a ``linear`` or ``cosine`` ``lr_schedule``, as a fraction of their setting
+    (RL Zoo's linear schedules end at 0)."""
 
 
 @dataclass(frozen=True)
@@ -234,6 +314,13 @@ class OffPolicyConfig(NeuralLearnerConfig):
     """Run the updates every K env steps (K * gradient_steps updates each time)."""
     gradient_steps: int = bounded(1, 1)
     """Gradient steps per env step (TD3: critic steps; its actor steps once every policy_delay of them)."""
+    exploration_schedule: Literal["constant", "linear", "cosine"] = "constant"
+    """How the learner's exploration setting moves over the run, from its setting at step 0 to ``exploration_end`` at
+    ``run.total_steps`` (the shapes of ``lr_schedule``): SAC's target entropy H-bar (from ``target_entropy``, with
+    the learned alpha), TD3's and DDPG's exploration noise sigma (from ``exploration_sigma``). ``constant``: none."""
+    exploration_end: Optional[float] = None
+    """The exploration setting at the end of the run when ``exploration_schedule`` is not constant: SAC's target
+    entropy in nats (e.g. -2 dim(A) for a policy twice as narrow), TD3's noise sigma (>= 0); null: no schedule."""
 
 
 @dataclass(frozen=True)
@@ -266,6 +353,51 @@ class SACConfig(OffPolicyConfig):
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""
+    critic: Literal["expected", "quantile"] = "expected"
+    """``expected``: each critic is one Q(s, a), the target aggregates them (``aggregation``). ``quantile``: TQC
+    (Kuznetsov et al. 2020): each critic outputs ``n_quantiles`` quantiles of the return, the target pools the N x M
+    quantiles of the target critics at (s', a'), drops the largest ``top_quantiles_to_drop`` x N, and every online
+    quantile regresses on every kept atom (quantile Huber loss, kappa 1); the actor maximises the mean of all."""
+    n_quantiles: int = bounded(25, 1)
+    """TQC: quantiles M per critic (the paper's and sb3-contrib's 25); only with ``critic: quantile``."""
+    top_quantiles_to_drop: int = bounded(2, 0)
+    """TQC: the largest quantiles dropped per critic from the pooled target, d (the paper's and RL Zoo's 2 of 25 with
+    N = 2 drops 4 of 50 atoms); below ``n_quantiles``; only with ``critic: quantile``."""
+    critic_layer_norm: bool = False
+    """LayerNorm (per critic, with its own gain and bias) after each hidden Linear of the critics, before the
+    activation, as DroQ's critics place it (Hiraoka et al. 2022); it keeps Q's scale in check at high replay
+    ratios. The actor has none. The critics then take the autograd update (the fused kernels have no layer norm)."""
+    reset_every: int = bounded(0, 0)
+    """Periodic resets (Nikishin et al. 2022; D'Oro et al. 2023, with ``gradient_steps`` > 1 the replay-ratio
+    scaling): every this many env steps the nets in ``reset`` go back to the weights the learner was built with
+    (those ``run.seed`` derives, so a resumed run restores the same), their optimiser state is cleared and the
+    target critics copy the reset critics; alpha and the replay are kept. The reset comes after that step's
+    evaluation and checkpoint, never after the last step. 0: never."""
+    reset: tuple[Literal["actor", "critic"], ...] = ("actor", "critic")
+    """The nets ``reset_every`` resets (a shared image encoder belongs to the critics: it is reset with them)."""
+    # Recurrent SAC (Ni, Eysenbach & Salakhutdinov 2022): the recurrence lives in the nets and the batch.
+    memory: Literal["none", "lstm", "gru"] = "none"
+    """A recurrent layer between each network's encoder and its head, so the policy and the critics read the history
+    of the episode, not one observation (partially observed tasks, ``env.pomdp``). With a memory the replay samples
+    windows of ``burn_in + sequence_length`` steps of one episode and ``batch_size`` counts windows, not transitions;
+    the update is the autograd one. ``none``: the feed-forward nets."""
+    memory_hidden: int = bounded(128, 1)
+    """Width of the LSTM's or GRU's state; each head reads it beside the current observation's features."""
+    memory_inputs: tuple[Literal["obs", "action", "reward"], ...] = ("obs", "action")
+    """What the recurrent layer reads at each step: the encoded observation leaves, the previous action, the previous
+    reward (zero at an episode's first step). Ni et al. read all three; the reward makes the deployed actor need the
+    reward at every step."""
+    memory_shared: bool = False
+    """One recurrent layer (the critics', trained by the critic loss) that the actor reads detached, instead of a
+    separate one per network (Ni et al.'s finding: separate ones are more stable)."""
+    sequence_length: int = bounded(64, 1)
+    """Steps L of each sampled window that carry loss (Ni et al. use 64, or whole episodes)."""
+    burn_in: int = bounded(0, 0)
+    """Steps B before each window that only build the recurrent state, without loss or gradient (R2D2)."""
+    memory_start: Literal["zero", "stored"] = "zero"
+    """The recurrent state a window starts from: ``zero``, or the state the collecting actor and critics had at
+    that step (``stored``, R2D2; kept in the replay and stale by the updates since; it costs 4 bytes per state
+    number per transition: 2 KB for separate LSTMs of 128, 2 GB for a replay of 1M)."""
 
 
 @dataclass(frozen=True)
@@ -287,11 +419,17 @@ class RunConfig:
     total_steps: int = bounded(100_000, 1)
     """Env steps to train for."""
     seed: int = bounded(0, 0)
-    """Seeds torch, numpy and the envs (in one place: softac.envs.make.seed_everything)."""
+    """Seeds torch, numpy and the envs (in one place: softac.envs.make.seed_everything). The training envs' episodes
+    start from seeds run.seed, run.seed + 1, ...; the evaluations during training from 1,000,000 + run.seed (see
+    ``eval_episodes``)."""
     eval_every: int = bounded(10_000, 1)
-    """Evaluate the deterministic policy every N env steps."""
+    """Evaluate the deterministic policy every N env steps; each evaluation that beats the best so far writes
+    RUN/best.pt (the policy alone, with its step and figures; ``softac eval/video/export RUN --best``)."""
     eval_episodes: int = bounded(10, 1)
-    """Episodes per evaluation."""
+    """Episodes per evaluation, seeded 1,000,000 + run.seed + k (k < eval_episodes), the same at every evaluation.
+    These evaluations pick best.pt, so their seeds stay below 10,000,000, where the seeds of the final test
+    (``softac eval``: 10,000,000 + k) begin: run.seed + eval_episodes <= 9,000,000, so the best is never picked on
+    its own test."""
     checkpoint_every: int = bounded(50_000, 1)
     """Write a checkpoint every N env steps (and at the end)."""
     log_every: int = bounded(1000, 1)
@@ -576,9 +714,35 @@ def _check_range(value, key: str, meta) -> None:
 # What one field's range cannot say, as rules over a built section: (section, holds, what is valid), checked by
 # `_build` (a base's rules hold for its subclasses); the message names keys as {p}key and values as {key}.
 RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
+    (SACConfig, lambda c: c.memory == "none" or (len(c.memory_inputs) > 0
+                                                  and len(set(c.memory_inputs)) == len(c.memory_inputs)),
+     "{p}memory_inputs: {memory_inputs} is not valid; expected each of obs, action, reward at most once, at least one"),
     (SACConfig, lambda c: c.log_std_min < c.log_std_max,
      "{p}log_std_min = {log_std_min} is not below {p}log_std_max = {log_std_max}; valid: min < max (the actor's "
      "log sigma is clamped to [min, max])"),
+    (SACConfig, lambda c: c.critic != "quantile" or c.aggregation == "min",
+     "{p}aggregation={aggregation} does not apply to {p}critic=quantile: TQC's target drops the top quantiles of the "
+     "pooled critics instead and its actor reads their mean; leave {p}aggregation at its default (min)"),
+    (SACConfig, lambda c: c.critic == "quantile" or (c.n_quantiles, c.top_quantiles_to_drop) == (25, 2),
+     "{p}n_quantiles={n_quantiles} / {p}top_quantiles_to_drop={top_quantiles_to_drop} apply to quantile critics "
+     "only; set {p}critic=quantile (TQC) or leave them at 25 / 2"),
+    (SACConfig, lambda c: c.top_quantiles_to_drop < c.n_quantiles,
+     "{p}top_quantiles_to_drop={top_quantiles_to_drop} leaves no quantile of {p}n_quantiles={n_quantiles} in the "
+     "target; valid: 0 <= top_quantiles_to_drop < n_quantiles"),
+    (SACConfig, lambda c: not c.reset_every or bool(c.reset),
+     "{p}reset_every={reset_every} resets no net: {p}reset is empty; name actor, critic or both, or set "
+     "{p}reset_every=0"),
+    (OffPolicyConfig, lambda c: (c.exploration_schedule == "constant") == (c.exploration_end is None),
+     "{p}exploration_schedule={exploration_schedule} with {p}exploration_end={exploration_end}: a schedule needs "
+     "the value it ends at, and an end value a schedule; set both (linear or cosine, and the end) or neither"),
+    (SACConfig, lambda c: c.learn_alpha or c.exploration_schedule == "constant",
+     "{p}exploration_schedule={exploration_schedule} moves the target entropy of a learned alpha, and "
+     "{p}learn_alpha is false; set {p}learn_alpha=true or {p}exploration_schedule=constant"),
+    (TD3Config, lambda c: c.exploration_end is None or c.exploration_end >= 0,
+     "{p}exploration_end={exploration_end} is TD3's exploration noise sigma at the end of the run; valid: >= 0"),
+    (RunConfig, lambda c: c.seed + c.eval_episodes <= TEST_SEED - SELECTION_SEED,
+     "{p}seed={seed} with {p}eval_episodes={eval_episodes}: the evaluations' episode seeds (1,000,000 + seed + k) "
+     "would reach 10,000,000, where the final test's (softac eval) begin; valid: seed + eval_episodes <= 9,000,000"),
     (NeuralLearnerConfig, lambda c: len(c.cnn_channels) == 3,
      "{p}cnn_channels: {cnn_channels} is not valid; expected 3 widths, one per convolution (8x8/4, 4x4/2, 3x3/1)"),
 )

@@ -109,3 +109,56 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
     finally:
         env.close()
     return paths
+
+
+def _heads_picture(path: Path, frame: np.ndarray, heads: np.ndarray, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = 2 + len(heads)
+    fig, axes = plt.subplots(1, cols, figsize=(1.7 * cols, 2.0), squeeze=False)
+    h, w = frame.shape
+    maps = [("frame", None), ("mean of heads", heads.mean(0))] + [(f"head {i}", m) for i, m in enumerate(heads)]
+    for ax, (name, att) in zip(axes[0], maps):
+        ax.axis("off")
+        ax.imshow(frame, cmap="gray", vmin=0, vmax=255)
+        if att is not None:
+            ax.imshow(att, cmap="inferno", alpha=0.6, extent=(0, w, h, 0), interpolation="nearest")
+        ax.set_title(name, fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def inspect_vit(vit_path: str | None, out: str | Path, frames: int = 8, data: str | Path | None = None,
+                arch: str = "dino-vits16", image_size: int | None = None, seed: int = 0) -> list[Path]:
+    """One PNG per frame: the last block's CLS-to-patch attention of each head of a ViT (e.g. the weights
+    ``softac pretrain dino`` wrote, or published DINO ones; None: the random-init backbone), over frames of the
+    task (``data``: a frames file; else collected by the scripted driver), as DINO's figures show them."""
+    from softac.nets.vit import FrozenViT
+    from softac.pretrain.config import DinoConfig
+    from softac.pretrain.frames import FrameSet, collect
+
+    if frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {frames}")
+    vit = FrozenViT.build(vit_path, arch, image_size=image_size, quiet=True).eval()
+    if data is not None:
+        fs = FrameSet.load(data)
+        pick = np.linspace(0, len(fs) - 1, min(frames, len(fs))).round().astype(int)
+        shown = fs.frames[pick]
+    else:
+        fs = collect(DinoConfig().env, 25 * frames, "scripted", seed, 50)
+        shown = fs.frames[24::25][:frames]  # the 25th frame of each short episode: the car on its way
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    heads = vit.attention(torch.as_tensor(shown), heads=True).numpy()  # [n, heads, grid, grid]
+    name = vit_path or f"random-init {arch}"
+    paths = []
+    for i, (frame, att) in enumerate(zip(shown, heads)):
+        path = out / f"attention{i:04d}.png"
+        _heads_picture(path, frame, att, f"{name}: last block's CLS attention, frame {i}")
+        paths.append(path)
+    return paths

@@ -79,6 +79,14 @@ def read_csv(path: Path) -> list[dict]:
         return [{k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()} for r in csv.DictReader(f)]
 
 
+def term_columns(episodes, prefix: str = "") -> dict[str, float]:
+    """``{prefix}term_<name>``: the mean over ``episodes`` of each reward term's sum over an episode
+    (``Episode.reward_terms``, for a task whose reward is a sum of named terms); no columns for other tasks."""
+    names = dict.fromkeys(k for e in episodes for k in e.reward_terms)
+    return {f"{prefix}term_{k}": sum(v) / len(v)
+            for k in names for v in [[e.reward_terms[k] for e in episodes if k in e.reward_terms]]}
+
+
 class RunLogger:
     """Writes scalars to ``train.csv`` / ``eval.csv`` and TensorBoard in the run directory."""
 

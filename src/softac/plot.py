@@ -245,3 +245,76 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     keys = [(Patch(color=colors[g], alpha=0.2), Line2D([], [], color=colors[g])) for g in groups]
     _legend_below(fig, keys, list(text.values()), ncols, _band(groups))
     return _save(fig, out, title)
+
+
+def episode_reward_terms(actor, env_cfg, seed: int = 0) -> tuple[dict[str, np.ndarray], float]:
+    """Each reward term's value at every step of one deterministic episode (``info["reward_terms"]``), and the
+    episode's return; empty for a task whose reward is not a sum of named terms."""
+    import torch
+
+    from softac.algos.common import obs_to_tensor
+    from softac.envs import make_env
+
+    env = make_env(env_cfg)
+    rows, total = [], 0.0
+    try:
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            with torch.inference_mode():
+                action = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, "cpu"), True)
+            if not torch.isfinite(action).all():
+                from softac.policy import nonfinite_action
+
+                raise nonfinite_action(actor, f"reward-terms episode (seed {seed}), step {len(rows)}")
+            obs, reward, terminated, truncated, info = env.step(action[0].cpu().numpy())
+            total += float(reward)
+            rows.append(info.get("reward_terms", {}))
+            done = terminated or truncated
+    finally:
+        env.close()
+    names = dict.fromkeys(k for r in rows for k in r)
+    return {k: np.array([r.get(k, 0.0) for r in rows]) for k in names}, total
+
+
+def plot_terms(run, out: Path, seed: int = 0, title: str | None = None) -> Path:
+    """Report 001's fig. 4(a): every reward term of the run's task over one evaluation episode of its policy
+    (deterministic, episode seed ``seed``), one panel per term, and each term's running sum beside the return's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from softac.policy import load_learner
+
+    cfg, algo, state = load_learner(run)
+    terms, total = episode_reward_terms(algo.actor, cfg.env, seed)
+    if not terms:
+        raise ConfigError(f"--terms: {cfg.env.id} reports no reward terms (info['reward_terms']); a task whose "
+                          f"reward is a sum of named terms does, e.g. softac/Biped3D-v0")
+    panels = len(terms) + 1
+    cols = min(5, panels)
+    rows = -(-panels // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.8 * rows), squeeze=False, sharex=True,
+                             layout="constrained")
+    steps = np.arange(1, len(next(iter(terms.values()))) + 1)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (ax, (name, values)) in enumerate(zip(axes.flat, terms.items())):
+        ax.plot(steps, values, color=colors[i % len(colors)], lw=0.8)
+        ax.set_title(f"{name} (sum {values.sum():.1f})", fontsize=9)
+        ax.grid(alpha=0.3)
+    ax = axes.flat[len(terms)]
+    for i, (name, values) in enumerate(terms.items()):
+        ax.plot(steps, np.cumsum(values), color=colors[i % len(colors)], lw=1, label=name)
+    ax.plot(steps, np.cumsum(sum(terms.values())), color="black", lw=1.5, label="return")
+    ax.set_title("running sums", fontsize=9)
+    ax.legend(fontsize=6, ncols=2)
+    ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[panels:]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("step")
+    if title is None:
+        title = (f"{cfg.env.id} {cfg.algo.name} at {state['step']} env steps: reward terms over one evaluation "
+                 f"episode (seed {seed}), return {total:.1f}")
+    return _save(fig, out, title)

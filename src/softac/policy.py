@@ -8,7 +8,7 @@ from softac.algos import make_algo
 from softac.config import Config, ConfigError, from_dict
 from softac.envs.make import env_spec
 from softac.envs.spec import EnvSpec
-from softac.train.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
+from softac.train.checkpoint import CheckpointError, find_best, find_checkpoint, load_checkpoint
 
 
 class NonFinitePolicy(CheckpointError):
@@ -50,13 +50,15 @@ def run_spec(state: dict, cfg: Config) -> EnvSpec:
     return env_spec(cfg.env)
 
 
-def load_learner(run_or_file, device="cpu"):
-    """Returns ``(cfg, algo, state)`` with the learner's weights restored from the checkpoint.
+def load_learner(run_or_file, device="cpu", best: bool = False):
+    """Returns ``(cfg, algo, state)`` with the learner's weights restored from the checkpoint (``best``: from the
+    run directory's ``best.pt``, whose learner has its policy's weights only: enough to act, evaluate and export).
 
     The networks are built from the env spec in the checkpoint: no env is opened (``state["env_spec"]``;
     :func:`run_spec` reads it as an :class:`~softac.envs.spec.EnvSpec`).
     """
-    state = load_checkpoint(run_or_file, device)
+    path = find_best(run_or_file) if best else find_checkpoint(run_or_file)
+    state = load_checkpoint(path, device)
     try:
         cfg: Config = from_dict(state["config"])
     except ConfigError as e:
@@ -64,13 +66,16 @@ def load_learner(run_or_file, device="cpu"):
     spec = run_spec(state, cfg)
     algo = make_algo(cfg.algo, spec.observation_space, spec.action_dim, device)
     try:
-        algo.load_state_dict(state["algo"])
+        if state.get("policy_only"):  # best.pt: the actor alone
+            algo.actor.load_state_dict(state["algo"]["actor"])
+        else:
+            algo.load_state_dict(state["algo"])
     except (KeyError, RuntimeError) as e:
         raise CheckpointError(f"checkpoint weights do not match its config ({str(e).splitlines()[0][:120]})") from None
     bad = nonfinite_tensors(algo.actor)
     if bad:
         # Evaluating it prints `return nan`, exporting it writes a model of NaNs: refuse it here, once for all.
-        raise NonFinitePolicy(f"{find_checkpoint(run_or_file)}: the policy's weights hold NaN or inf "
+        raise NonFinitePolicy(f"{path}: the policy's weights hold NaN or inf "
                               f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): the run diverged; "
                               f"train it again (e.g. with a lower learning rate)")
     return cfg, algo, state

@@ -18,6 +18,7 @@ from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                generalized_advantage_estimate, normalize_advantage, ratio_diagnostics, value_loss)
 from softac.nets import make_encoder, mlp
+from softac.schedules import LearnerSchedules
 
 
 class RunningMeanStd(nn.Module):
@@ -200,6 +201,7 @@ class PPO:
         self.value.use_fused(dtype)
         self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
+        self.schedules = LearnerSchedules(cfg.lr_schedule, cfg.lr_floor, {"lr": (self.opt, cfg.lr)})  # (the loop's)
         # State-vector tasks on the fp32 fused path take the minibatch step with hand-written gradients.
         self._hand_written = fast.hand_written_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling

@@ -13,7 +13,10 @@ from softac import fast
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
+from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
+from softac.nets import recurrent
+from softac.schedules import LearnerSchedules
 from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
 from softac.nets.encoders import is_image_leaf, resolve_keys, shared_without_gradients
 
@@ -59,10 +62,15 @@ class SAC:
         critic_encoder = make_encoder(obs_space, cfg.critic_keys, cfg)
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
                                      detach_shared=not cfg.actor_encoder_grad)
-        self.actor = SquashedGaussianActor(actor_encoder, action_dim, cfg.hidden_sizes,
-                                           cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
-        self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes,
-                                cfg.n_critics, cfg.activation).to(self.device)
+        actor_type = SquashedGaussianActor
+        if cfg.memory != "none":  # recurrent SAC: an LSTM or GRU between each encoder and its head
+            actor_encoder, critic_encoder, actor_type = recurrent.recurrent_nets(cfg, obs_space, action_dim,
+                                                                                 actor_encoder, critic_encoder)
+        self.actor = actor_type(actor_encoder, action_dim, cfg.hidden_sizes,
+                                cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
+        self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes, cfg.n_critics, cfg.activation,
+                                cfg.n_quantiles if cfg.critic == "quantile" else None,
+                                cfg.critic_layer_norm).to(self.device)
         dtype = fast.fused_dtype(cfg, self.device)
         # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN), and the
         # update converts each frame batch once, straight to that dtype.
@@ -81,11 +89,29 @@ class SAC:
                                if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
+        # What moves over the run (softac.schedules, set by the loop): the three learning rates, the target entropy.
+        self.schedules = LearnerSchedules(
+            cfg.lr_schedule, cfg.lr_floor, {"lr_actor": (self.actor_opt, cfg.lr_actor),
+                                            "lr_critic": (self.critic_opt, cfg.lr_critic),
+                                            "lr_alpha": (self.alpha_opt, cfg.lr_alpha)},
+            cfg.exploration_schedule, ("target_entropy", self.target_entropy, cfg.exploration_end,
+                                       lambda value: setattr(self, "target_entropy", value)))
         self._online = list(self.critic.parameters())
         self._target = list(self.critic_target.parameters())
+        self._initial = self._initial_weights() if cfg.reset_every else {}
         # The leaves the actor reads from the critics' encoder without gradients (a shared CNN): after the critics'
         # step pi(.|s) and Q(s, a~) read one pass of it over s.
         self._reused_leaves = shared_without_gradients(self.actor.encoder, self.critic.encoder)
+        # Recurrent SAC: the training envs' memory, and the windows the replay samples.
+        self.memory = (recurrent.CollectionMemory(self.actor, self.critic.encoder, cfg.memory_start == "stored")
+                       if cfg.memory != "none" else None)
+        self.replay_sequences = None
+        if self.memory is not None:
+            from softac.buffers.sequence import SequenceSettings
+
+            self.replay_sequences = SequenceSettings(cfg.sequence_length, cfg.burn_in, self.memory.state_sizes or None,
+                                                     self.memory.stored_state if self.memory.stored else None)
+            self.observe = self.memory.observe  # the loop hands each env step to observe(): resets at episode ends
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
         self._hand_written = fast.hand_written_update(self)
         self.hand_written_gradients = self._hand_written is not None
@@ -97,6 +123,8 @@ class SAC:
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
+        if self.memory is not None:
+            return self.memory.act(obs, deterministic)
         return self.actor.act(obs, deterministic)
 
     def update(self, batch) -> dict[str, torch.Tensor]:
@@ -118,6 +146,7 @@ class SAC:
         # (bf16 lives inside the fused MLP kernels: bf16 weight copies refreshed once per optimizer step,
         # fp32 outputs, so every loss below is computed in fp32.)
         simultaneous = cfg.actor_update == "simultaneous"
+        mask = getattr(batch, "mask", None)  # recurrent SAC's windows: padding and burn-in steps carry no loss
         # a~'s noise first, so that every path (the hand-written one included) draws the same numbers; under
         # after_critic a~ itself is drawn after the critics' step (a shared encoder the actor trains moves in it).
         noise = torch.randn(batch.action.shape, device=batch.action.device)
@@ -126,16 +155,17 @@ class SAC:
         with torch.no_grad():
             next_action, next_log_prob = self.actor.sample(batch.next_obs)
         # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
+        # TQC (critic: quantile): y is the kN atoms left of the target critics' pooled quantiles, [B, kN].
         with torch.no_grad():
-            next_q = aggregate(self.critic_target(batch.next_obs, next_action), cfg.aggregation)
-            y = soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+            next_q = self.critic_target(batch.next_obs, next_action)
+            y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
         # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
         if simultaneous:
             q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
-            loss_q = critic_loss(q, y)
+            loss_q = self.critic_loss(q, y, mask)
         else:  # the critics' step first; J_pi then reads the stepped critics
             q = self.critic(batch.obs, batch.action)
-            loss_q = critic_loss(q, y)
+            loss_q = self.critic_loss(q, y, mask)
             gradient_step(self.critic_opt, loss_q)
             # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
             # one encoder pass (a CNN's on pixels) instead of two.
@@ -144,7 +174,7 @@ class SAC:
             action, log_prob = self.actor.sample(batch.obs, noise=noise, features=features)
             with frozen(self.critic):
                 q_pi = self.critic(batch.obs, action, features=features)
-        loss_pi = actor_loss(log_prob, aggregate(q_pi, cfg.aggregation), alpha)
+        loss_pi = actor_loss(log_prob, self.policy_value(q_pi), alpha, mask)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
         steps = [(self.critic_opt, loss_q)] if simultaneous else []
@@ -152,12 +182,57 @@ class SAC:
         if self.alpha_opt is not None:
             # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)]. J_pi reads alpha detached and
             # J(alpha) reads log pi detached, so each loss reaches only its own parameters.
-            loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+            loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy, mask)
             steps.append((self.alpha_opt, loss_alpha))
             metrics["loss_alpha"] = loss_alpha.detach()
         simultaneous_gradient_steps(steps)
         polyak_(self._target, self._online, cfg.tau)
         return metrics
+
+    # -- the critic's kind: expected Q-values, or TQC's quantiles
+    def soft_target(self, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
+        """y from the target critics at (s', a'): ``next_q: [N, B]`` aggregated (``algo.aggregation``) -> ``[B]``; TQC's
+        quantiles ``[N, B, M]`` pooled, sorted and truncated -> ``[B, kN]`` atoms."""
+        if self.cfg.critic == "quantile":
+            return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha,
+                                             self.cfg.top_quantiles_to_drop)
+        return soft_target(reward, discount, aggregate(next_q, self.cfg.aggregation), next_log_prob, alpha)
+
+    def critic_loss(self, q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """J_Q (squared TD error), or TQC's quantile Huber loss of every quantile against every atom of y
+        (``mask``: the steps of a window batch that carry loss; recurrent SAC refuses quantile critics)."""
+        return quantile_critic_loss(q, y) if self.cfg.critic == "quantile" else critic_loss(q, y, mask)
+
+    def policy_value(self, q_pi: torch.Tensor) -> torch.Tensor:
+        """The Q(s, a~) the actor maximises: the critics aggregated, or TQC's mean over all quantiles ``[B]``."""
+        return mean_quantile(q_pi) if self.cfg.critic == "quantile" else aggregate(q_pi, self.cfg.aggregation)
+
+    # -- periodic resets (algo.reset_every)
+    def _initial_weights(self) -> dict[str, tuple[list[torch.Tensor], list[torch.Tensor]]]:
+        """Per net of ``algo.reset``: its parameters and a copy of their values now, as built. A shared encoder is
+        the critics' (the actor reads it through a detached view): resetting the actor alone leaves it."""
+        critic_params = {id(p) for p in self.critic.parameters()}
+        out = {}
+        for name in dict.fromkeys(self.cfg.reset):
+            params = list(self.critic.parameters()) if name == "critic" else \
+                [p for p in self.actor.parameters() if id(p) not in critic_params]
+            out[name] = (params, [p.detach().clone() for p in params])
+        return out
+
+    @torch.no_grad()
+    def reset_networks(self) -> None:
+        """Nikishin et al. 2022's reset: the nets of ``algo.reset`` back to their initial weights, with a fresh Adam
+        (their moments and step counts cleared, as a new optimiser has them); reset critics are copied into the
+        targets. alpha, its optimiser and the replay stay."""
+        for params, initial in self._initial.values():
+            torch._foreach_copy_(params, initial)
+            for opt in (self.actor_opt, self.critic_opt):
+                for p in params:
+                    opt.state.pop(p, None)
+            torch.autograd.graph.increment_version(params)  # the fused kernels' weight copies refresh
+        if "critic" in self._initial:
+            torch._foreach_copy_(self._target, self._online)
+            torch.autograd.graph.increment_version(self._target)
 
     # -- checkpoints: state dicts of tensors only (loaded with weights_only=True)
     def state_dict(self) -> dict:
@@ -166,6 +241,8 @@ class SAC:
                  "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
         if self.alpha_opt is not None:
             state["alpha_opt"] = self.alpha_opt.state_dict()
+        if self.memory is not None:
+            state["memory"] = self.memory.state_dict()  # each training env's recurrent state: --resume is exact
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -178,3 +255,5 @@ class SAC:
         self.critic_opt.load_state_dict(state["critic_opt"])
         if self.alpha_opt is not None:
             self.alpha_opt.load_state_dict(state["alpha_opt"])
+        if self.memory is not None:
+            self.memory.load_state_dict(state.get("memory"))

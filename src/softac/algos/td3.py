@@ -15,6 +15,7 @@ from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
 from softac.noise import make_noise
 from softac.nets import DeterministicActor, QEnsemble, make_encoder
+from softac.schedules import LearnerSchedules
 
 
 class TD3:
@@ -37,6 +38,12 @@ class TD3:
         self.actor_opt = adam(self.actor.parameters(), cfg.lr_actor)
         self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
         self.noise = make_noise(cfg, action_dim, self.device)
+        # What moves over the run (softac.schedules, set by the loop): both learning rates, the noise's sigma.
+        self.schedules = LearnerSchedules(
+            cfg.lr_schedule, cfg.lr_floor, {"lr_actor": (self.actor_opt, cfg.lr_actor),
+                                            "lr_critic": (self.critic_opt, cfg.lr_critic)},
+            cfg.exploration_schedule, ("exploration_sigma", cfg.exploration_sigma, cfg.exploration_end,
+                                       lambda value: setattr(self.noise, "sigma", value)))
         self.critic_updates = 0
         self.actor_updates = 0
         self._loss_pi = torch.zeros((), device=self.device)  # reported between delayed actor steps

@@ -6,16 +6,26 @@ from softac.buffers.replay import Batch, ReplayBuffer
 
 
 def make_replay(spec, capacity: int, gamma: float, batch_size: int, device="cpu", seed: int = 0, n_envs: int = 1,
-                her_strategy: str = "none", her_k: int = 4, sample_keys=None):
+                her_strategy: str = "none", her_k: int = 4, sample_keys=None, sequences=None):
     """The replay for a task (``spec``: its :class:`~softac.envs.spec.EnvSpec`).
 
     A task that declares frame-stack leaves gets the replay that stores each frame once; ``her_strategy``
     other than ``none`` the hindsight replay over the task's goal contract; anything else the plain ring.
     ``sample_keys``: the leaves the learner reads (None: all), the only ones the frame replay's batches hold.
+    ``sequences``: a recurrent learner's :class:`~softac.buffers.sequence.SequenceSettings`: the sequence replay,
+    whose batches are ``batch_size`` windows.
     """
     from softac.config import ConfigError
 
     space = spec.observation_space
+    if sequences is not None:
+        from softac.buffers.sequence import SequenceReplay
+
+        if her_strategy != "none":
+            raise ConfigError(f"buffer.her_strategy={her_strategy}: hindsight relabelling of windows for a recurrent "
+                              f"learner is not supported (a relabelled goal would change the history the memory "
+                              f"read); use buffer.her_strategy=none or algo.memory=none")
+        return SequenceReplay(capacity, space, spec.action_dim, gamma, batch_size, sequences, n_envs, device, seed)
     if her_strategy != "none":
         from softac.buffers.her import HindsightReplayBuffer
         from softac.envs.goal import check_goal_leaves

@@ -16,7 +16,8 @@ import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from softac.config import ConfigError, EnvConfig
-from softac.envs.spec import EnvSpec, probe
+from softac.envs import pomdp
+from softac.envs.spec import EnvSpec, RewardTermSums, probe
 from softac.envs.tasks import task_family
 from softac.envs.wrappers import DictObs, Replayable
 
@@ -163,10 +164,14 @@ def _wrap(cfg: EnvConfig, env: gym.Env) -> gym.Env:
     family = task_family(cfg, env.spec.id if env.spec else cfg.id)
     if family is not None and family.wrap is not None:
         env = family.wrap(env, getattr(cfg, family.section))
+    if _declares(env, "reward_terms"):
+        env = RewardTermSums(env)  # each term's sum over the episode, for the training logs
     for name in cfg.wrappers:
         env = _user_wrapper(name)(env)
         if not isinstance(env, gym.Env):
             raise ConfigError(f"env.wrappers: {name} returned a {type(env).__name__}, not a gymnasium.Env")
+    if pomdp.is_set(cfg.pomdp):
+        env = pomdp.partially_observed(env, cfg.pomdp, env.spec.id if env.spec else cfg.id)
     space = env.action_space
     if not isinstance(space, gym.spaces.Box):
         raise ConfigError(f"env.id: {cfg.id} has a {type(space).__name__} action space; softac needs a continuous Box")
@@ -176,6 +181,13 @@ def _wrap(cfg: EnvConfig, env: gym.Env) -> gym.Env:
     if not isinstance(env.observation_space, gym.spaces.Dict):
         env = DictObs(env)
     return Replayable(env)
+
+
+def _declares(env: gym.Env, name: str) -> bool:
+    try:
+        return bool(env.get_wrapper_attr(name))
+    except AttributeError:
+        return False
 
 
 def env_spec(cfg: EnvConfig, factory: EnvFactory | None = None) -> EnvSpec:

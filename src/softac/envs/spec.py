@@ -10,7 +10,10 @@ What a task may declare, as attributes anywhere on its wrapper stack:
   then stores each frame once);
 * ``goal_spec()``: the goal contract of a goal-conditioned task (:mod:`softac.envs.goal`);
 * ``episode_metrics``: a tuple of :class:`EpisodeMetric`, figures the task reports in the ``info`` of an
-  episode's last step, averaged by evaluation and shown by tables and plots.
+  episode's last step, averaged by evaluation and shown by tables and plots;
+* ``reward_terms``: the names of the terms a shaped reward is the sum of, each step's values in
+  ``info["reward_terms"]`` (a dict, name -> value). :class:`RewardTermSums` adds their sums over the episode to
+  the info of its last step (``info["episode_reward_terms"]``), which the training logs record per episode.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ class EnvSpec:
     metrics: tuple[EpisodeMetric, ...] = (SUCCESS,)
     goal: GoalSpec | None = field(default=None, compare=False)
     """The goal contract (functions, not saved in a checkpoint; HER needs it only while training)."""
+    reward_terms: tuple[str, ...] = ()
+    """The terms the task's reward is the sum of (``info["reward_terms"]``); empty for a reward of one piece."""
 
     @property
     def action_dim(self) -> int:
@@ -81,13 +86,15 @@ class EnvSpec:
         return {"id": self.id, "observation": {k: _box_state(s) for k, s in self.observation_space.spaces.items()},
                 "action_low": torch.as_tensor(self.action_low), "action_high": torch.as_tensor(self.action_high),
                 "frame_stacks": list(self.frame_stacks),
-                "metrics": [[m.info_key, m.name, m.label, m.percent] for m in self.metrics]}
+                "metrics": [[m.info_key, m.name, m.label, m.percent] for m in self.metrics],
+                "reward_terms": list(self.reward_terms)}
 
     @classmethod
     def from_state(cls, state: dict) -> "EnvSpec":
         obs = gym.spaces.Dict({k: _box_from_state(s) for k, s in state["observation"].items()})
         return cls(state["id"], obs, state["action_low"].numpy(), state["action_high"].numpy(),
-                   tuple(state["frame_stacks"]), tuple(EpisodeMetric(*m) for m in state["metrics"]))
+                   tuple(state["frame_stacks"]), tuple(EpisodeMetric(*m) for m in state["metrics"]),
+                   reward_terms=tuple(state.get("reward_terms", ())))  # a checkpoint from before terms: none
 
 
 def _box_state(space) -> dict:
@@ -144,4 +151,22 @@ def probe(env: gym.Env, env_id: str) -> EnvSpec:
             goal = goal_spec_of(env)
         except ConfigError:
             goal = None  # a goal env without compute_reward: only hindsight replay needs the spec, and says so
-    return EnvSpec(env_id, space, low, high, frames, metrics, goal)
+    return EnvSpec(env_id, space, low, high, frames, metrics, goal, tuple(_wrapper_attr(env, "reward_terms") or ()))
+
+
+class RewardTermSums(gym.Wrapper):
+    """Sums a task's ``info["reward_terms"]`` over each episode into ``info["episode_reward_terms"]`` at its last
+    step (terminated or truncated, a time limit inside this wrapper included), so logs record each term per episode
+    without knowing the task."""
+
+    def reset(self, *, seed=None, options=None):
+        self._sums = dict.fromkeys(self.env.get_wrapper_attr("reward_terms"), 0.0)
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        for k, v in info.get("reward_terms", {}).items():
+            self._sums[k] = self._sums.get(k, 0.0) + float(v)
+        if terminated or truncated:
+            info["episode_reward_terms"] = dict(self._sums)
+        return obs, reward, terminated, truncated, info

@@ -46,12 +46,28 @@ def _wrap_bipedal(env: gym.Env, options) -> gym.Env:
     return BipedalWalkerTask(env, options.refined_reward, options.terrain, options.terrain_seed)
 
 
+BIPED3D_ID = "softac/Biped3D-v0"
+
+
+def _make_biped3d(cfg: EnvConfig, render_mode) -> gym.Env:
+    from softac.envs.biped3d import make_task  # imports MuJoCo only when the biped is asked for
+
+    return make_task(cfg, render_mode)
+
+
+def register_biped3d() -> None:
+    """softac/Biped3D-v0, by name: the registry imports MuJoCo only when the env is made."""
+    if BIPED3D_ID not in gym.registry:
+        gym.register(BIPED3D_ID, entry_point="softac.envs.biped3d:Biped3DEnv", max_episode_steps=2500)
+
+
 FAMILIES = (
     TaskFamily("bipedal", "BipedalWalker", lambda env_id: env_id.split(":")[-1].startswith("BipedalWalker"),
                wrap=_wrap_bipedal),
     # Every parking id comes here, so a variant gets make_parking's answer (choose it with env.parking.*).
     TaskFamily("parking", "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"), make=_make_parking),
     TaskFamily("racing", racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID, make=racing.make_task),
+    TaskFamily("biped3d", BIPED3D_ID, lambda env_id: env_id == BIPED3D_ID, make=_make_biped3d),
 )
 
 

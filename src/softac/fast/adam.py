@@ -26,6 +26,31 @@ def adam_hyper(opt: torch.optim.Adam) -> tuple:
     return g["lr"], g["betas"][0], g["betas"][1], g["eps"], g["weight_decay"]
 
 
+def adam_constants(opt: torch.optim.Adam) -> tuple:
+    """``(beta1, beta2, eps, weight_decay)`` of a one-group Adam: what a hand-written step may take as constants (the
+    learning rate, which a schedule moves, it takes as a tensor: :class:`ScheduledInputs`)."""
+    return adam_hyper(opt)[1:]
+
+
+class ScheduledInputs:
+    """The values a schedule moves (learning rates, SAC's target entropy), as 0-dim tensors a hand-written step
+    takes as inputs: a compiled step reads them as graph inputs, not as constants it specialises on, so a new value
+    at every update compiles nothing again. ``read()`` gives the current values as floats (an optimizer's
+    ``param_groups[0]["lr"]``, which ``softac.schedules`` sets); each call writes only those that changed."""
+
+    def __init__(self, read, device):
+        self.read = read
+        self._last = [float(v) for v in read()]
+        self.tensors = tuple(torch.tensor(v, dtype=torch.float32, device=device) for v in self._last)
+
+    def __call__(self) -> tuple[torch.Tensor, ...]:
+        for i, v in enumerate(self.read()):
+            if v != self._last[i]:
+                self.tensors[i].fill_(v)
+                self._last[i] = v
+        return self.tensors
+
+
 def fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay) -> None:
     """One Adam step in torch's fused kernel (the call ``Adam.step`` makes for a plain fused Adam), steps included."""
     torch._foreach_add_(steps, 1)

@@ -19,7 +19,7 @@ from functools import partial
 
 import torch
 
-from softac.fast.adam import adam_, adam_hyper, adam_tensors, is_plain_fused_adam
+from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors, is_plain_fused_adam
 from softac.fast.compiled import CompiledStep
 from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten
@@ -44,7 +44,7 @@ class PPOSpec:
     ent_coef: float
     max_grad_norm: float | None
     normalize_advantage: bool
-    adam: tuple  # (lr, beta1, beta2, eps, weight_decay)
+    adam: tuple  # (beta1, beta2, eps, weight_decay)
 
 
 def _choice(first: torch.Tensor, second: torch.Tensor, take_first) -> torch.Tensor:
@@ -53,9 +53,10 @@ def _choice(first: torch.Tensor, second: torch.Tensor, take_first) -> torch.Tens
 
 
 def ppo_step(spec: PPOSpec, params, exp_avgs, exp_avg_sqs, steps, x_pi, x_v, action, old_log_prob, old_value,
-             advantage, returns) -> dict[str, torch.Tensor]:
+             advantage, returns, lr) -> dict[str, torch.Tensor]:
     """One minibatch step of L = -L^CLIP + c1 L^VF - c2 H[pi] on ``params`` (the optimizer's order: log sigma, the
-    policy's weights and biases layer by layer, then the value net's), written in place with their Adam state."""
+    policy's weights and biases layer by layer, then the value net's), written in place with their Adam state; ``lr``:
+    the learning rate, a 0-dim tensor (an input, so that a schedule compiles nothing again)."""
     b, n = action.shape[0], spec.n_layers
     log_std, pi_w, pi_b = params[0], params[1:2 * n + 1:2], params[2:2 * n + 1:2]
     v_w, v_b = params[2 * n + 1::2], params[2 * n + 2::2]
@@ -99,7 +100,7 @@ def ppo_step(spec: PPOSpec, params, exp_avgs, exp_avg_sqs, steps, x_pi, x_v, act
         norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
         scale = (spec.max_grad_norm / (norm + 1e-6)).clamp(max=1.0)
         grads = [g * scale for g in grads]
-    adam_(params, grads, exp_avgs, exp_avg_sqs, steps, *spec.adam)
+    adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, *spec.adam)
     return {"loss_pi": loss_pi, "loss_v": loss_v, "entropy": entropy,
             **ratio_diagnostics(log_prob - old_log_prob, spec.clip_range)}
 
@@ -138,16 +139,17 @@ class HandWrittenPPOUpdate(HandWritten):
         self.ppo = ppo
         self.spec = PPOSpec(cfg.activation, ppo.actor.policy.tanh_mean, len(_linears(ppo.value)), cfg.clip_range,
                             cfg.clip_range_vf, cfg.vf_coef, cfg.ent_coef, cfg.max_grad_norm, cfg.normalize_advantage,
-                            adam_hyper(ppo.opt))
+                            adam_constants(ppo.opt))
         self.params = _ordered(ppo)  # (load_state_dict copies into these tensors: the list stays valid)
         self.step = CompiledStep(partial(ppo_step, self.spec), "PPO minibatch step")
         self.steps = (self.step,)
+        self.scheduled = ScheduledInputs(lambda: (ppo.opt.param_groups[0]["lr"],), ppo.device)
 
     def __call__(self, mb) -> dict[str, torch.Tensor]:
         ppo, params = self.ppo, self.params
         with torch.no_grad():
             metrics = self.step(params, *adam_tensors(ppo.opt, params), ppo.actor.policy.encoder(mb.obs),
                                 ppo.value.encoder(mb.obs), mb.action, mb.old_log_prob, mb.old_value, mb.advantage,
-                                mb.returns)
+                                mb.returns, self.scheduled()[0])
         torch.autograd.graph.increment_version(params)  # (compiled kernels do not bump version counters)
         return metrics

@@ -18,6 +18,9 @@ Gradients (``B`` rows, ``N`` critics, a = tanh(u), u = mu + sigma eps, alpha det
     dlog pi / dlog sigma    = -1 + 2 a sigma eps
     da / du                 = 1 - a^2,   du / dmu = 1,   du / dlog sigma = sigma eps
     dJ(alpha) / dlog alpha  = -mean(log pi + H_bar)
+TQC's quantile critics (``algo.critic: quantile``; ``M`` quantiles a critic, ``K`` target atoms, u = y_k - theta):
+    dJ_Z / dtheta_n^m(s, a)   = -sum_k |tau_m - 1{u < 0}| clamp(u, -1, 1) / (B M K)
+    dJ_pi / dtheta_n^m(s, a~) = -1 / (B N M)                 (the actor reads the mean of all quantiles)
 """
 
 from __future__ import annotations
@@ -27,12 +30,13 @@ from functools import partial
 
 import torch
 
-from softac.fast.adam import adam_, adam_hyper, adam_tensors
+from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors
 from softac.fast.compiled import CompiledStep
 from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
+from softac.losses.tqc import mean_quantile, quantile_critic_grad, quantile_critic_loss, truncated_quantile_target
 
 
 def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
@@ -51,6 +55,32 @@ def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
     raise ValueError(f"unknown aggregation {how!r}")
 
 
+def _critic_output(spec, out: torch.Tensor) -> torch.Tensor:
+    """The fused critics' ``[N, B, outputs]``: Q ``[N, B]``, or TQC's quantiles ``[N, B, M]`` as they are."""
+    return out if spec.drop_quantiles is not None else out.squeeze(-1)
+
+
+def _td_target(spec, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
+    """y as ``SAC.soft_target`` makes it: aggregated Q ``[B]``, or TQC's truncated atoms ``[B, K]``."""
+    if spec.drop_quantiles is not None:
+        return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha, spec.drop_quantiles)
+    return soft_target(reward, discount, aggregate(next_q, spec.aggregation), next_log_prob, alpha)
+
+
+def _critic_grad(spec, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """dJ_Q / d(critic outputs), ``[N, B, outputs]``."""
+    if spec.drop_quantiles is not None:
+        return quantile_critic_grad(q, y)
+    return ((q - y) / q.shape[1]).unsqueeze(-1)
+
+
+def _policy_grad(spec, q_pi: torch.Tensor) -> torch.Tensor:
+    """dJ_pi / dQ(s, a~) through the critics' outputs, ``[N, B, outputs]``."""
+    if spec.drop_quantiles is not None:
+        return torch.full_like(q_pi, -1.0 / q_pi.numel())
+    return (aggregate_weights(q_pi, spec.aggregation) / -q_pi.shape[1]).unsqueeze(-1)
+
+
 @dataclass(frozen=True)
 class SACSpec:
     """Everything static about one SAC's update: Python constants that a compiled step specialises on."""
@@ -64,24 +94,27 @@ class SACSpec:
     reward_scale: float
     dtype: torch.dtype  # the matmul dtype of the fused MLPs
     tau: float
-    target_entropy: float
     learn_alpha: bool
-    adam: tuple  # (lr, beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
+    adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
+    drop_quantiles: int | None = None  # TQC: quantiles dropped per critic from the target; None: expected critics
 
 
 def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
-             action, reward, discount, eps) -> dict[str, torch.Tensor]:
+             action, reward, discount, eps, scheduled) -> dict[str, torch.Tensor]:
     """One SAC update as a pure function of tensors, written in place into them.
 
     ``actor`` / ``critic``: ``(masters, exp_avgs, exp_avg_sqs, steps)``, masters being the fused MLP's weights
     then biases (fp32); ``target``: the target critics' masters; ``alpha_state``: ``(log_alpha, exp_avg,
     exp_avg_sq, step)``; ``x_*``: encoded observations; ``eps``: the reparameterisation noise of pi(.|s) and
-    pi(.|s'), ``[2B, A]``. Returns the metrics (tensors, no host sync)."""
+    pi(.|s'), ``[2B, A]``; ``scheduled``: 0-dim tensors of the actor's, the critics' and alpha's learning rates and
+    the target entropy, inputs rather than constants, so that schedules compile nothing again. Returns the metrics
+    (tensors, no host sync)."""
     b, n_act = action.shape[0], spec.n_act
     cast = (lambda ts: ts) if spec.dtype == torch.float32 else (lambda ts: [t.to(spec.dtype) for t in ts])
     log_alpha = alpha_state[0]
     alpha = log_alpha.exp()
-    lr_a, lr_c, lr_alpha = spec.adam
+    lr_a, lr_c, lr_alpha = [(lr, *(constants or ())) for lr, constants in zip(scheduled[:3], spec.adam)]
+    target_entropy = scheduled[3]
 
     # pi(.|s) and pi(.|s') in one pass of the actor (rows :B are s and train the actor).
     n_a = len(actor[0]) // 2
@@ -95,21 +128,20 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
     log_prob_all = squashed_gaussian_log_prob(mean, log_std, u)
     log_prob, next_log_prob = log_prob_all[:b], log_prob_all[b:]
 
-    # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s'))
+    # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms
     n_c, n = len(critic[0]) // 2, critic[0][0].shape[0]
-    target_of = lambda q_next: soft_target(spec.reward_scale * reward, discount,
-                                           aggregate(q_next, spec.aggregation), next_log_prob, alpha)
+    target_of = lambda q_next: _td_target(spec, spec.reward_scale * reward, discount, q_next, next_log_prob, alpha)
     x_q, x_pi = torch.cat([x_critic, action], -1), torch.cat([x_critic, a[:b]], -1)
     x_next = torch.cat([x_target_next, a[b:]], -1)
     if spec.actor_update == "simultaneous":
         wt = cast(target)
-        y = target_of(mlp_forward(spec.activation, x_next, wt[:n_c], wt[n_c:])[0].squeeze(-1))
+        y = target_of(_critic_output(spec, mlp_forward(spec.activation, x_next, wt[:n_c], wt[n_c:])[0]))
         # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
         wc = cast(critic[0])
         q_both, saved_c = mlp_forward(spec.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
-        q_both = q_both.squeeze(-1)
+        q_both = _critic_output(spec, q_both)
         q, q_pi = q_both[:, :b], q_both[:, b:]
-        grad_q = torch.cat([(q - y) / b, aggregate_weights(q_pi, spec.aggregation) / -b], 1).unsqueeze(-1)
+        grad_q = torch.cat([_critic_grad(spec, q, y), _policy_grad(spec, q_pi)], 1)
         dxc, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         grad_action = dxc[b:, -n_act:]
@@ -119,19 +151,22 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
         w_both = [torch.cat([o, t]) for o, t in zip(cast(critic[0]), cast(target))]
         x_both = torch.cat([x_q.expand(n, *x_q.shape), x_next.expand(n, *x_next.shape)])
         out, saved = mlp_forward(spec.activation, x_both, w_both[:n_c], w_both[n_c:])
-        out = out.squeeze(-1)
+        out = _critic_output(spec, out)
         q, y = out[:n], target_of(out[n:])
         _, dwc, dbc = mlp_backward(spec.activation, [t[:n] for t in saved], [w[:n] for w in w_both[:n_c]],
-                                   ((q - y) / b).unsqueeze(-1))
+                                   _critic_grad(spec, q, y))
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         # Then Q(s, a~) on the stepped critics.
         wc = cast(critic[0])
         q_pi, saved_pi = mlp_forward(spec.activation, x_pi, wc[:n_c], wc[n_c:])
-        q_pi = q_pi.squeeze(-1)
-        grad_pi = (aggregate_weights(q_pi, spec.aggregation) / -b).unsqueeze(-1)
-        dxc, _, _ = mlp_backward(spec.activation, saved_pi, wc[:n_c], grad_pi, need_x=True, need_w=False)
+        q_pi = _critic_output(spec, q_pi)
+        dxc, _, _ = mlp_backward(spec.activation, saved_pi, wc[:n_c], _policy_grad(spec, q_pi), need_x=True,
+                                 need_w=False)
         grad_action = dxc[:, -n_act:]
-    metrics = {"loss_q": critic_loss(q, y), "loss_pi": actor_loss(log_prob, aggregate(q_pi, spec.aggregation), alpha),
+    quantile = spec.drop_quantiles is not None
+    metrics = {"loss_q": quantile_critic_loss(q, y) if quantile else critic_loss(q, y),
+               "loss_pi": actor_loss(log_prob, mean_quantile(q_pi) if quantile else aggregate(q_pi, spec.aggregation),
+                                     alpha),
                "alpha": alpha, "q": q.mean(), "entropy": -log_prob.mean()}
 
     # Actor backward, rows :B: through tanh, the reparameterisation, the log-prob and the clamp.
@@ -144,8 +179,8 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
     _, dwa, dba = mlp_backward(spec.activation, saved_a, wa[:n_a], torch.cat([grad_u, grad_log_std], -1), rows=b)
     adam_(actor[0], dwa + dba, *actor[1:], *lr_a)
     if spec.learn_alpha:
-        metrics["loss_alpha"] = alpha_loss(log_alpha, log_prob, spec.target_entropy)
-        adam_([log_alpha], [-(log_prob + spec.target_entropy).mean()], *([t] for t in alpha_state[1:]), *lr_alpha)
+        metrics["loss_alpha"] = alpha_loss(log_alpha, log_prob, target_entropy)
+        adam_([log_alpha], [-(log_prob + target_entropy).mean()], *([t] for t in alpha_state[1:]), *lr_alpha)
     polyak_(target, critic[0], spec.tau)
     return metrics
 
@@ -163,13 +198,17 @@ class HandWrittenSACUpdate(HandWritten):
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
-        alpha_hyper = adam_hyper(sac.alpha_opt) if sac.alpha_opt is not None else None
+        alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
         self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                              sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
-                             cfg.tau, sac.target_entropy, sac.alpha_opt is not None,
-                             (adam_hyper(sac.actor_opt), adam_hyper(sac.critic_opt), alpha_hyper))
+                             cfg.tau, sac.alpha_opt is not None,
+                             (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper),
+                             cfg.top_quantiles_to_drop if cfg.critic == "quantile" else None)
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update")
         self.steps = (self.step,)
+        lr = lambda opt: opt.param_groups[0]["lr"] if opt is not None else 0.0
+        self.scheduled = ScheduledInputs(lambda: (lr(sac.actor_opt), lr(sac.critic_opt), lr(sac.alpha_opt),
+                                                  sac.target_entropy), sac.log_alpha.device)
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
         sac = self.sac
@@ -180,7 +219,7 @@ class HandWrittenSACUpdate(HandWritten):
         args = ((actor, *adam_tensors(sac.actor_opt, actor)), (critic, *adam_tensors(sac.critic_opt, critic)),
                 target, alpha_state, sac.actor.encoder(batch.obs), sac.actor.encoder(batch.next_obs),
                 sac.critic.encoder(batch.obs), sac.critic_target.encoder(batch.next_obs), batch.action,
-                batch.reward, batch.discount, eps)
+                batch.reward, batch.discount, eps, self.scheduled())
         with torch.no_grad():
             metrics = self.step(*args)
         # Compiled kernels write the tensors without bumping their version counters, which the fused MLPs'

@@ -18,7 +18,7 @@ from functools import partial
 
 import torch
 
-from softac.fast.adam import adam_, adam_hyper, adam_tensors
+from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors
 from softac.fast.compiled import CompiledStep
 from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten, fused_nets_fit
@@ -37,7 +37,7 @@ class TD3Spec:
     tau: float
     target_noise: float
     target_noise_clip: float
-    adam: tuple  # (lr, beta1, beta2, eps, weight_decay) of the actor's and the critics' optimizers
+    adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's and the critics' optimizers
 
 
 def _cast(spec: TD3Spec, ts):
@@ -45,11 +45,12 @@ def _cast(spec: TD3Spec, ts):
 
 
 def td3_critic_step(spec: TD3Spec, critic, critic_target, actor_target, x_actor_next, x_critic, x_target_next,
-                    action, reward, discount, noise) -> dict[str, torch.Tensor]:
+                    action, reward, discount, noise, lr) -> dict[str, torch.Tensor]:
     """The critics' step toward y = r + gamma (1 - d) agg_i Q_targ,i(s', clip(mu_targ(s') + clip(eps))).
 
     ``critic``: ``(masters, exp_avgs, exp_avg_sqs, steps)``; ``critic_target`` / ``actor_target``: masters
-    (weights then biases, fp32); ``noise``: N(0, 1) draws ``[B, A]`` for the smoothing (None without it)."""
+    (weights then biases, fp32); ``noise``: N(0, 1) draws ``[B, A]`` for the smoothing (None without it); ``lr``: the
+    critics' learning rate, a 0-dim tensor (an input, so that a schedule compiles nothing again)."""
     b = action.shape[0]
     wat = _cast(spec, actor_target)
     n_a = len(wat) // 2
@@ -68,14 +69,15 @@ def td3_critic_step(spec: TD3Spec, critic, critic_target, actor_target, x_actor_
     y = clipped_double_q_target(reward, discount, aggregate(out[n:], spec.aggregation))
     _, dwc, dbc = mlp_backward(spec.activation, [t[:n] for t in saved], [w[:n] for w in w_both[:n_c]],
                                ((q - y) / b).unsqueeze(-1))
-    adam_(critic[0], dwc + dbc, *critic[1:], *spec.adam[1])
+    adam_(critic[0], dwc + dbc, *critic[1:], lr, *spec.adam[1])
     return {"loss_q": critic_loss(q, y), "q": q.mean()}
 
 
-def td3_actor_step(spec: TD3Spec, actor, critic, actor_target, critic_target, x_actor, x_critic) -> torch.Tensor:
+def td3_actor_step(spec: TD3Spec, actor, critic, actor_target, critic_target, x_actor, x_critic, lr) -> torch.Tensor:
     """The actor's step up Q_1(s, mu(s)) (the stepped critics, frozen), then the Polyak step of both targets.
 
-    ``actor``: ``(masters, exp_avgs, exp_avg_sqs, steps)``; ``critic`` and the targets: masters. Returns J_mu."""
+    ``actor``: ``(masters, exp_avgs, exp_avg_sqs, steps)``; ``critic`` and the targets: masters; ``lr``: the actor's
+    learning rate (a 0-dim tensor). Returns J_mu."""
     b = x_actor.shape[0]
     wa = _cast(spec, actor[0])
     n_a = len(wa) // 2
@@ -89,7 +91,7 @@ def td3_actor_step(spec: TD3Spec, actor, critic, actor_target, critic_target, x_
     dxc, _, _ = mlp_backward(spec.activation, saved_pi, w1[:n_c], grad_q, need_x=True, need_w=False)
     grad_f = dxc[:, -spec.n_act:] * (1.0 - mu * mu)
     _, dwa, dba = mlp_backward(spec.activation, saved_a, wa[:n_a], grad_f)
-    adam_(actor[0], dwa + dba, *actor[1:], *spec.adam[0])
+    adam_(actor[0], dwa + dba, *actor[1:], lr, *spec.adam[0])
     polyak_([*actor_target, *critic_target], [*actor[0], *critic], spec.tau)
     return loss_pi
 
@@ -107,11 +109,13 @@ class HandWrittenTD3Update(HandWritten):
         self.td3 = td3
         self.spec = TD3Spec(cfg.activation, cfg.aggregation, td3.actor.fused.weights[-1].shape[0], td3.actor.fused.dtype,
                             cfg.tau, cfg.target_noise, cfg.target_noise_clip,
-                            (adam_hyper(td3.actor_opt), adam_hyper(td3.critic_opt)))
+                            (adam_constants(td3.actor_opt), adam_constants(td3.critic_opt)))
         name = "DDPG" if (cfg.n_critics, cfg.policy_delay, cfg.target_noise) == (1, 1, 0.0) else "TD3"
         self._critic_step = CompiledStep(partial(td3_critic_step, self.spec), f"{name} critic step")
         self._actor_step = CompiledStep(partial(td3_actor_step, self.spec), f"{name} actor step")
         self.steps = (self._critic_step, self._actor_step)
+        self.scheduled = ScheduledInputs(lambda: (td3.actor_opt.param_groups[0]["lr"],
+                                                  td3.critic_opt.param_groups[0]["lr"]), td3.device)
 
     def __call__(self, batch, actor_step: bool) -> dict[str, torch.Tensor]:
         """The critics' step; with ``actor_step`` then the actor's and the targets' Polyak step (``loss_pi``)."""
@@ -130,7 +134,7 @@ class HandWrittenTD3Update(HandWritten):
                                         td3.critic_target.fused._masters, td3.actor_target.fused._masters,
                                         td3.actor_target.encoder(batch.next_obs), td3.critic.encoder(batch.obs),
                                         td3.critic_target.encoder(batch.next_obs), batch.action, batch.reward,
-                                        batch.discount, noise)
+                                        batch.discount, noise, self.scheduled()[1])
         # (compiled kernels do not bump version counters, which the fused MLPs' low-precision copies read)
         torch.autograd.graph.increment_version(critic)
         return metrics
@@ -141,6 +145,7 @@ class HandWrittenTD3Update(HandWritten):
         targets = [td3.actor_target.fused._masters, td3.critic_target.fused._masters]
         with torch.no_grad():
             loss_pi = self._actor_step((actor, *adam_tensors(td3.actor_opt, actor)), critic, *targets,
-                                       td3.actor.encoder(batch.obs), td3.critic.encoder(batch.obs))
+                                       td3.actor.encoder(batch.obs), td3.critic.encoder(batch.obs),
+                                       self.scheduled()[0])
         torch.autograd.graph.increment_version(actor + targets[0] + targets[1])
         return loss_pi

@@ -46,19 +46,29 @@ def soft_target(reward: torch.Tensor, discount: torch.Tensor, next_q: torch.Tens
     return reward + discount * (next_q - alpha * next_log_prob)
 
 
-def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """J_Q = sum_i E[ 1/2 (Q_i(s, a) - y)^2 ]   (eq. 5);  ``q: [N, B]``, ``y: [B]``."""
-    return 0.5 * (q - y).pow(2).mean(-1).sum()
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """E over the last axis, counting only the steps with ``mask`` 1 (a window's padding and burn-in carry no
+    loss; ``mask: [B]``); ``mask`` None: the plain mean."""
+    if mask is None:
+        return x.mean(-1)
+    return (x * mask).sum(-1) / mask.sum().clamp(min=1.0)
 
 
-def actor_loss(log_prob: torch.Tensor, q_pi: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+def critic_loss(q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """J_Q = sum_i E[ 1/2 (Q_i(s, a) - y)^2 ]   (eq. 5);  ``q: [N, B]``, ``y: [B]``, ``mask: [B]`` (see masked_mean)."""
+    return masked_mean(0.5 * (q - y).pow(2), mask).sum()
+
+
+def actor_loss(log_prob: torch.Tensor, q_pi: torch.Tensor, alpha: torch.Tensor,
+               mask: torch.Tensor | None = None) -> torch.Tensor:
     """J_pi = E_s[ alpha log pi(a~|s) - Q(s, a~) ],  a~ reparameterised   (eq. 7)."""
-    return (alpha * log_prob - q_pi).mean()
+    return masked_mean(alpha * log_prob - q_pi, mask)
 
 
-def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float,
+               mask: torch.Tensor | None = None) -> torch.Tensor:
     """J(alpha) = E[ -alpha (log pi(a|s) + H_bar) ], taken on log alpha   (eq. 18)."""
-    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+    return -masked_mean(log_alpha * (log_prob.detach() + target_entropy), mask)
 
 
 @torch.no_grad()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from softac.losses.sac import squashed_gaussian_log_prob
@@ -111,43 +112,64 @@ class EnsembleLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class EnsembleLayerNorm(nn.Module):
+    """LayerNorm over the features of each of N members, with each member's own gain and bias: ``[N, B, F]``."""
+
+    def __init__(self, n: int, features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(n, 1, features))
+        self.bias = nn.Parameter(torch.zeros(n, 1, features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.layer_norm(x, x.shape[-1:]) * self.weight + self.bias
+
+
 class QEnsemble(nn.Module):
-    """Q_i(s, a) for i = 1..N, all members in one batched MLP; returns ``q: [N, B]``."""
+    """Q_i(s, a) for i = 1..N, all members in one batched MLP; returns ``q: [N, B]``, or with ``n_quantiles`` M
+    the quantiles of each member's return distribution (TQC), ``[N, B, M]``. ``layer_norm``: LayerNorm after
+    each hidden linear layer, before its activation (DroQ's placement)."""
 
     def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], n_critics: int = 2,
-                 activation: str = "relu"):
+                 activation: str = "relu", n_quantiles: int | None = None, layer_norm: bool = False):
         super().__init__()
         self.encoder = encoder
-        sizes = [encoder.out_dim + action_dim, *hidden, 1]
+        sizes = [encoder.out_dim + action_dim, *hidden, n_quantiles or 1]
         layers: list[nn.Module] = []
         for j, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             layers.append(EnsembleLinear(n_critics, a, b))
             if j < len(sizes) - 2:
+                if layer_norm:
+                    layers.append(EnsembleLayerNorm(n_critics, b))
                 layers.append(ACTIVATIONS[activation]())
         self.net = nn.Sequential(*layers)
-        self.n_critics = n_critics
+        self.n_critics, self.n_quantiles, self.layer_norm = n_critics, n_quantiles, layer_norm
         self.activation = activation
         self.fused: FusedMLP | None = None
 
+    def _out(self, out: torch.Tensor) -> torch.Tensor:
+        """The net's ``[N, B, outputs]`` as Q ``[N, B]`` or as quantiles ``[N, B, M]``."""
+        return out if self.n_quantiles else out.squeeze(-1)
+
     def use_fused(self, dtype: torch.dtype | None) -> "QEnsemble":
-        """Run the N member MLPs as one fused node with matmuls in ``dtype`` (None: the plain modules)."""
+        """Run the N member MLPs as one fused node with matmuls in ``dtype`` (None: the plain modules). The fused
+        kernels have no layer norm: critics with one keep the plain modules (and the autograd update)."""
         linears = [m for m in self.net if isinstance(m, EnsembleLinear)]
-        self.fused = None if dtype is None else FusedMLP([m.weight for m in linears], [m.bias for m in linears],
-                                                         self.activation, dtype)
+        self.fused = None if dtype is None or self.layer_norm else FusedMLP(
+            [m.weight for m in linears], [m.bias for m in linears], self.activation, dtype)
         return self
 
     def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
                 features: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
-        """``q: [N, B]`` (``features``: leaves of ``obs`` already encoded by the critics' encoders, see
-        ``LeafEncoder.forward``)."""
+        """``q: [N, B]`` or quantiles ``[N, B, M]`` (``features``: leaves of ``obs`` already encoded by the critics'
+        encoders, see ``LeafEncoder.forward``)."""
         x = torch.cat([self.encoder(obs, features), action], dim=-1)
         if self.fused is not None:
-            return self.fused(x).squeeze(-1)
-        return self.net(x).squeeze(-1).float()
+            return self._out(self.fused(x))
+        return self._out(self.net(x).float())
 
     def q_and_policy_q(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
                        policy_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``Q(s, a)`` and ``Q(s, a~)`` on the same weights, each ``[N, B]``.
+        """``Q(s, a)`` and ``Q(s, a~)`` on the same weights, each ``[N, B]`` (quantiles: ``[N, B, M]``).
 
         ``Q(s, a)`` trains the critic (gradients reach its weights); ``Q(s, a~)`` is for the actor's loss:
         gradients reach ``a~`` only, as if the critic were frozen. On the fused path both are one pass over
@@ -156,10 +178,10 @@ class QEnsemble(nn.Module):
         """
         features = self.encoder(obs)
         if self.fused is None:
-            q = self.net(torch.cat([features, action], dim=-1)).squeeze(-1).float()
+            q = self._out(self.net(torch.cat([features, action], dim=-1)).float())
             with frozen(self):
-                q_pi = self.net(torch.cat([features.detach(), policy_action], dim=-1)).squeeze(-1).float()
+                q_pi = self._out(self.net(torch.cat([features.detach(), policy_action], dim=-1)).float())
             return q, q_pi
         x = torch.cat([torch.cat([features, action], dim=-1), torch.cat([features.detach(), policy_action], dim=-1)])
-        q_both = self.fused(x, weight_grad_rows=action.shape[0]).squeeze(-1)
+        q_both = self._out(self.fused(x, weight_grad_rows=action.shape[0]))
         return q_both[:, :action.shape[0]], q_both[:, action.shape[0]:]

@@ -51,6 +51,25 @@ def _classes(kind: str):
     return (ViTConfig, ViTModel) if kind == "vit" else (Dinov2Config, Dinov2Model)
 
 
+def new_backbone(arch: str, **config_changes) -> tuple[nn.Module, str]:
+    """``(model, kind)``: a freshly initialised ``arch`` backbone (torch's global RNG draws its weights), its
+    Hugging Face config changed by ``config_changes`` (e.g. ``image_size``, the size its position embeddings are)."""
+    if arch not in ARCHS:
+        raise ViTWeightsError(f"vit_arch: unknown backbone {arch!r}; valid: {', '.join(ARCHS)}")
+    kind, shape = ARCHS[arch]
+    Config, Model = _classes(kind)
+    config = Config(**{**shape, **config_changes})
+    return (Model(config, add_pooling_layer=False) if kind == "vit" else Model(config)), kind
+
+
+def normalise(x: torch.Tensor) -> torch.Tensor:
+    """Grey pixels in [0, 1], ``[B, 1, h, w]`` -> the RGB input DINO's backbones were trained on: the grey channel
+    three times, standardised with ImageNet's mean and std (pretraining here feeds its crops the same way)."""
+    mean = torch.tensor(IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    return (x.expand(-1, 3, -1, -1) - mean) / std
+
+
 def _where(arch: str, fallback: bool = True) -> str:
     hub = HUB_NAMES.get(arch, "facebook/dino-vits16")
     return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory and set "
@@ -63,7 +82,6 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
         raise ViTWeightsError(f"vit_arch: unknown backbone {arch!r}; valid: {', '.join(ARCHS)}")
     kind, shape = ARCHS[arch]
     if path is None:
-        Config, Model = _classes(kind)
         if not quiet and arch not in _WARNED:
             _WARNED.add(arch)  # once per process, not once per env
             print(f"softac: no vit_path given, using a RANDOMLY INITIALISED {arch} backbone "
@@ -72,7 +90,7 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
         # must all see the same features, and none of them may move the caller's random streams.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(RANDOM_INIT_SEED)
-            model = Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape))
+            model, _ = new_backbone(arch)
         return model, kind, False
     p = Path(path).expanduser()
     if p.is_dir():
@@ -96,8 +114,7 @@ def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = Fal
                                   f"{len(info.get('mismatched_keys', []))} mismatched tensors): {_where(arch)}")
         return model, model_type, True
     if p.is_file():
-        Config, Model = _classes(kind)
-        model = Model(Config(**shape), add_pooling_layer=False) if kind == "vit" else Model(Config(**shape))
+        model, _ = new_backbone(arch)
         try:
             if p.suffix == ".safetensors":
                 from safetensors.torch import load_file
@@ -207,13 +224,16 @@ class FrozenViT(nn.Module):
         return F.layer_norm(torch.cat([cls_token, pooled], dim=1).float(), (self.dim,), eps=TOKEN_EPS)
 
     @torch.no_grad()
-    def attention(self, frames: torch.Tensor) -> torch.Tensor:
-        """The last block's CLS-to-patch attention, averaged over heads: ``[B, grid, grid]`` (DINO's maps)."""
+    def attention(self, frames: torch.Tensor, heads: bool = False) -> torch.Tensor:
+        """The last block's CLS-to-patch attention, averaged over heads: ``[B, grid, grid]`` (DINO's maps);
+        ``heads``: each head's, ``[B, heads, grid, grid]`` (DINO's figures show them one by one)."""
         if getattr(self.backbone.config, "_attn_implementation", None) != "eager":
             self.backbone.set_attn_implementation("eager")
         out, grid = self._run(frames, output_attentions=True)
-        att = out.attentions[-1][:, :, 0, -grid * grid:].float().mean(1)
-        return att.reshape(len(frames), grid, grid)
+        att = out.attentions[-1][:, :, 0, -grid * grid:].float()  # [B, heads, grid^2]
+        att = att if heads else att.mean(1, keepdim=True)
+        att = att.reshape(len(frames), att.shape[1], grid, grid)
+        return att if heads else att[:, 0]
 
 
 class FeatureHead(nn.Module):

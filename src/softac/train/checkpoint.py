@@ -11,6 +11,10 @@ import torch
 from softac.store import atomic_write
 
 CHECKPOINT = "checkpoint.pt"
+# The best policy a run passed through (SB3's EvalCallback ``best_model``): the policy alone, with the step and the
+# figures of the evaluation that picked it; BEST_EVAL has those figures as YAML for tables that read runs without torch.
+BEST = "best.pt"
+BEST_EVAL = "best_eval.yaml"
 FORMAT = 1
 # What every reader of a checkpoint needs (eval, export, video: the config, the learner and its step), and what
 # a resumed run needs besides; a file without them is refused in one line naming what is missing.
@@ -35,6 +39,21 @@ def find_checkpoint(run_or_file: str | Path) -> Path:
     if not p.exists():
         raise CheckpointError(f"no checkpoint at {p}: give a run directory holding {CHECKPOINT}, or the file itself")
     return p
+
+
+def find_best(run_dir: str | Path) -> Path:
+    """``RUN/best.pt``; one line saying what the run holds instead where it has none."""
+    p = Path(run_dir)
+    if not p.is_dir():
+        what = "a file" if p.exists() else "not there"
+        raise CheckpointError(f"--best takes a run directory, and {p} is {what}; give the run directory holding {BEST}")
+    best = p / BEST
+    if not best.is_file():
+        held = [name for name in (CHECKPOINT,) if (p / name).is_file()]
+        raise CheckpointError(f"{p} holds no {BEST} (a run writes it at each evaluation that beats its best so far); "
+                              f"it holds {', '.join(held) or 'no checkpoint either'}"
+                              f"{': drop --best to use its final policy' if held else ''}")
+    return best
 
 
 def load_checkpoint(run_or_file: str | Path, device="cpu", need: tuple[str, ...] = POLICY_KEYS) -> dict:

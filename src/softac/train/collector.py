@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -24,6 +24,16 @@ class Episode:
     ret: float
     length: int
     success: bool | None
+    reward_terms: dict[str, float] = field(default_factory=dict)
+    """Each term's sum over the episode, for a task whose reward is a sum of named terms (:mod:`softac.envs.spec`)."""
+
+
+def _episode_terms(final_info: dict, i: int) -> dict[str, float]:
+    """Env ``i``'s per-episode reward-term sums from a vector env's ``final_info`` (empty where it reports none)."""
+    sums = final_info.get("episode_reward_terms")
+    if sums is None or not final_info.get("_episode_reward_terms", [True] * (i + 1))[i]:
+        return {}
+    return {k: float(v[i]) for k, v in sums.items() if not k.startswith("_")}
 
 
 class Collector:
@@ -84,7 +94,8 @@ class Collector:
             final_info = info.get("final_info", {})
             success = final_info.get("is_success")
             success = bool(success[i]) if success is not None and final_info.get("_is_success", [True] * self.n)[i] else None
-            finished.append(Episode(float(self.ep_return[i]), int(self.ep_length[i]), success))
+            finished.append(Episode(float(self.ep_return[i]), int(self.ep_length[i]), success,
+                                    _episode_terms(final_info, i)))
             self.ep_return[i] = 0
             self.ep_length[i] = 0
         self.obs = obs

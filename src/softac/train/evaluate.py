@@ -8,10 +8,21 @@ import numpy as np
 import torch
 
 from softac.algos.common import obs_to_tensor
-from softac.config import EnvConfig
+from softac.config import SELECTION_SEED, TEST_SEED, EnvConfig
 from softac.envs import make_env
-from softac.envs.spec import EpisodeMetric, probe
+from softac.envs.spec import SUCCESS, EpisodeMetric, probe
 from softac.envs.tasks import LEGACY_METRICS, metric_text
+
+
+def selection_seeds(run_seed: int, episodes: int) -> range:
+    """The episode seeds of the evaluations during training, which pick ``best.pt``: 1,000,000 + run.seed + k. The
+    config keeps them below 10,000,000 (``run.eval_episodes``), so they never meet the final test's."""
+    return range(SELECTION_SEED + run_seed, SELECTION_SEED + run_seed + episodes)
+
+
+def final_test_seeds(episodes: int, first: int = TEST_SEED) -> range:
+    """The episode seeds of a final test (``softac eval``): ``first`` + k, from 10,000,000 unless told otherwise."""
+    return range(first, first + episodes)
 
 
 def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", deterministic: bool = True,
@@ -26,13 +37,16 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     """
     scored = dataclasses.replace(env_cfg, bipedal=dataclasses.replace(env_cfg.bipedal, refined_reward=False))
     env = make_env(scored, factory=factory)
-    returns, lengths = [], []
+    returns, lengths, succeeded = [], [], []  # succeeded: the returns of the episodes that report success
     metrics = probe(env, env_cfg.id).metrics if metrics is None else tuple(metrics)
     at_end = [(m, []) for m in metrics]
     device = torch.device(device)
+    recurrent = getattr(actor, "recurrent", False)  # a recurrent actor carries its memory between steps
     try:
         for ep in range(episodes):
             obs, _ = env.reset(seed=seed + ep)
+            if recurrent:
+                actor.reset_memory()
             total, n, done, info = 0.0, 0, False, {}
             while not done:
                 batch = obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, device)
@@ -43,6 +57,8 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
 
                     raise nonfinite_action(actor, f"evaluation episode {ep} (seed {seed + ep}), step {n}")
                 obs, reward, terminated, truncated, info = env.step(action)
+                if recurrent:
+                    actor.observe_reward([float(reward)])
                 total += float(reward)
                 n += 1
                 done = terminated or truncated
@@ -51,13 +67,19 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
             for m, values in at_end:
                 if m.info_key in info:
                     values.append(float(info[m.info_key]))
+            if SUCCESS in metrics and info.get(SUCCESS.info_key):
+                succeeded.append(total)
     finally:
+        if recurrent:
+            actor.reset_memory()  # whoever acts with this actor next starts from an episode's start
         env.close()
     r = np.asarray(returns)
     out = {"return_mean": float(r.mean()), "return_std": float(r.std()), "return_min": float(r.min()),
            "return_max": float(r.max()), "length_mean": float(np.mean(lengths)), "episodes": episodes,
            "returns": returns, "lengths": lengths}
     out.update({m.name: float(np.mean(values)) for m, values in at_end if values})
+    if succeeded:  # report 003's other test figure: the mean return of the successful episodes
+        out["success_return_mean"] = float(np.mean(succeeded))
     out["metrics"] = metrics
     return out
 
@@ -69,4 +91,6 @@ def format_eval(res: dict) -> str:
     for m in res.get("metrics", LEGACY_METRICS):
         if m.name in res:
             line += f", {metric_text(m)} " + (f"{100 * res[m.name]:.0f}%" if m.percent else f"{res[m.name]:.1f}")
+    if "success_return_mean" in res:
+        line += f", mean return of the successful episodes {res['success_return_mean']:.1f}"
     return line

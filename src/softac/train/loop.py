@@ -26,15 +26,18 @@ from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
 from softac.buffers import make_replay
 from softac.callbacks import as_callback
-from softac.config import Config, ConfigError, apply_overrides, flatten, from_dict, save_yaml, to_dict
+from softac.config import (SELECTION_SEED, Config, ConfigError, apply_overrides, flatten, from_dict, save_yaml,
+                           to_dict)
 from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
 from softac.envs.make import EnvFactory, env_factory, env_spec
-from softac.log import Progress, RunLogger
+from softac.log import Progress, RunLogger, term_columns
 from softac.store import LOCK, TMP, RunLock, WriteError, atomic_write, check_not_in_use
-from softac.train.checkpoint import CHECKPOINT, RESUME_KEYS, CheckpointError, load_checkpoint, save_checkpoint
+from softac.schedules import progress as schedule_progress
+from softac.train.checkpoint import (BEST, BEST_EVAL, CHECKPOINT, POLICY_KEYS, RESUME_KEYS, CheckpointError,
+                                     load_checkpoint, save_checkpoint)
 from softac.train.collector import Collector, Episode
-from softac.train.evaluate import evaluate, format_eval
+from softac.train.evaluate import evaluate, format_eval, selection_seeds
 from softac.video import TrainingVideos
 
 # Keys a resumed run may change: how long it runs, how it reports and checkpoints, and whether its update is
@@ -42,12 +45,12 @@ from softac.video import TrainingVideos
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
                      "run.log_every", "run.flush_denormal", "description", "buffer.save_with_checkpoint",
                      "algo.compile", "run.threads", "env.imports"}
-EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training episodes
+EVAL_SEED_OFFSET = SELECTION_SEED  # evaluation episodes never share seeds with training episodes, nor the test's
 
 
 # The files a run writes; a directory holding none of SIGNATURE is not a softac run, and --force refuses it.
 SIGNATURE = ("config.yaml", CHECKPOINT, "train.csv")
-RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt")
+RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt", BEST, BEST_EVAL)
 
 
 class NonFiniteLoss(RuntimeError):
@@ -261,6 +264,7 @@ class Trainer:
         self.step, self.updates, self.elapsed = 0, 0, 0.0
         self.updates_from = 0  # no updates before this env step (besides learning_starts)
         self.evals: list[tuple[int, float]] = []
+        self.best: dict | None = None  # the figures of the evaluation that wrote RUN/best.pt (None: none yet)
         self.loss_sum = torch.zeros((), device=self.device)  # non-finite once any loss was; checked without syncs
         self.last_checkpoint: int | None = None  # the step of the last checkpoint written or resumed from
         # What the next train.csv row averages and reports: the episodes since the last row and the latest
@@ -277,7 +281,8 @@ class Trainer:
         b = cfg.buffer
         self.buffer = make_replay(self.spec, b.capacity, cfg.algo.gamma, cfg.algo.batch_size, self.device,
                                   cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
-                                  read_keys(self.algo)) if self.off_policy else None
+                                  read_keys(self.algo), getattr(self.algo, "replay_sequences", None)
+                                  ) if self.off_policy else None
 
     # -- state
     def state_dict(self) -> dict:
@@ -287,7 +292,7 @@ class Trainer:
                 "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
                 "videos": self.videos.state_dict() if self.videos else None,
                 "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state},
-                "log": {"episodes": [[e.ret, e.length] for e in self._recent],
+                "log": {"episodes": [[e.ret, e.length, e.reward_terms] for e in self._recent],
                         "metrics": {k: float(v) for k, v in self._row_metrics.items()}}}
 
     def load_state_dict(self, state: dict) -> None:
@@ -308,7 +313,8 @@ class Trainer:
         if self.videos and state.get("videos"):
             self.videos.load_state_dict(state["videos"])
         pending = state.get("log") or {}  # absent from checkpoints written before it was kept
-        self._recent = [Episode(ret, length, None) for ret, length in pending.get("episodes", [])]
+        self._recent = [Episode(e[0], e[1], None, dict(e[2]) if len(e) > 2 else {})
+                        for e in pending.get("episodes", [])]
         self._row_metrics = dict(pending.get("metrics", {}))
 
     def checkpoint(self) -> Path:
@@ -340,11 +346,27 @@ class Trainer:
             raise NonFiniteLoss(f"a loss became NaN or inf before step {self.step}; stopped, the last good "
                                 f"checkpoint in {self.run_dir} is kept (try a lower learning rate or reward scale)")
 
+    def keep_best(self, res: dict) -> bool:
+        """Where evaluation ``res`` beats the best so far, write ``RUN/best.pt`` (atomically: the policy's weights
+        with the step and the evaluation's figures, no critic, replay or optimiser) and ``RUN/best_eval.yaml``;
+        returns whether it did. A tie keeps the earlier policy."""
+        if self.best is not None and not res["return_mean"] > self.best["return_mean"]:
+            return False
+        seeds = selection_seeds(self.cfg.run.seed, res["episodes"])
+        figures = {"step": self.step, **{k: v for k, v in res.items() if type(v) in (int, float)},
+                   "seeds": [seeds.start, seeds.stop - 1]}
+        save_checkpoint({"config": to_dict(self.cfg), "env_spec": self.spec.to_state(), "step": self.step,
+                         "algo": {"actor": self.algo.actor.state_dict()}, "policy_only": True, "eval": figures},
+                        self.run_dir / BEST)
+        write_best_eval(figures, self.run_dir)
+        self.best = figures
+        return True
+
     # -- the loop
     def evaluate(self, episodes: int | None = None) -> dict:
-        return evaluate(self.algo.actor, self.cfg.env, episodes or self.cfg.run.eval_episodes,
-                        self.cfg.run.seed + EVAL_SEED_OFFSET, self.device, factory=self.factory,
-                        metrics=self.spec.metrics)
+        episodes = episodes or self.cfg.run.eval_episodes
+        return evaluate(self.algo.actor, self.cfg.env, episodes, selection_seeds(self.cfg.run.seed, episodes).start,
+                        self.device, factory=self.factory, metrics=self.spec.metrics)
 
     def _update_due(self, step: int, learning_starts: int) -> bool:
         """Off-policy learners update every ``update_every`` vector steps once ``learning_starts`` are in."""
@@ -378,12 +400,23 @@ class Trainer:
         updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
         observe = getattr(algo, "observe", None)
         beside = self.off_policy and cfg.env.step_beside_update
+        # Learning rates and exploration that move over the run: set from the step alone, once per env step.
+        schedules = getattr(algo, "schedules", None)
+        schedules = schedules if schedules is not None and schedules.active else None
+        reset_every = getattr(cfg.algo, "reset_every", 0)
         self._metrics = {}
         stop = _StopSignals()
         cb.on_training_start(self)
         try:
             stop.install()
             while self.step < total_steps and go_on:
+                if schedules is not None:
+                    schedules.at(schedule_progress(self.step, cfg.run.total_steps))
+                # algo.reset_every: the step before this one crossed a multiple of it. Resetting here, after its
+                # evaluation and checkpoint, evaluates and saves the trained nets, and a run resumed from that
+                # checkpoint resets at the same point; the final evaluation never sees freshly reset nets.
+                if reset_every and self.step and self.step // reset_every > (self.step - n) // reset_every:
+                    algo.reset_networks()
                 if self.step < learning_starts:
                     action = self.rng.uniform(-1.0, 1.0, (n, self.action_dim)).astype(np.float32)
                 else:
@@ -399,7 +432,8 @@ class Trainer:
                     if self.videos:
                         self.videos.episode_done(algo.actor)
                     log.log("episodes", self.step, {"return": ep.ret, "length": ep.length,
-                                                    **({"success": float(ep.success)} if ep.success is not None else {})})
+                                                    **({"success": float(ep.success)} if ep.success is not None else {}),
+                                                    **term_columns([ep])})
                     go_on = cb.on_episode_end(self, ep) is not False and go_on
                 if observe is not None:
                     observed = observe(self.collector.transition)
@@ -417,9 +451,12 @@ class Trainer:
                     self._check_finite()
                     self.elapsed = time.perf_counter() - t_start
                     row = {k: float(v) for k, v in metrics.items()}
+                    if schedules is not None:
+                        row.update(schedules.values)
                     if recent:
                         row["episode_return"] = float(np.mean([e.ret for e in recent]))
                         row["episode_length"] = float(np.mean([e.length for e in recent]))
+                        row.update(term_columns(recent, "episode_"))
                     row.update(time=self.elapsed, steps_per_s=(self.step - step_start)
                                / max(self.elapsed - elapsed_start, 1e-9))
                     log.log("train", self.step, row)
@@ -432,6 +469,7 @@ class Trainer:
                     # Every scalar figure the evaluation gives (success and crash rates where the task has them).
                     log.log("eval", self.step, {**{k: v for k, v in res.items() if isinstance(v, float)},
                                                 "time": self.elapsed})
+                    self.keep_best(res)
                     go_on = cb.on_eval(self, res) is not False and go_on
                 if crossed(cfg.run.checkpoint_every) or not go_on or stop.signum is not None:
                     self.elapsed = time.perf_counter() - t_start
@@ -572,6 +610,7 @@ class TrainingSession:
                     raise CheckpointError(f"{run_dir / CHECKPOINT} does not load into its run "
                                           f"({type(e).__name__}: {first})") from None
                 self.trainer.last_checkpoint = state["step"]
+                self.trainer.best = read_best(run_dir)  # a better best than the resumed run's evaluations stays
             elif force:
                 _clear_run_dir(run_dir)
             _remove_stale_tmp(run_dir)
@@ -637,6 +676,30 @@ def with_env_id(cfg: Config, factory: EnvFactory) -> Config:
     if env_id == cfg.env.id:
         return cfg
     return from_dict(apply_overrides(to_dict(cfg), [("env.id", env_id)]))
+
+
+def write_best_eval(figures: dict, run_dir: Path) -> None:
+    """``RUN/best_eval.yaml``: the figures of the evaluation that picked best.pt, for tables that read runs without
+    torch (written after best.pt, and again from it on resume)."""
+    import yaml
+
+    atomic_write(run_dir / BEST_EVAL, yaml.safe_dump(figures, sort_keys=False))
+
+
+def read_best(run_dir: Path) -> dict | None:
+    """The figures ``RUN/best.pt`` was written with, None where there is none. One that does not read is said in a
+    line and replaced at the next evaluation."""
+    if not (run_dir / BEST).is_file():
+        return None
+    try:
+        state = load_checkpoint(run_dir / BEST, need=POLICY_KEYS + ("eval",))
+        figures = dict(state["eval"])
+        float(figures["return_mean"])
+    except (CheckpointError, KeyError, TypeError, ValueError) as e:
+        print(f"{run_dir / BEST} does not read ({e}): the next evaluation writes a new one", flush=True)
+        return None
+    write_best_eval(figures, run_dir)
+    return figures
 
 
 def write_env_spec(spec, run_dir: Path) -> None:

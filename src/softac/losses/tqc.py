@@ -1,0 +1,65 @@
+"""TQC's equations as pure functions of tensors (Kuznetsov et al. 2020, "Controlling Overestimation Bias with
+Truncated Mixture of Continuous Distributional Quantile Critics", arXiv:2005.04269).
+
+Shapes: ``B`` batch, ``N`` critics, ``M`` quantiles per critic, ``K = N (M - d)`` target atoms kept (``d`` dropped per
+critic). Critic ``n`` outputs the quantiles theta_n^m(s, a) at the fractions tau_m = (2m - 1) / 2M, m = 1..M.
+``discount = gamma * (1 - terminated)``, as in :mod:`softac.losses.sac`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def quantile_fractions(m: int, device=None) -> torch.Tensor:
+    """tau_m = (2m - 1) / 2M, m = 1..M: the midpoints of M equal probability bins ``[M]``."""
+    return (torch.arange(m, device=device, dtype=torch.float32) + 0.5) / m
+
+
+def truncated_quantile_target(reward: torch.Tensor, discount: torch.Tensor, next_quantiles: torch.Tensor,
+                              next_log_prob: torch.Tensor, alpha: torch.Tensor, drop_per_critic: int) -> torch.Tensor:
+    """The target atoms y_i = r + gamma (1 - d) (z_(i)(s', a') - alpha log pi(a'|s')), i = 1..kN.
+
+    z_(i) are the N M quantiles theta_n^m(s', a') of the target critics pooled and sorted in ascending order; the
+    largest ``drop_per_critic`` x N are dropped (the truncation that controls overestimation), the
+    ``K = N (M - drop_per_critic)`` smallest kept.  ``next_quantiles: [N, B, M] -> [B, K]``
+    """
+    n, b, m = next_quantiles.shape
+    pooled = next_quantiles.permute(1, 0, 2).reshape(b, n * m)
+    kept = pooled.sort(-1).values[:, :n * (m - drop_per_critic)]
+    return reward.unsqueeze(-1) + discount.unsqueeze(-1) * (kept - alpha * next_log_prob.unsqueeze(-1))
+
+
+def quantile_huber(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """rho_tau(u) = |tau - 1{u < 0}| L(u), with the Huber loss L(u) = u^2 / 2 for |u| <= 1, |u| - 1/2 beyond
+    (QR-DQN's quantile Huber loss with kappa = 1, as TQC takes it); ``u = y - theta`` (target minus estimate),
+    ``tau`` broadcast to it."""
+    huber = torch.where(u.abs() <= 1.0, 0.5 * u * u, u.abs() - 0.5)
+    return (tau - (u < 0).to(u.dtype)).abs() * huber
+
+
+def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """J_Z = sum_n E_B[ 1/(K M) sum_{m=1}^M sum_{i=1}^K rho_{tau_m}(y_i - theta_n^m(s, a)) ]:
+    every online quantile of every critic against every target atom; each critic's loss is a mean over its M x K
+    pairs, the critics' losses summed (as SAC's ``critic_loss`` sums its critics' losses; sb3-contrib's TQC takes the
+    mean over critics too, 1/N of this).  ``quantiles: [N, B, M]``, ``target: [B, K]`` (no gradient)."""
+    tau = quantile_fractions(quantiles.shape[-1], quantiles.device).view(1, 1, -1, 1)
+    u = target.detach()[None, :, None, :] - quantiles.unsqueeze(-1)  # [N, B, M, K]
+    return quantile_huber(u, tau).mean((1, 2, 3)).sum()
+
+
+def quantile_critic_grad(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1), u_i = y_i - theta_n^m
+    (the Huber loss's derivative is u inside [-1, 1], its sign outside): ``quantile_critic_loss``'s gradient
+    written out, for the hand-written update.  ``[N, B, M]``"""
+    _, b, m = quantiles.shape
+    tau = quantile_fractions(m, quantiles.device).view(1, 1, -1, 1)
+    u = target[None, :, None, :] - quantiles.unsqueeze(-1)
+    weight = (tau - (u < 0).to(u.dtype)).abs()
+    return -(weight * u.clamp(-1.0, 1.0)).sum(-1) / (b * m * target.shape[-1])
+
+
+def mean_quantile(quantiles: torch.Tensor) -> torch.Tensor:
+    """Q(s, a) = 1/(N M) sum_n sum_m theta_n^m(s, a): what the actor maximises (every critic, no truncation)
+    ``[N, B, M] -> [B]``."""
+    return quantiles.mean((0, 2))
