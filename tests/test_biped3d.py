@@ -8,6 +8,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+import yaml
 
 from softac.cli import main
 from softac.config import ConfigError, load_config
@@ -215,6 +216,8 @@ def test_train_logs_each_term_per_episode_and_plots_them(tmp_path, monkeypatch, 
             "algo.learning_starts=150", "run.total_steps=200", "run.eval_every=200", "run.eval_episodes=1",
             "run.log_every=100", "run.checkpoint_every=100", "run.progress=false", "buffer.capacity=1000"]
     assert main(["train", "biped3d", *tiny, "--run-dir", str(run)]) == 0, capsys.readouterr().err
+    # Tables and plots that read runs without torch find the terms in the run's spec.
+    assert yaml.safe_load((run / "env_spec.yaml").read_text())["reward_terms"] == list(TERMS)
     with open(run / "episodes.csv") as f:
         episodes = list(csv.DictReader(f))
     assert len(episodes) == 4

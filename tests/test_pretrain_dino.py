@@ -100,7 +100,10 @@ def test_pretraining_lowers_the_loss_and_writes_weights_the_vit_loader_reads(fra
     from softac.nets.vit import FrozenViT
 
     out = tmp_path / "dino"
-    assert main(["pretrain", "dino", *TINY, "epochs=1", f"out_dir={out}", f"data.cache={frames_file}"]) == 0
+    # DINO's own head and temperature, under which the student's first steps fit the teacher quickly (the
+    # recipe's sharper teacher takes longer: the test above).
+    quick = ["use_bn_in_head=false", "teacher_temp=0.04", "warmup_teacher_temp=0.04"]
+    assert main(["pretrain", "dino", *TINY, *quick, "epochs=1", f"out_dir={out}", f"data.cache={frames_file}"]) == 0
     losses = _losses(out)
     assert len(losses) == 6  # 96 frames / 16 per step
     # Over a few steps the student fits the teacher's (centred, sharpened) targets before the centre catches up.
@@ -115,6 +118,32 @@ def test_pretraining_lowers_the_loss_and_writes_weights_the_vit_loader_reads(fra
     teacher = torch.load(out / "checkpoint.pt", weights_only=True)["teacher"]
     cls = teacher["backbone.embeddings.cls_token"]
     assert torch.equal(loaded.backbone.embeddings.cls_token.float(), cls)  # the teacher's backbone is what is kept
+
+
+def _rows(run_dir):
+    with open(run_dir / "pretrain.csv", newline="") as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def test_default_recipe_keeps_the_teacher_away_from_both_collapses(frames_file, tmp_path):
+    # 60 steps on 96 frames, the tiny ViT and a 64-prototype head, the recipe's defaults otherwise. A uniform
+    # teacher has entropy log 64 = 4.16 per frame; a teacher with every frame on one prototype has the entropy of
+    # the batch's mean distribution at 0. Without batch norm in the head the same run goes through the second
+    # collapse into the first (the trials on the racing frames did so with DINO's ImageNet settings).
+    small = ["arch=tiny", "batch_size=16", "out_dim=64", "hidden_dim=64", "bottleneck_dim=32", "threads=1",
+             "progress=false", "log_every=1", "epochs=10", f"data.cache={frames_file}"]
+    log_k = math.log(64)
+    assert main(["pretrain", "dino", *small, f"out_dir={tmp_path / 'recipe'}"]) == 0
+    last = _rows(tmp_path / "recipe")[-6:]
+    assert max(r["teacher_entropy"] for r in last) < log_k - 2.0  # each frame's target is sharp, not uniform
+    assert min(r["batch_entropy"] for r in last) > 2.0  # and the batch spreads over e^2 = 7+ prototypes
+    for r in last:
+        assert r["kl"] == pytest.approx(r["loss"] - r["teacher_entropy"], abs=1e-5)
+
+    assert main(["pretrain", "dino", *small, "use_bn_in_head=false", f"out_dir={tmp_path / 'no-bn'}"]) == 0
+    rows = _rows(tmp_path / "no-bn")
+    assert rows[0]["batch_entropy"] < 1.0  # first every frame on (nearly) one prototype
+    assert min(r["teacher_entropy"] for r in rows[-6:]) > log_k - 0.5  # then uniform
 
 
 def test_resumed_pretraining_gives_the_same_losses(frames_file, tmp_path, capsys):

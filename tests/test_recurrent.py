@@ -153,8 +153,9 @@ def _updated(algo, batch):
     return torch.cat([p.detach().flatten() for m in (algo.actor, algo.critic) for p in m.parameters()])
 
 
-def test_burn_in_and_padded_steps_carry_no_loss():
-    algo, buf = _algo_and_batch(burn_in=2)
+@pytest.mark.parametrize("critic", ["expected", "quantile"])
+def test_burn_in_and_padded_steps_carry_no_loss(critic):
+    algo, buf = _algo_and_batch(burn_in=2, critic=critic)
     batch = buf.windows_at(torch.tensor([0, 3, 5, 16, 40, 60]))
     w, length = batch.windows, batch.length
     mask = batch.mask.reshape(w, length)
@@ -181,13 +182,29 @@ def test_burn_in_and_padded_steps_carry_no_loss():
     # ...and no gradient reaches back into them (they only build the state, R2D2): d J_Q / d o_k is 0 for k < B.
     burn = buf.windows_at(apart)
     obs = burn.obs.inputs.obs["obs"].requires_grad_(True)
-    from softac.losses.sac import critic_loss
-    critic_loss(algo.critic(burn.obs, burn.action), torch.zeros(burn.action.shape[0]), burn.mask).backward()
+    q = algo.critic(burn.obs, burn.action)  # [N, B] or TQC's [N, B, M]
+    algo.critic_loss(q, torch.zeros_like(q[0]), burn.mask).backward()
     assert (obs.grad[:, :2] == 0).all() and obs.grad[:, 2:].abs().sum() > 0
     # ...while a step that carries loss does.
     live = copy.deepcopy(batch)
     live.reward.reshape(w, length)[mask.bool()] += 1.0
     assert not torch.allclose(_updated(algo, live), base)
+
+
+def test_masked_quantile_loss_is_the_loss_of_the_steps_that_carry_it():
+    """TQC's J_Z with a mask is the mean over the masked-in steps only: the by-hand example of test_tqc (critics
+    theta = [0, 1] and [2, 2] against atoms [0.5, 3]: 1.8125 / 4 + 1.5 / 4) beside a padded step of huge error."""
+    from softac.losses.tqc import quantile_critic_loss
+
+    theta = torch.tensor([[[0.0, 1.0], [50.0, -50.0]], [[2.0, 2.0], [9.0, 9.0]]], requires_grad=True)  # [2, B=2, 2]
+    y = torch.tensor([[0.5, 3.0], [-70.0, 80.0]])
+    loss = quantile_critic_loss(theta, y, torch.tensor([1.0, 0.0]))
+    torch.testing.assert_close(loss, torch.tensor(1.8125 / 4 + 1.5 / 4))
+    loss.backward()
+    assert (theta.grad[:, 1] == 0).all() and (theta.grad[:, 0] != 0).all()
+    both = quantile_critic_loss(theta, y)
+    torch.testing.assert_close(quantile_critic_loss(theta, y, torch.ones(2)), both)
+    assert both > 10 * loss
 
 
 # --------------------------------------------------------------------------- collection, resume, export
@@ -323,3 +340,152 @@ def test_lstm_sac_remembers_a_cue_that_mlp_sac_cannot(tmp_path):
     res_mlp = train(mlp, run_dir=tmp_path / "mlp", env=CueEnv).final_eval["return_mean"]
     assert res_lstm > 4.0, res_lstm  # of 5
     assert res_mlp < 2.5, res_mlp    # 1 at best, plus the luck of 20 cues
+
+
+# --------------------------------------------------------------------------- recurrent SAC over frames
+class FlashEnv(gym.Env):
+    """CueEnv seen through a camera: stacks of 2 frames of 36 x 36 (newest last, the reset's padding copies of the
+    first frame); the first frame is bright for a cue of +1 and dark for -1, the later ones grey. Pixel (0, 0) counts
+    the episode's steps, (0, 1) and (0, 2) are the episode's random 16-bit id, (0, 3) the env's number, so every frame
+    says where it came from; episodes of an even id end terminated, odd ones truncated. The ``state`` leaf is the cue
+    (privileged: for the critics). Everything is drawn from the env's ``np_random``, so a resumed run's env replays."""
+
+    frame_stacks = ("image",)
+
+    def __init__(self, length: int = 5, number: int = 0):
+        self.length, self.number = length, number
+        self.observation_space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (2, 36, 36), np.uint8),
+                                                  "state": gym.spaces.Box(-1.0, 1.0, (1,), np.float32)})
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def _frame(self):
+        f = np.full((36, 36), 128 + 100 * self.cue if self.t == 0 else 128, np.uint8)
+        f[0, :4] = self.t, self.id // 256, self.id % 256, self.number
+        return f
+
+    def _obs(self):
+        return {"image": self.stack.copy(), "state": np.array([self.cue], np.float32)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.cue, self.t = float(self.np_random.choice([-1.0, 1.0])), 0
+        self.id = int(self.np_random.integers(2**16))
+        self.stack = np.stack([self._frame()] * 2)
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        reward = self.cue * float(np.clip(action[0], -1, 1))
+        self.stack = np.stack([self.stack[1], self._frame()])
+        end = self.t >= self.length
+        return self._obs(), reward, end and self.id % 2 == 0, end and self.id % 2 == 1, {}
+
+
+def test_frame_windows_are_the_stacks_the_env_emitted_and_each_frame_is_stored_once():
+    spec = env_spec(load_config("pendulum").env, factory=FlashEnv)
+    assert spec.frame_stacks == ("image",)
+    settings = SequenceSettings(length=4, burn_in=1)
+    # 2 envs with episodes of 1 and 3 steps: more frames per transition than the frame ring's slack, so it drops its
+    # oldest transitions early, and windows must not start or reach there.
+    buf = make_replay(spec, 40, 0.9, 8, n_envs=2, sequences=settings)
+    # No stacks per slot: each frame once, about 1 frame per transition (a stack of 2 costs 4 in obs + next_obs).
+    tiny = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 1, 1), np.uint8)})
+    big = SequenceReplay(1_000_000, tiny, 1, 0.9, 2, settings, frame_keys=("image",))
+    assert "image" not in buf.obs and not big.obs and big.frames_per_transition <= 1.05
+    envs, rng = [FlashEnv(1, 0), FlashEnv(3, 1)], np.random.default_rng(0)
+    emitted, added = {}, {}  # (env, episode id, step) -> the stack the env emitted; (env, id) -> steps stored
+    obs = [e.reset(seed=i)[0] for i, e in enumerate(envs)]
+    for i, (e, o) in enumerate(zip(envs, obs)):
+        emitted[(i, e.id, 0)] = o["image"]
+    for _ in range(60):
+        action = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
+        steps = [e.step(a) for e, a in zip(envs, action)]
+        stack = lambda leaves: {k: np.stack([o[k] for o in leaves]) for k in leaves[0]}
+        buf.add(stack(obs), action, np.array([s[1] for s in steps], np.float32), stack([s[0] for s in steps]),
+                np.array([float(s[2]) for s in steps]))
+        done = np.array([s[2] or s[3] for s in steps])
+        for i, (e, s) in enumerate(zip(envs, steps)):
+            assert e.t > 1 or (i, e.id) not in added  # the ids of this run's episodes are distinct
+            emitted[(i, e.id, e.t)] = s[0]["image"]
+            added[(i, e.id)] = e.t
+        buf.end_episodes(done)
+        obs = [e.reset()[0] if d else s[0] for e, s, d in zip(envs, steps, done)]
+        for i, (e, d) in enumerate(zip(envs, done)):
+            if d:
+                emitted[(i, e.id, 0)] = obs[i]["image"]
+    store = buf.frame_store
+    assert len(store) < len(buf)  # the frame ring dropped transitions the plain ring still has
+    start = store.index(torch.arange(len(store)))
+    batch = buf.windows_at(start)
+    image = batch.obs.inputs.obs["image"]  # [W, T + 1, 2, 36, 36]
+    valid = buf.window_slots(start)[1]
+    t_steps = settings.burn_in + settings.length
+    endings = set()
+    for w in range(len(start)):
+        t0, hi, lo, env = (int(x) for x in image[w, 0, -1, 0, :4])
+        ep = 256 * hi + lo
+        n = int(valid[w].sum())
+        assert valid[w, :n].all() and n == min(t_steps, added[(env, ep)] - t0)  # up to its episode's end, no further
+        for k in range(n + 1):  # o_0, then s'_0 .. s'_{n-1}: the stacks the env emitted, the true final one included
+            assert np.array_equal(image[w, k].numpy(), emitted[(env, ep, t0 + k)]), (w, k)
+        assert not image[w, n + 1:].any()  # padding
+        disc = batch.discount.reshape(len(start), -1)
+        last = n - 1 - settings.burn_in
+        if n < t_steps and last >= 0:  # the episode's last step: terminated (even ids) or truncated (odd)
+            assert disc[w, last] == pytest.approx(0.0 if ep % 2 == 0 else 0.9)
+            endings.add(ep % 2)
+    assert endings == {0, 1}
+    # Sampled windows start where the frame ring holds the frames: every non-padding stack is one the env emitted.
+    image = buf.sample(200).obs.inputs.obs["image"]
+    for w in range(len(image)):
+        t0, hi, lo, env = (int(x) for x in image[w, 0, -1, 0, :4])
+        for k in range(len(image[w])):
+            if image[w, k].any():
+                assert np.array_equal(image[w, k].numpy(), emitted[(env, 256 * hi + lo, t0 + k)]), (w, k)
+
+
+def _frames_cfg(*overrides):
+    return load_config("pendulum", [
+        "algo.memory=lstm", "algo.memory_hidden=8", "algo.hidden_sizes=[16]", "algo.cnn_channels=[4,4,4]",
+        "algo.encoder_features=8", "algo.batch_size=3", "algo.sequence_length=4", "algo.burn_in=1",
+        "algo.learning_starts=12", "algo.actor_keys=[image]", "algo.critic_keys=[image,state]", "algo.image_shift=2",
+        "algo.frames_centred=true", "algo.critic=quantile", "algo.n_quantiles=5", "algo.top_quantiles_to_drop=1",
+        "run.total_steps=30", "run.checkpoint_every=15", "run.eval_every=100000", "run.eval_episodes=1",
+        "run.log_every=100", "run.progress=false", "buffer.capacity=20", "buffer.save_with_checkpoint=true",
+        *overrides])
+
+
+def test_recurrent_sac_over_frames_updates_and_resumes_exactly(tmp_path):
+    """An asymmetric LSTM agent (actor: frames; critics: frames and the privileged cue) with TQC critics, DrQ's shift
+    and centred frames: a few updates run, and a run resumed from its checkpoint gives the same weights."""
+    from softac.policy import load_learner
+    from softac.train import train
+
+    train(_frames_cfg(), run_dir=tmp_path / "full", env=FlashEnv)
+    train(_frames_cfg("run.total_steps=13"), run_dir=tmp_path / "half", env=FlashEnv)  # mid-episode
+    train(_frames_cfg(), resume=True, run_dir=tmp_path / "half", env=FlashEnv)
+    (_, full, sf), (_, resumed, _) = load_learner(tmp_path / "full"), load_learner(tmp_path / "half")
+    assert full.actor.encoder.base.keys == ("image",) and full.critic.encoder.base.keys == ("image", "state")
+    initial = make_algo(_frames_cfg().algo, env_spec(_frames_cfg().env, factory=FlashEnv).observation_space, 1)
+    moved = False
+    for name in ("actor", "critic", "critic_target"):
+        for (k, a), b in zip(getattr(full, name).state_dict().items(), getattr(resumed, name).state_dict().values()):
+            assert torch.equal(a, b), (name, k)
+        moved |= any(not torch.equal(a, b) for a, b in zip(getattr(full, name).state_dict().values(),
+                                                             getattr(initial, name).state_dict().values()))
+    assert moved
+    # The deployed actor reads frames alone (not the critics' "state" leaf, whose name its memory input has).
+    from softac.export import export_onnx
+
+    info = export_onnx(tmp_path / "full")
+    assert info["inputs"] == ["image", "prev_action", "state"] and info["max_abs_diff"] < 1e-4
+
+
+def test_a_shared_memory_whose_encoder_the_actor_would_train_is_refused_in_one_line():
+    spec = env_spec(load_config("pendulum").env, factory=FlashEnv)
+    for setting, match in (("algo.actor_encoder_grad=true", "actor_encoder_grad=true with algo.memory_shared"),
+                           ("algo.share_encoder=false", "share_encoder=false with algo.memory_shared")):
+        cfg = _frames_cfg("algo.memory_shared=true", "algo.critic_keys=[image]", setting)
+        with pytest.raises(ConfigError, match=match) as e:
+            make_algo(cfg.algo, spec.observation_space, 1)
+        assert "\n" not in str(e.value)

@@ -208,19 +208,41 @@ class Agent:
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = False):
         """``(action, state)`` as in SB3: ``obs`` as the env gives it (numpy), one ``[...]`` or a batch ``[B, ...]``
         (a dict of leaves for a dict env, a bare array for a plain Box env); the action in the env's own bounds,
-        ``[A]`` or ``[B, A]``. ``deterministic``: the mean action. ``state`` stays None (no recurrent learners)."""
+        ``[A]`` or ``[B, A]``. ``deterministic``: the mean action.
+
+        A recurrent learner (``algo.memory``) works as SB3's RecurrentPPO: pass the returned ``state`` back with the
+        next observation, and ``episode_start`` (a bool per env) where an episode begins; ``state=None`` starts
+        every env afresh. The state is the memory's tensors (``state``, ``prev_action``, ``prev_reward``; set
+        ``prev_reward`` yourself where ``algo.memory_inputs`` reads rewards). Other learners return None."""
         spec, algo = self.spec, self.learner
         actor = algo.actor
         batch, single = as_batch(obs, spec, actor_leaves(actor, spec))
         tensors = {k: torch.as_tensor(v, device=self.device) for k, v in batch.items()}
+        recurrent = getattr(actor, "recurrent", False)
+        if recurrent:
+            from softac.nets.recurrent import MemoryStep, reset_rows
+
+            n = next(iter(tensors.values())).shape[0]
+            if state is None:
+                state = actor.new_memory(n, self.device)
+            elif episode_start is not None:
+                state = {"state": {k: v.clone() for k, v in state["state"].items()},
+                         "prev_action": state["prev_action"].clone(), "prev_reward": state["prev_reward"].clone()}
+                reset_rows(state, np.asarray(episode_start, dtype=bool).reshape(-1))
         with torch.inference_mode():
-            normalized = actor.act(tensors, deterministic).float().cpu().numpy()
+            if recurrent:
+                step = MemoryStep(tensors, state)
+                out = actor.act(step, deterministic)
+                state = {"state": {**state["state"], **step.next_state}, "prev_action": out.float(), "prev_reward": state["prev_reward"]}
+                normalized = out.float().cpu().numpy()
+            else:
+                normalized = actor.act(tensors, deterministic).float().cpu().numpy()
         if not np.isfinite(normalized).all():  # an env stepped with NaN goes on silently; say why instead
             from softac.policy import nonfinite_action
 
             raise nonfinite_action(actor, "predict")
         action = spec.to_action(normalized.reshape(len(normalized), *spec.action_low.shape))
-        return (action[0] if single else action), None
+        return (action[0] if single else action), (state if recurrent else None)
 
     # -- files
     def save(self, path: str | Path) -> Path:
@@ -325,12 +347,15 @@ def load(path: str | Path, env=None, device: str = "cpu", run_dir: str | Path | 
 
 
 def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic: bool = True,
-                    return_episode_rewards: bool = False):
+                    return_episode_rewards: bool = False, env_overrides: dict | None = None):
     """SB3's ``evaluate_policy``: ``(mean, std)`` of the episode returns, or ``(returns, lengths)`` per episode.
 
     ``env``: a registered id, an instance, a function making one, or None for the agent's own env. Episodes are
     seeded as the run's evaluations are, so on the agent's own env this gives its run's evaluation figures.
-    Returns are the task's own score (report 003's refined reward is for training only).
+    Returns are the task's own score (report 003's refined reward is for training only). ``env_overrides``: the
+    agent's own env with other settings, ``{dotted env key: value}`` (``{"env.bipedal.terrain": "random"}`` tests
+    a policy trained on one fixed terrain on new ones), as ``softac eval RUN env.bipedal.terrain=random`` does;
+    only settings that keep the observation and action spaces.
     """
     if not isinstance(agent, Agent):
         raise ConfigError(f"evaluate_policy: expected a softac agent (softac.SAC(...), softac.load(...)), "
@@ -347,6 +372,16 @@ def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic:
         factory = env_factory(env, cfg.env)
     if env is not None:
         check_same_spec(agent.spec, env_spec(env_cfg, factory), "evaluate_policy: env")
+    if env_overrides:
+        from softac.policy import env_under_test
+
+        if env is not None or factory is not None:
+            raise ConfigError("evaluate_policy: env_overrides change the env softac makes from env.id; with your own "
+                              "env (env=...) set its options yourself")
+        if not isinstance(env_overrides, dict):
+            raise ConfigError(f"evaluate_policy: env_overrides must be a mapping {{'env.key': value}}, "
+                              f"got {env_overrides!r}")
+        env_cfg = env_under_test(cfg, agent.spec, list(env_overrides.items()))
     res = evaluate(agent.learner.actor, env_cfg, int(n_episodes), cfg.run.seed + EVAL_SEED_OFFSET, agent.device,
                    deterministic, factory=factory)
     if return_episode_rewards:

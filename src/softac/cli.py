@@ -76,9 +76,23 @@ def cmd_eval(args) -> None:
     cfg, algo, state = load_learner(args.run, best=args.best)
     if args.best:
         _check_not_picked_on(state, args)
-    res = evaluate(algo.actor, cfg.env, args.episodes, args.seed, deterministic=not args.stochastic)
+    env = _tested_env(cfg, state, args.overrides)
+    res = evaluate(algo.actor, env, args.episodes, args.seed, deterministic=not args.stochastic)
     which = "best policy (best.pt)" if args.best else "policy"
-    print(f"{cfg.env.id} {cfg.algo.name} {which} at {state['step']} env steps: {format_eval(res)}")
+    on = (f" on {env.id}" if env.id != cfg.env.id else "") + (f" with {' '.join(args.overrides)}"
+                                                               if args.overrides else "")
+    print(f"{cfg.env.id} {cfg.algo.name} {which} at {state['step']} env steps{on}: {format_eval(res)}")
+    if env.bipedal.terrain == "fixed" and not args.stochastic and args.episodes > 1 and env.id.startswith("Bipedal"):
+        print(f"(one fixed terrain, env.bipedal.terrain_seed={env.bipedal.terrain_seed}, and the deterministic policy: "
+              f"the {args.episodes} episodes replay one; --stochastic samples the policy, env.bipedal.terrain=random "
+              f"tests it on new terrains)")
+
+
+def _tested_env(cfg, state: dict, overrides):
+    """The run's env with the command's ``env.*`` overrides, checked against the run's saved env spec."""
+    from softac.policy import env_under_test, run_spec
+
+    return env_under_test(cfg, run_spec(state, cfg), overrides) if overrides else cfg.env
 
 
 def _check_not_picked_on(state: dict, args) -> None:
@@ -121,8 +135,8 @@ def cmd_video(args) -> None:
     from softac.video import record
 
     out = check_out(_beside_run(args, "video-best.mp4" if args.best else "video.mp4"), suffixes=(".mp4", ".gif"))
-    cfg, algo, _ = load_learner(args.run, best=args.best)
-    info = record(algo.actor, cfg.env, out, args.episodes, args.seed, args.fps)
+    cfg, algo, state = load_learner(args.run, best=args.best)
+    info = record(algo.actor, _tested_env(cfg, state, args.overrides), out, args.episodes, args.seed, args.fps)
     print(f"wrote {info['path']} ({info['frames']} frames, returns {', '.join(f'{r:.1f}' for r in info['returns'])})")
 
 
@@ -361,6 +375,10 @@ def _best_option(p: argparse.ArgumentParser, default_out: str | None = None) -> 
                    + (f"; the default --out is then {default_out}" if default_out else ""))
 
 
+ENV_OVERRIDES_HELP = ("env.* key=value: test on other env settings than the run trained on, e.g. "
+                      "env.bipedal.terrain=random (only settings that keep the run's observation and action spaces)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -376,6 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
     e.add_argument("run", help="run directory or checkpoint file")
+    e.add_argument("overrides", nargs="*", help=ENV_OVERRIDES_HELP)
     e.add_argument("--episodes", type=COUNT, default=100)
     e.add_argument("--seed", type=SEED, default=C.TEST_SEED, help="first episode seed (the default's episodes never "
                    "share a seed with the evaluations during training, which pick best.pt)")
@@ -386,6 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("video", help="write an mp4 or gif of the policy")
     v.add_argument("run", help="run directory or checkpoint file")
+    v.add_argument("overrides", nargs="*", help=ENV_OVERRIDES_HELP)
     v.add_argument("--out", help="output file, .mp4 or .gif (default RUN/video.mp4)")
     v.add_argument("--episodes", type=COUNT, default=1)
     v.add_argument("--seed", type=SEED, default=0)
@@ -518,7 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_OVERRIDE_COMMANDS = ("train", "compare", "sweep", "pretrain")  # the subcommands with a key=value `overrides` positional
+# the subcommands with a key=value `overrides` positional (eval and video: env.* settings to test on)
+_OVERRIDE_COMMANDS = ("train", "compare", "sweep", "pretrain", "eval", "video")
 _OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
 
 
@@ -550,7 +571,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         (overrides if takes_overrides and i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
     args = p.parse_args(rest)
     if getattr(args, "imports", None):
-        if hasattr(args, "overrides"):  # train, compare: into the config, so resumes and subprocesses see them
+        if hasattr(args, "overrides") and args.command not in ("eval", "video"):
+            # train, compare: into the config, so resumes and subprocesses see them (eval imports them itself)
             overrides.append(f"env.imports=[{', '.join(args.imports)}]")
     if overrides:
         args.overrides = [*args.overrides, *overrides]

@@ -22,6 +22,15 @@ lengths, each declared eval metric and each loss.
         sac-mean: {preset: report001-sac-fixed, overrides: {algo.aggregation: mean}}
       settings:                                 # optional, crossed with every learner
         short-horizon: {algo.gamma: 0.95}
+      tests:                                    # optional: each run's final policy over many episodes
+        random-terrain: {env.bipedal.terrain: random}   # env.* overrides that keep the spaces
+        training-terrain: {episodes: 100}               # the run's own env
+
+With ``tests`` (:mod:`softac.final_tests`), each finished or checkpointed run's policy is tested on each (results in
+``RUN/tests/``), the table gets a column group per test (success rate, mean return, mean return of the successful
+episodes: report 003's figures) and two more figures: ``comparison_training_return.png`` (each training episode's
+return as the run saw it, refined reward included) and ``comparison_tests.png`` (each test episode's return, the
+successful ones coloured).
 """
 
 from __future__ import annotations
@@ -43,7 +52,7 @@ from softac import config as C
 from softac.log import read_csv
 from softac.envs.tasks import declared_metrics
 
-COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings"}
+COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings", "tests"}
 LEARNER_KEYS = {"preset", "overrides"}
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 RECENT_EVALS = 5  # the table's steadier figure: each run's mean over its last 5 evaluations
@@ -67,6 +76,7 @@ class Experiment:
     threshold: float | None
     jobs: list[Job] = field(default_factory=list)
     overrides: list = field(default_factory=list)  # the command line's, recorded in the table's header
+    tests: list = field(default_factory=list)  # compare.tests: softac.final_tests.PolicyTest each
 
     @property
     def labels(self) -> list[str]:
@@ -149,6 +159,12 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
                 except C.ConfigError as e:
                     raise C.ConfigError(f"{where}: {e}") from None
                 exp.jobs.append(Job(label, str(name), seed, cfg, root / label / f"seed{seed}"))
+    if spec.get("tests") is not None:
+        from softac.final_tests import check_tests, parse_tests
+
+        # Checked before any run starts: a test refused after hours of training would have wasted them.
+        exp.tests = parse_tests(spec["tests"], f"{path}: compare.tests")
+        check_tests(exp.tests, list({j.label: j for j in exp.jobs}.values()), f"{path}: compare.tests")
     return exp
 
 
@@ -355,6 +371,10 @@ def summarize(exp: Experiment) -> list[dict]:
             row["reached"] = f"{len(hit)}/{len(reach)}"
         for key in sorted({k for rows in last_train for r in rows for k in r if k.startswith("loss_")}):
             row[f"final_{key}"] = _mean_finite([_last(rows, key) for rows in last_train])
+        if exp.tests:
+            from softac.final_tests import summarize as summarize_tests
+
+            row.update(summarize_tests(exp, label))
         table.append(row)
     return table
 
@@ -382,6 +402,9 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     head += ["episode length (final eval)"] if has("final_length_mean") else []
     head += [_column(m) for m in figures]
     head += [f"env steps to {exp.threshold:g} (reached)"] if thr else []
+    for t in exp.tests:  # report 003's test figures, a column group per test
+        head += [f"{t.name}: success", f"{t.name}: mean return (± std over seeds)",
+                 f"{t.name}: mean return of the successful episodes"]
     head += ["wall time per run", "steps/s", "last training losses"]
     command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
                                                           for o in exp.overrides)])
@@ -393,7 +416,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
              f"over seeds; losses are each run's last logged training value, averaged over seeds."
              + (" The best policy is each run's best.pt: of all its evaluations, the one with the highest mean return, "
                 "with that evaluation's own figure (the episodes it was picked on, so an optimistic one; "
-                "`softac eval RUN --best` tests it on other seeds)." if best else ""), "",
+                "`softac eval RUN --best` tests it on other seeds)." if best else "")
+             + (" " + _tests_note(exp) if exp.tests else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in table:
         partial = "" if r["env_steps"] >= r["planned_steps"] else f" of {r['planned_steps']} (partial)"
@@ -417,9 +441,24 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
             cells.append(("—" if math.isnan(s) else f"{s:,.0f}") + f" ({r['reached']})")
         losses = ", ".join(f"{k[len('final_'):]} {v:.3g}" for k, v in r.items()
                            if k.startswith("final_loss_") and not math.isnan(v))
+        for t in exp.tests:
+            p = f"test_{t.name}_"
+            if p + "return_mean" not in r:
+                cells += ["—", "—", "—"]
+                continue
+            at = "" if r[p + "step_min"] >= r["planned_steps"] else f" (at {r[p + 'step_min']:,} steps)"
+            won = r.get(p + "success_return_mean", math.nan)
+            cells += [pct(r.get(p + "success_rate", math.nan)) + at, f"{r[p + 'return_mean']:.1f} ± "
+                      f"{r[p + 'return_std']:.1f}", "—" if math.isnan(won) else f"{won:.1f}"]
         cells += [f"{r['wall_time_s']:.0f} s", f"{r['steps_per_s']:.0f}", losses or "—"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _tests_note(exp: Experiment) -> str:
+    from softac.final_tests import header_note
+
+    return header_note(exp)
 
 
 def write_report(exp: Experiment) -> dict[str, Path]:
@@ -445,6 +484,14 @@ def write_report(exp: Experiment) -> dict[str, Path]:
     title = exp.description or exp.path.stem
     plot_runs([d for ds in groups.values() for d in ds], out["png"], title, groups=groups)
     plot_training(groups, out["training_png"], title)
+    if exp.tests:  # report 003's figures: the training curve of the return as trained, and the test episodes
+        from softac.final_tests import plot_tests, plot_training_returns
+
+        for key, made in (("training_return_png", plot_training_returns(groups, exp.out_dir /
+                                                                        "comparison_training_return.png", title)),
+                          ("tests_png", plot_tests(exp, exp.out_dir / "comparison_tests.png", title))):
+            if made is not None:
+                out[key] = made
     return out
 
 
@@ -473,6 +520,10 @@ def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: s
         f"{n} at a time, in {exp.out_dir}")
     try:
         failed = run_jobs(exp, n, log, learners, status_every, launch=launcher)
+        if exp.tests:
+            from softac.final_tests import run_tests
+
+            run_tests(exp, chosen, log)  # each run's final policy, on the envs the file's tests name
     finally:
         if launcher is not None:
             launcher.close()

@@ -352,7 +352,9 @@ class SACConfig(OffPolicyConfig):
     """With a shared encoder, the actor loss trains it too; off, the actor reads its features detached."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
-    each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off."""
+    each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off. With a
+    ``memory``, one offset per sampled window: its stacks move alike, so the memory sees no motion the env did not
+    make."""
     critic: Literal["expected", "quantile"] = "expected"
     """``expected``: each critic is one Q(s, a), the target aggregates them (``aggregation``). ``quantile``: TQC
     (Kuznetsov et al. 2020): each critic outputs ``n_quantiles`` quantiles of the return, the target pools the N x M

@@ -74,8 +74,9 @@ def deployed_actor(run: str | Path, best: bool = False):
     # An example observation drawn from the spec's leaves (no env is opened to export a policy).
     space = spec.observation_space
     space.seed(0)
+    memory = getattr(model, "memory_keys", ())  # a recurrent actor's "state" input is no observation leaf "state"
     example = tuple(torch.as_tensor(np.asarray(space[k].sample()))[None] for k in model.input_keys
-                    if k in space.spaces)
+                    if k in space.spaces and k not in memory)
     if deployed is RecurrentDeployedActor:
         example += model.initial_memory(1)
     return model, example, cfg
@@ -150,6 +151,10 @@ class RecurrentDeployedActor(DeployedActor):
         reads = getattr(layer, "module", layer).inputs
         self.memory_keys = tuple(k for k, read in (("prev_action", "action" in reads),
                                                    ("prev_reward", "reward" in reads)) if read) + ("state",)
+        clash = [k for k in self.memory_keys if k in keys]
+        if clash:
+            raise ConfigError(f"export: the actor reads observation leaves named {', '.join(clash)}, the names of the "
+                              f"recurrent actor's memory inputs; rename those leaves or set algo.actor_keys without them")
 
     @property
     def input_keys(self) -> tuple[str, ...]:

@@ -79,3 +79,68 @@ def load_learner(run_or_file, device="cpu", best: bool = False):
                               f"({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''}): the run diverged; "
                               f"train it again (e.g. with a lower learning rate)")
     return cfg, algo, state
+
+
+# What a test of a policy may change, per task family: settings that keep the observation and action spaces the
+# networks were built for (every override is still checked against the run's saved spec); named in the refusals.
+TEST_KEYS = {"bipedal": ("env.bipedal.terrain", "env.bipedal.terrain_seed", "env.id (BipedalWalker-v3 <-> "
+                         "BipedalWalkerHardcore-v3)"),
+             "parking": ("env.parking.walls", "env.parking.parked_vehicles", "env.parking.episode_steps"),
+             "racing": ("env.racing.rules", "env.racing.max_frames", "env.racing.offroad_limit",
+                        "env.racing.no_progress_limit"),
+             "biped3d": ("env.biped3d.flag_distance", "env.biped3d.flag_bearing", "env.biped3d.reset_noise",
+                         "env.biped3d.terminate_on_fall", "env.biped3d.episode_steps")}
+TEST_KEYS_ANY = ("env.max_episode_steps", "env.kwargs", "env.pomdp.flicker_p", "env.pomdp.noise_std")
+
+
+def _override_text(item) -> str:
+    return item if isinstance(item, str) else f"{item[0]}={item[1]}"
+
+
+def testable_keys(env_cfg) -> str:
+    """The env settings a test of a policy trained on ``env_cfg`` may override, in words."""
+    from softac.envs.tasks import task_family
+
+    try:
+        family = task_family(env_cfg)
+    except ConfigError:
+        family = None
+    return ", ".join((*(TEST_KEYS.get(family.section, ()) if family else ()), *TEST_KEYS_ANY))
+
+
+def env_under_test(cfg: Config, spec: EnvSpec, overrides=()):
+    """The env a run's policy is tested on: the run's own env with ``env.*`` overrides (``key=value`` strings or
+    ``(dotted key, value)`` pairs), e.g. ``env.bipedal.terrain=random`` for a policy trained on one fixed terrain.
+
+    Only env settings that keep the observation and action spaces of ``spec`` (the run's saved spec) may change: the
+    networks read those leaves and act in those bounds. Anything else is a one-line :class:`ConfigError` naming what
+    may be overridden. The new env is probed once here (one env made and closed)."""
+    from softac.config import apply_overrides, to_dict
+    from softac.envs.make import env_spec
+
+    overrides = list(overrides)
+    if not overrides:
+        return cfg.env
+    hint = testable_keys(cfg.env)
+    for item in overrides:
+        text = _override_text(item)
+        key = (item.split("=", 1)[0] if isinstance(item, str) else item[0]).strip()
+        if "=" not in text or not key.startswith("env."):
+            raise ConfigError(f"{text}: a test changes the env only; give env.* settings that keep the policy's "
+                              f"observation and action spaces: {hint}")
+    env = from_dict(apply_overrides(to_dict(cfg), overrides)).env
+    got = env_spec(env)
+
+    def leaves(s):
+        return {k: (tuple(b.shape), str(b.dtype)) for k, b in s.observation_space.spaces.items()}
+
+    said = " ".join(map(_override_text, overrides))
+    if leaves(got) != leaves(spec):
+        raise ConfigError(f"{said}: the observation becomes {leaves(got)}, the policy reads {leaves(spec)}; a test may "
+                          f"override env settings that keep the run's spaces: {hint}")
+    if got.action_low.shape != spec.action_low.shape or not (
+            (got.action_low == spec.action_low).all() and (got.action_high == spec.action_high).all()):
+        raise ConfigError(f"{said}: the actions become {got.action_low.tolist()}..{got.action_high.tolist()}, the "
+                          f"policy acts in {spec.action_low.tolist()}..{spec.action_high.tolist()}; a test may "
+                          f"override env settings that keep the run's spaces: {hint}")
+    return env

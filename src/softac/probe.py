@@ -8,9 +8,10 @@ among ``lambdas`` by grouped cross-validation over the fitting episodes (whole e
 neighbouring frames are near copies and would reward too little penalty).
 
 Encoders: a ViT (a pretrained directory or weights file, e.g. ``softac pretrain dino``'s ``vit``, or ``random`` for
-the random-init backbone the agent falls back to), its tokens taken as the agent takes them (``vit_block``,
-``vit_pool``) for every frame of the stack; and the actor's trained image encoder of a run (its CNN, or its head over
-frozen ViT tokens).
+the random-init backbone the agent falls back to; a pretraining's ``vit_init`` is its own backbone before training,
+the control for a shape no ``--arch`` names, such as ``patch_size=8``), its tokens taken as the agent takes them
+(``vit_block``, ``vit_pool``) for every frame of the stack; and the actor's trained image encoder of a run (its CNN,
+or its head over frozen ViT tokens).
 """
 
 from __future__ import annotations

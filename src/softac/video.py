@@ -12,6 +12,7 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import EnvConfig
 from softac.envs import make_env
+from softac.envs.tasks import scored_env
 
 # Frames are rendered off-screen (rgb_array): no window, so SDL needs no display.
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -23,7 +24,7 @@ def record(actor, env_cfg: EnvConfig, path: Path, episodes: int = 1, seed: int =
     path = Path(path)
     if path.suffix not in (".mp4", ".gif"):
         raise ValueError(f"video file must end in .mp4 or .gif, got {path.name}")
-    env = make_env(env_cfg, render_mode="rgb_array")
+    env = make_env(scored_env(env_cfg), render_mode="rgb_array")  # the task's own score, as evaluations give it
     frames, returns = [], []
     try:
         for ep in range(episodes):
@@ -38,6 +39,9 @@ def record(actor, env_cfg: EnvConfig, path: Path, episodes: int = 1, seed: int =
 def episode_frames(actor, env, seed: int, frames: list, max_frames: int) -> float:
     """Play one deterministic episode on a render env, appending its frames; returns the episode's return."""
     obs, _ = env.reset(seed=seed)
+    recurrent = getattr(actor, "recurrent", False)  # a recurrent actor's memory starts afresh with each episode
+    if recurrent:
+        actor.reset_memory()
     frames.append(env.render())
     done, total = False, 0.0
     while not done and len(frames) < max_frames:
@@ -48,6 +52,8 @@ def episode_frames(actor, env, seed: int, frames: list, max_frames: int) -> floa
 
             raise nonfinite_action(actor, f"video episode (seed {seed}), step {len(frames) - 1}")
         obs, r, term, trunc, _ = env.step(a[0].cpu().numpy())
+        if recurrent:
+            actor.observe_reward([float(r)])
         total += float(r)
         done = term or trunc
         frames.append(env.render())

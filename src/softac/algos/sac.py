@@ -11,6 +11,7 @@ import torch
 
 from softac import fast
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
+from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
@@ -26,8 +27,24 @@ def _is_frame_stack(v: torch.Tensor) -> bool:
     return v.dtype == torch.uint8 and v.dim() == 4
 
 
+def _window_leaves(batch, conv):
+    """A window batch (recurrent SAC) with ``conv`` applied once to each leaf ``[W, T + 1, ...]`` of the inputs its
+    s and s' views share (s'_t and s_{t+1} are one position, so they are shifted and converted alike)."""
+    inputs = batch.obs.inputs
+    inputs = dataclasses.replace(inputs, obs={k: conv(v) for k, v in inputs.obs.items()})
+    return dataclasses.replace(batch, obs=SequenceView(inputs, "obs"), next_obs=SequenceView(inputs, "next_obs"))
+
+
 def _shifted(batch, pad: int):
-    """``batch`` with every uint8 frame-stack leaf of s and of s' randomly shifted (``algo.image_shift``)."""
+    """``batch`` with every uint8 frame-stack leaf of s and of s' randomly shifted (``algo.image_shift``); in a window
+    batch one offset per window, so every stack of its history moves alike and the memory sees no motion the env
+    did not make."""
+    if isinstance(batch.obs, SequenceView):
+        def window(v):  # [W, T + 1, S, H, W]: the window's T + 1 stacks shifted as one stack of (T + 1) S frames
+            if v.dtype != torch.uint8 or v.dim() != 5:
+                return v
+            return random_shift(v.reshape(v.shape[0], -1, *v.shape[3:]), pad).reshape(v.shape)
+        return _window_leaves(batch, window)
     leaves = lambda obs: {k: random_shift(v, pad) if _is_frame_stack(v) else v for k, v in obs.items()}
     return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
@@ -43,6 +60,8 @@ def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
 
     if not any(v.dtype in (torch.uint8, torch.float16) for v in batch.obs.values()):
         return batch
+    if isinstance(batch.obs, SequenceView):
+        return _window_leaves(batch, lambda v: conv(v.flatten(0, 1)).unflatten(0, v.shape[:2]))
     leaves = lambda obs: {k: conv(v) for k, v in obs.items()}
     return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
@@ -200,8 +219,8 @@ class SAC:
 
     def critic_loss(self, q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """J_Q (squared TD error), or TQC's quantile Huber loss of every quantile against every atom of y
-        (``mask``: the steps of a window batch that carry loss; recurrent SAC refuses quantile critics)."""
-        return quantile_critic_loss(q, y) if self.cfg.critic == "quantile" else critic_loss(q, y, mask)
+        (``mask``: the steps of a window batch that carry loss)."""
+        return quantile_critic_loss(q, y, mask) if self.cfg.critic == "quantile" else critic_loss(q, y, mask)
 
     def policy_value(self, q_pi: torch.Tensor) -> torch.Tensor:
         """The Q(s, a~) the actor maximises: the critics aggregated, or TQC's mean over all quantiles ``[B]``."""

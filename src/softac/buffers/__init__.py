@@ -13,7 +13,7 @@ def make_replay(spec, capacity: int, gamma: float, batch_size: int, device="cpu"
     other than ``none`` the hindsight replay over the task's goal contract; anything else the plain ring.
     ``sample_keys``: the leaves the learner reads (None: all), the only ones the frame replay's batches hold.
     ``sequences``: a recurrent learner's :class:`~softac.buffers.sequence.SequenceSettings`: the sequence replay,
-    whose batches are ``batch_size`` windows.
+    whose batches are ``batch_size`` windows (frame-stack leaves stored once each there too).
     """
     from softac.config import ConfigError
 
@@ -25,7 +25,8 @@ def make_replay(spec, capacity: int, gamma: float, batch_size: int, device="cpu"
             raise ConfigError(f"buffer.her_strategy={her_strategy}: hindsight relabelling of windows for a recurrent "
                               f"learner is not supported (a relabelled goal would change the history the memory "
                               f"read); use buffer.her_strategy=none or algo.memory=none")
-        return SequenceReplay(capacity, space, spec.action_dim, gamma, batch_size, sequences, n_envs, device, seed)
+        return SequenceReplay(capacity, space, spec.action_dim, gamma, batch_size, sequences, n_envs, device, seed,
+                              spec.frame_stacks, sample_keys)
     if her_strategy != "none":
         from softac.buffers.her import HindsightReplayBuffer
         from softac.envs.goal import check_goal_leaves

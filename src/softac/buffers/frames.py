@@ -94,17 +94,19 @@ class FrameReplayBuffer:
                                                              self.reward, self.terminated))
         return total / self.capacity
 
+    def _empty_stacks(self, k: str, n: int) -> torch.Tensor:
+        stack = torch.empty((n, self.stack, *self.frames[k].shape[1:]), dtype=self.frames[k].dtype, device=self.device)
+        # Image stacks [B, S, H, W] are built channels_last (S innermost), the layout the CNN reads:
+        # converting a gathered stack to float in place of layout is ~3x cheaper than with a transpose.
+        return stack.contiguous(memory_format=torch.channels_last) if stack.dtype == torch.uint8 and \
+            stack.dim() == 4 else stack
+
     def _alloc(self, n: int) -> Batch:
         def leaves():
             out = {k: torch.empty((n, *self.obs[k].shape[1:]), dtype=self.obs[k].dtype, device=self.device)
                    for k in self._sampled_vectors}
             for k in self._sampled_frames:
-                stack = torch.empty((n, self.stack, *self.frames[k].shape[1:]), dtype=self.frames[k].dtype,
-                                    device=self.device)
-                # Image stacks [B, S, H, W] are built channels_last (S innermost), the layout the CNN reads:
-                # converting a gathered stack to float in place of layout is ~3x cheaper than with a transpose.
-                out[k] = stack.contiguous(memory_format=torch.channels_last) if stack.dtype == torch.uint8 and \
-                    stack.dim() == 4 else stack
+                out[k] = self._empty_stacks(k, n)
             return out
 
         return Batch(obs=leaves(), action=torch.empty((n, self.action.shape[1]), device=self.device),
@@ -213,6 +215,19 @@ class FrameReplayBuffer:
         out.discount.mul_(-self.gamma).add_(self.gamma)  # gamma * (1 - terminated)
         return out
 
+    def stacks(self, newest: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The sampled frame leaves' stacks ``[n, S, ...]`` whose newest frames are the frame slots ``newest``
+        (``obs_frame[idx]``: the stacks of s of the transitions ``idx``; ``next_frame[idx]``: of s'), as
+        :meth:`gather` builds them: how a sequence replay reads a window's stacks."""
+        slot = newest
+        out = {k: self._empty_stacks(k, len(newest)) for k in self._sampled_frames}
+        for j in range(self.stack):
+            for k, stack in out.items():
+                stack[:, self.stack - 1 - j] = self.frames[k][slot]
+            if j < self.stack - 1:
+                slot = self.prev[slot]
+        return out
+
     # ------------------------------------------------------------------ checkpoints
     def _filled(self) -> tuple[int, int]:
         """Frame slots and transition slots ever written: slots are written in order, so these are prefixes."""
@@ -232,7 +247,11 @@ class FrameReplayBuffer:
                 "oldest_frame": torch.as_tensor(self._oldest_frame[:nt].copy()), "action": part(self.action),
                 "reward": part(self.reward), "terminated": part(self.terminated),
                 "start": self.start, "size": self.size, "frames_written": self.frames_written, "adds": self._adds,
-                "generator": self.generator.get_state()}
+                "generator": self.generator.get_state(),
+                # Each env's open chain: a resumed run continues it as the uninterrupted one does (a fresh chain
+                # would write S frames more, and drop other transitions than it).
+                "last": [None if x is None else {"stacks": {k: torch.as_tensor(v) for k, v in x["stacks"].items()},
+                                                 "slots": torch.as_tensor(x["slots"])} for x in self._last]}
 
     def load_state_dict(self, state: dict) -> None:
         # Checkpoints before the prefix format held the whole allocation and no sizes: the same load reads them.
@@ -253,5 +272,8 @@ class FrameReplayBuffer:
         self._oldest_frame[:nt] = state["oldest_frame"].numpy()
         self.start, self.size, self.frames_written = state["start"], state["size"], state["frames_written"]
         self._adds = state["adds"]
-        self._last = [None] * len(self._last)  # the next add of each env starts a fresh chain
+        last = state.get("last")  # older checkpoints: the next add of each env starts a fresh chain
+        self._last = [None] * len(self._last) if last is None or len(last) != len(self._last) else [
+            None if x is None else {"stacks": {k: v.numpy() for k, v in x["stacks"].items()},
+                                    "slots": [int(i) for i in x["slots"]]} for x in last]
         self.generator.set_state(state["generator"])

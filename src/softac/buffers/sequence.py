@@ -5,6 +5,10 @@ transition. It never mixes two episodes: the steps after its episode's last one 
 are padding, zeroed and masked out of every loss. Inside a window a termination has ``discount = 0`` and a
 truncation (a time limit) keeps ``gamma``: the final observation it bootstraps from is the true one.
 
+Frame-stack leaves (``frame_keys``) live in a :class:`~softac.buffers.frames.FrameReplayBuffer` beside the ring,
+each frame once; a window's ``T + 1`` stacks are rebuilt from the stored frames at sample time, so the memory per
+transition stays about one frame whatever the window length.
+
 The recurrent nets read a window as ``T + 1`` inputs ``x_k = (o_k, a_{k-1}, r_{k-1})``: ``o_0`` and then each
 step's ``s'``, so that position ``t + 1`` is step ``t``'s next observation (the true final one where the episode
 ends) and one recurrent pass gives both the features of s_t (positions ``0..T-1``) and of s'_t (``1..T``).
@@ -85,12 +89,23 @@ class SequenceReplay(ReplayBuffer):
     """
 
     def __init__(self, capacity: int, obs_space: gym.spaces.Dict, action_dim: int, gamma: float, windows: int,
-                 settings: SequenceSettings, n_envs: int = 1, device="cpu", seed: int = 0):
+                 settings: SequenceSettings, n_envs: int = 1, device="cpu", seed: int = 0, frame_keys=(),
+                 sample_keys=None):
         if capacity < n_envs * (settings.burn_in + settings.length):
             raise ConfigError(f"buffer.capacity={capacity} holds no window of algo.burn_in + algo.sequence_length = "
                               f"{settings.burn_in + settings.length} steps of each of {n_envs} envs; raise it")
         self.SLOT_EXTRA_BYTES = 8 + 8 + 4 * action_dim + 4 + 4 * sum((settings.state_sizes or {}).values())
-        super().__init__(capacity - capacity % n_envs, obs_space, action_dim, gamma, windows, device, seed)
+        frame_keys = tuple(frame_keys)
+        vectors = gym.spaces.Dict({k: v for k, v in obs_space.spaces.items() if k not in frame_keys})
+        super().__init__(capacity - capacity % n_envs, vectors, action_dim, gamma, windows, device, seed)
+        # Its transition ring advances one slot per add as this one does, so a slot here is the same slot there.
+        self.frame_store = None
+        if frame_keys:
+            from softac.buffers.frames import FrameReplayBuffer
+
+            frames = gym.spaces.Dict({k: obs_space[k] for k in frame_keys})
+            self.frame_store = FrameReplayBuffer(self.capacity, frames, action_dim, gamma, 1, device, seed, frame_keys,
+                                                 n_envs, sample_keys)
         self.settings, self.n_envs, self.windows = settings, n_envs, windows
         self.steps = settings.burn_in + settings.length
         dev = self.device
@@ -117,6 +132,9 @@ class SequenceReplay(ReplayBuffer):
             # The collecting nets' state before this step's input: what a window starting here starts from.
             self.state[idx] = self.settings.state_source(n).to(self.device, torch.float32)
         super().add(obs, action, reward, next_obs, terminated)
+        if self.frame_store is not None:
+            keys = self.frame_store.frame_keys
+            self.frame_store.add({k: obs[k] for k in keys}, action, reward, {k: next_obs[k] for k in keys}, terminated)
         self.episode[idx] = self._episode
         self.stream_t[idx] = self._t
         self.prev_action[idx] = self._prev_action
@@ -142,11 +160,20 @@ class SequenceReplay(ReplayBuffer):
                 (self.stream_t[idx] == self.stream_t[start][:, None] + steps)
         return idx, valid
 
+    @property
+    def frames_per_transition(self) -> float:
+        """Frame slots allocated per transition of capacity (about 1: see FrameReplayBuffer); 0 without frames."""
+        return self.frame_store.frames_per_transition if self.frame_store is not None else 0.0
+
     def sample(self, windows: int | None = None) -> SequenceBatch:
         """``windows`` windows (default the learner's) with uniformly drawn starts."""
         w = self.windows if windows is None else windows
-        start = torch.randint(0, self.size, (w,), generator=self.generator, device=self.device)
-        return self.windows_at(start)
+        # The frame ring drops its oldest transitions early where episodes are short: starts are drawn from what it
+        # holds (a window's later steps are newer, so held too).
+        store = self.frame_store
+        first, held = (store.start, store.size) if store is not None else (0, self.size)
+        start = torch.randint(0, held, (w,), generator=self.generator, device=self.device)
+        return self.windows_at((start + first) % self.capacity)
 
     def windows_at(self, start: torch.Tensor) -> SequenceBatch:
         idx, valid = self.window_slots(start)
@@ -159,6 +186,14 @@ class SequenceReplay(ReplayBuffer):
             return torch.where(valid.reshape(w, t, *([1] * (x.dim() - 1))), y, torch.zeros((), dtype=y.dtype))
 
         obs = {k: torch.cat([self.obs[k][start][:, None], steps(self.next_obs[k])], 1) for k in self.obs}
+        if self.frame_store is not None:
+            # The stacks of o_0 and of each step's s', rebuilt from the frames in one pass over [W * (T + 1)].
+            store = self.frame_store
+            newest = torch.cat([store.obs_frame[start][:, None], store.next_frame[idx]], 1).reshape(-1)
+            pad = torch.cat([torch.zeros_like(valid[:, :1]), ~valid], 1).reshape(-1)
+            for k, v in store.stacks(newest).items():
+                v[pad] = 0
+                obs[k] = v.view(w, t + 1, *v.shape[1:])
         prev_action = torch.cat([self.prev_action[start][:, None], steps(self.action)], 1)
         prev_reward = torch.cat([self.prev_reward[start][:, None], steps(self.reward)], 1)
         start_state = None
@@ -180,6 +215,7 @@ class SequenceReplay(ReplayBuffer):
             "episode": self.episode[:n].clone(), "stream_t": self.stream_t[:n].clone(),
             "prev_action": self.prev_action[:n].clone(), "prev_reward": self.prev_reward[:n].clone(),
             "state": self.state[:n].clone() if self.state is not None else None,
+            "frames": self.frame_store.state_dict() if self.frame_store is not None else None,
             "envs": {"episode": self._episode.clone(), "next_episode": self._next_episode, "t": self._t.clone(),
                      "prev_action": self._prev_action.clone(), "prev_reward": self._prev_reward.clone()}}
         return state
@@ -191,6 +227,8 @@ class SequenceReplay(ReplayBuffer):
         self.prev_action[:n], self.prev_reward[:n] = seq["prev_action"], seq["prev_reward"]
         if self.state is not None:
             self.state[:n] = seq["state"]
+        if self.frame_store is not None:
+            self.frame_store.load_state_dict(seq["frames"])
         envs = seq["envs"]
         self._episode, self._next_episode, self._t = envs["episode"].clone(), envs["next_episode"], envs["t"].clone()
         self._prev_action, self._prev_reward = envs["prev_action"].clone(), envs["prev_reward"].clone()

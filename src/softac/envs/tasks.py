@@ -8,6 +8,7 @@ metrics, frame stacks, goal contract) it declares on its own env or wrapper (:mo
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -34,6 +35,9 @@ class TaskFamily:
     """``make(cfg, render_mode)``: the family's own env, instead of ``gymnasium.make(id, **env.kwargs)``."""
     wrap: Callable[[gym.Env, Any], gym.Env] | None = None
     """``wrap(env, options)``: the family's wrapper around the env made by ``gymnasium.make`` or the user's factory."""
+    scored: Callable[[Any], Any] | None = None
+    """``scored(options)``: the options an evaluation runs with, the reward shaping that serves training alone
+    taken off, so returns are the task's own score (report 003's refined reward shapes training only)."""
 
 
 def _make_parking(cfg: EnvConfig, render_mode) -> gym.Env:
@@ -63,7 +67,7 @@ def register_biped3d() -> None:
 
 FAMILIES = (
     TaskFamily("bipedal", "BipedalWalker", lambda env_id: env_id.split(":")[-1].startswith("BipedalWalker"),
-               wrap=_wrap_bipedal),
+               wrap=_wrap_bipedal, scored=lambda options: dataclasses.replace(options, refined_reward=False)),
     # Every parking id comes here, so a variant gets make_parking's answer (choose it with env.parking.*).
     TaskFamily("parking", "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"), make=_make_parking),
     TaskFamily("racing", racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID, make=racing.make_task),
@@ -81,6 +85,14 @@ def task_family(cfg: EnvConfig, env_id: str | None = None) -> TaskFamily | None:
         if other is not family and options != type(options)():
             raise ConfigError(f"env.{other.section} applies to {other.envs} only, not {env_id}")
     return family
+
+
+def scored_env(cfg: EnvConfig) -> EnvConfig:
+    """``cfg`` as evaluations, tests and videos run it: the task's own score, without training-only shaping."""
+    family = next((f for f in FAMILIES if f.covers(cfg.id)), None)
+    if family is None or family.scored is None:
+        return cfg
+    return dataclasses.replace(cfg, **{family.section: family.scored(getattr(cfg, family.section))})
 
 
 # --------------------------------------------------------------------------- the metrics runs declare

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from softac.losses.sac import masked_mean
+
 
 def quantile_fractions(m: int, device=None) -> torch.Tensor:
     """tau_m = (2m - 1) / 2M, m = 1..M: the midpoints of M equal probability bins ``[M]``."""
@@ -38,14 +40,16 @@ def quantile_huber(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     return (tau - (u < 0).to(u.dtype)).abs() * huber
 
 
-def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
+                         ) -> torch.Tensor:
     """J_Z = sum_n E_B[ 1/(K M) sum_{m=1}^M sum_{i=1}^K rho_{tau_m}(y_i - theta_n^m(s, a)) ]:
     every online quantile of every critic against every target atom; each critic's loss is a mean over its M x K
     pairs, the critics' losses summed (as SAC's ``critic_loss`` sums its critics' losses; sb3-contrib's TQC takes the
-    mean over critics too, 1/N of this).  ``quantiles: [N, B, M]``, ``target: [B, K]`` (no gradient)."""
+    mean over critics too, 1/N of this).  ``quantiles: [N, B, M]``, ``target: [B, K]`` (no gradient); ``mask: [B]``:
+    E_B counts only the steps with mask 1 (a window's padding and burn-in carry no loss, as in ``critic_loss``)."""
     tau = quantile_fractions(quantiles.shape[-1], quantiles.device).view(1, 1, -1, 1)
     u = target.detach()[None, :, None, :] - quantiles.unsqueeze(-1)  # [N, B, M, K]
-    return quantile_huber(u, tau).mean((1, 2, 3)).sum()
+    return masked_mean(quantile_huber(u, tau).mean((2, 3)), mask).sum()
 
 
 def quantile_critic_grad(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

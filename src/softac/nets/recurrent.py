@@ -97,14 +97,35 @@ class RecurrentEncoder(nn.Module):
         h, _ = self.rnn(x[:, b:], state)
         return torch.cat([h, enc[:, b:]], -1)
 
+    def cell(self, x: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+        """One step of the layer's own equations with its weights, ``x: [N, in]``, flat state ``[N, S]`` -> next
+        flat state: what ``self.rnn`` computes for a sequence of one, at a few matmuls' cost instead of the fused
+        sequence kernel's fixed ~1 ms (and as plain ONNX ops).
+
+        LSTM: i, f, g, o = x W_ih' + b_ih + h W_hh' + b_hh;  c' = s(f) c + s(i) tanh(g);  h' = s(o) tanh(c').
+        GRU:  r = s(.), z = s(.) of the same sums;  n = tanh(x W_in' + b_in + r (h W_hn' + b_hn));  h' = (1 - z) n + z h.
+        """
+        r = self.rnn
+        gi = x @ r.weight_ih_l0.t() + r.bias_ih_l0
+        h = flat[:, :self.hidden]
+        gh = h @ r.weight_hh_l0.t() + r.bias_hh_l0
+        if self.kind == "lstm":
+            i, f, g, o = (gi + gh).chunk(4, -1)
+            c = torch.sigmoid(f) * flat[:, self.hidden:] + torch.sigmoid(i) * torch.tanh(g)
+            return torch.cat([torch.sigmoid(o) * torch.tanh(c), c], -1)
+        (ir, iz, i_n), (hr, hz, hn) = gi.chunk(3, -1), gh.chunk(3, -1)
+        reset, update = torch.sigmoid(ir + hr), torch.sigmoid(iz + hz)
+        n = torch.tanh(i_n + reset * hn)
+        return (1 - update) * n + update * h
+
     def step(self, step: MemoryStep) -> torch.Tensor:
         """``[N, F]`` for one step; writes the layer's next state into ``step.next_state``."""
         m = step.memory
         enc = self.base({k: step.obs[k] for k in self.keys})
         x = self._rnn_input(enc, m["prev_action"].to(enc.dtype), m["prev_reward"].to(enc.dtype))
-        h, state = self.rnn(x.unsqueeze(1), self._unflat(m["state"][self.name].to(enc.dtype)))
-        step.next_state[self.name] = self._flat(state)
-        return torch.cat([h[:, 0], enc], -1)
+        state = self.cell(x, m["state"][self.name].to(enc.dtype))
+        step.next_state[self.name] = state
+        return torch.cat([state[:, :self.hidden], enc], -1)
 
     def forward(self, obs, features=None) -> torch.Tensor:
         if isinstance(obs, SequenceView):
@@ -193,11 +214,15 @@ def check_memory_settings(cfg, obs_space) -> None:
     from softac.nets.encoders import is_image_leaf, is_token_leaf, resolve_keys
 
     actor_keys, critic_keys = resolve_keys(obs_space, cfg.actor_keys), resolve_keys(obs_space, cfg.critic_keys)
-    images = [k for k in dict.fromkeys(actor_keys + critic_keys)
-              if is_image_leaf(obs_space[k]) or is_token_leaf(obs_space[k])]
-    if images:
-        raise ConfigError(f"algo.memory={cfg.memory}: the sequence replay does not store frame stacks or ViT tokens "
-                          f"yet (the nets read {', '.join(images)}); use algo.memory=none, or a state-vector task")
+    encoded = [k for k in dict.fromkeys(actor_keys + critic_keys)
+               if is_image_leaf(obs_space[k]) or is_token_leaf(obs_space[k])]
+    if cfg.memory_shared and cfg.actor_encoder_grad:
+        raise ConfigError("algo.actor_encoder_grad=true with algo.memory_shared=true: the actor reads the critics' "
+                          "memory, encoder included, without gradients, so its loss trains neither; set one to false")
+    if cfg.memory_shared and encoded and not cfg.share_encoder:
+        raise ConfigError(f"algo.share_encoder=false with algo.memory_shared=true: the actor reads the critics' memory "
+                          f"over the critics' encoder of {', '.join(encoded)}, so it cannot have its own; set "
+                          f"algo.share_encoder=true or algo.memory_shared=false")
     if cfg.memory_shared and set(actor_keys) != set(critic_keys):
         raise ConfigError(f"algo.memory_shared=true: one memory for actor and critics needs them to read the same "
                           f"leaves (actor: {', '.join(actor_keys)}; critics: {', '.join(critic_keys)}), or the actor "
@@ -205,9 +230,6 @@ def check_memory_settings(cfg, obs_space) -> None:
     if cfg.compile == "on":
         raise ConfigError(f"algo.compile=on compiles the hand-written update, and recurrent nets "
                           f"(algo.memory={cfg.memory}) take the autograd one; use algo.compile=auto or off")
-    if getattr(cfg, "critic", "expected") != "expected":
-        raise ConfigError(f"algo.critic={cfg.critic} with algo.memory={cfg.memory}: the quantile loss takes no "
-                          f"step mask yet, so a window's padding would carry loss; use algo.critic=expected")
 
 
 def recurrent_nets(cfg, obs_space, action_dim: int, actor_encoder: nn.Module, critic_encoder: nn.Module):

@@ -71,12 +71,17 @@ class DinoConfig:
     local_size: Optional[int] = bounded(None, 1)
     """Side of the local crops (DINO: 96 for 224-pixel global crops). Null: half of ``image_size``, rounded down to
     a multiple of the patch (at least one patch)."""
-    global_crops_scale: tuple[float, ...] = bounded((0.4, 1.0), 0.0, 1.0, lo_open=True)
-    """Area range, as fractions of the frame, of the two global crops (DINO's (0.4, 1))."""
-    local_crops_scale: tuple[float, ...] = bounded((0.05, 0.4), 0.0, 1.0, lo_open=True)
-    """Area range of the local crops (DINO's (0.05, 0.4))."""
-    local_crops_number: int = bounded(6, 0)
-    """Local crops per frame (DINO's ViT-S/16 runs use 10; fewer cost less, the student sees each of them)."""
+    global_crops_scale: tuple[float, ...] = bounded((0.5, 1.0), 0.0, 1.0, lo_open=True)
+    """Area range, as fractions of the frame, of the two global crops (DINO's (0.4, 1)). Milder than DINO's: the
+    teacher's sharpening can only amplify what one view tells of another, and on these frames (one road on grass)
+    little is shared between far-apart crops; with DINO's crops (and batch norm in the head) the teacher's entropy
+    climbed from 2.7 to 4.7 of log 256 = 5.5 in 160 steps; with these it fell, to 2.0 at step 300."""
+    local_crops_scale: tuple[float, ...] = bounded((0.15, 0.5), 0.0, 1.0, lo_open=True)
+    """Area range of the local crops (DINO's (0.05, 0.4)): at 64 pixels DINO's smallest, 14x14 pixels, is a patch
+    of grass or road that says nothing of the rest of the frame."""
+    local_crops_number: int = bounded(2, 0)
+    """Local crops per frame (DINO's ViT-S/16 runs use 10). Each is a loss term against both global crops; two
+    keep the global-to-global terms a third of the loss (with 6 they were a seventh) and cost less."""
     flip: bool = False
     """Random horizontal flips (DINO: p = 0.5). Off: DINO's loss makes a view's features those of the other view,
     so with flips the features would learn not to tell a left bend from a right one, nor the sign of the heading
@@ -85,31 +90,45 @@ class DinoConfig:
     jitter_probability: float = bounded(0.8, 0.0, 1.0)
     """Probability of the brightness and contrast jitter of each crop (DINO's colour jitter, p = 0.8, without its
     saturation and hue: the frames are grey; and without its random grayscale, a no-op here)."""
-    brightness: float = bounded(0.4, 0.0)
-    """Brightness jitter: pixels times a factor drawn from [1 - b, 1 + b] (DINO's 0.4)."""
-    contrast: float = bounded(0.4, 0.0, 1.0)
+    brightness: float = bounded(0.2, 0.0)
+    """Brightness jitter: pixels times a factor drawn from [1 - b, 1 + b] (DINO's 0.4). The frames hold three grey
+    levels (road 0.40, grass 0.64 and 0.69); milder jitter, like the milder crops, leaves two views of a frame
+    more in common (it was not tried apart from them)."""
+    contrast: float = bounded(0.2, 0.0, 1.0)
     """Contrast jitter: pixels pulled to or pushed from the crop's mean by a factor in [1 - c, 1 + c] (DINO's 0.4)."""
     blur_sigma: tuple[float, ...] = bounded((0.1, 2.0), 0.0, lo_open=True)
     """Gaussian blur's sigma range in pixels of a 224-pixel crop (DINO's (0.1, 2)), scaled to each crop's size."""
     blur_probability: tuple[float, ...] = bounded((1.0, 0.1, 0.5), 0.0, 1.0)
     """Blur probability of the first global crop, the second global crop and each local crop (DINO's 1, 0.1, 0.5)."""
-    solarization_probability: float = bounded(0.2, 0.0, 1.0)
-    """Solarization of the second global crop (pixels above half inverted; DINO's p = 0.2): meaningful on grey."""
-    out_dim: int = bounded(4096, 1)
-    """Dimension K of the DINO head's output (the prototypes). DINO's 65536 is for ImageNet's variety; one task's
-    frames need fewer, and the last layer costs bottleneck x K per crop."""
-    hidden_dim: int = bounded(2048, 1)
-    """Width of the DINO head's hidden layers (DINO's 2048)."""
+    solarization_probability: float = bounded(0.0, 0.0, 1.0)
+    """Solarization of the second global crop (pixels above half inverted; DINO's p = 0.2). Off: the grass (0.64,
+    0.69) is above half and the road (0.40) below, so solarizing turns the grass darker than the road."""
+    out_dim: int = bounded(256, 1)
+    """Dimension K of the DINO head's output (the prototypes). DINO's 65536 is for ImageNet's variety; for small
+    data sets 256 to 1024 are the practice, and one task's 10,000 frames are a small data set."""
+    hidden_dim: int = bounded(512, 1)
+    """Width of the DINO head's hidden layers (DINO's 2048; with the tiny ViT the head's matmuls were most of the
+    step, and 512 ran 3x faster without collapse)."""
     bottleneck_dim: int = bounded(256, 1)
     """Width of the l2-normalised bottleneck before the weight-normalised last layer (DINO's 256)."""
     head_layers: int = bounded(3, 1)
     """Linear layers of the head's MLP before the bottleneck is normalised (DINO's 3)."""
+    use_bn_in_head: bool = True
+    """Batch norm after each hidden layer of the head (DINO's ``use_bn_in_head``, which its ViT runs leave off).
+    On: a random ViT gives nearly the same output for every frame (mean cosine 0.96 for tiny; ViT-S/16 0.65), so
+    without it the student's loss is mostly that common part, and the student learns to make every frame the
+    same (the teacher then goes uniform: entropy log K). Batch norm takes the common part out of the head's
+    hidden layers, and what is left, the differences between frames, is what the loss trains."""
     norm_last_layer: bool = True
     """Fix the weight norm's gain of the last layer at 1 (DINO's default, which it says stabilises training)."""
-    warmup_teacher_temp: float = bounded(0.04, 0.0, lo_open=True)
+    warmup_teacher_temp: float = bounded(0.02, 0.0, lo_open=True)
     """The teacher's softmax temperature at the start, raised linearly to ``teacher_temp`` (DINO's 0.04)."""
-    teacher_temp: float = bounded(0.04, 0.0, lo_open=True)
-    """The teacher's temperature after its warm-up (sharpening; DINO's 0.04, up to 0.07 for longer runs)."""
+    teacher_temp: float = bounded(0.02, 0.0, lo_open=True)
+    """The teacher's temperature after its warm-up (sharpening; DINO's 0.04, up to 0.07 for longer runs). Lower
+    than DINO's: frames of one road differ less than ImageNet's photographs; with 0.04 (batch norm, these crops,
+    no warm-ups) the teacher's entropy stayed near 4.9 of log 256 = 5.5 in a 160-step trial. With 0.02 it fell
+    from 2.5 to about 0.25 per frame over a run while the batch's mean kept an entropy near 2.5 (about 12
+    prototypes in use per batch of 64): sharp targets, frames spread over them."""
     warmup_teacher_temp_epochs: int = bounded(0, 0)
     """Epochs of the teacher temperature's linear warm-up (DINO: 30 of 100 epochs, with teacher_temp 0.07)."""
     student_temp: float = bounded(0.1, 0.0, lo_open=True)
@@ -118,18 +137,21 @@ class DinoConfig:
     """EMA rate of the centre subtracted from the teacher's outputs (centring; DINO's 0.9)."""
     momentum_teacher: float = bounded(0.996, 0.0, 1.0)
     """The teacher's EMA rate at the start, raised to 1 along a cosine (DINO's 0.996; 0.9995 for small batches)."""
-    epochs: int = bounded(6, 1)
-    """Passes over the frames; every schedule runs over epochs x floor(frames / batch_size) steps. The defaults
-    (ViT-S/16, 6 x 10,000 frames) are sized to about three hours of a 2-core CPU (bench/dino_pretrain.py gives the
-    frames per second); DINO itself runs 100 epochs of ImageNet."""
+    epochs: int = bounded(20, 1)
+    """Passes over the frames; every schedule runs over epochs x floor(frames / batch_size) steps (3,120 with the
+    defaults; DINO itself runs 100 epochs of ImageNet). The tiny ViT ran them in 8 to 16 minutes on one thread of
+    a loaded 2-core EPYC (450 to 210 frames/s); ViT-S/16 pretrains at about 10 frames/s per core
+    (bench/dino_pretrain.py), so 20 x 10,000 frames take it about 5.5 hours of one core, and three hours hold
+    about 11 epochs."""
     batch_size: int = bounded(64, 1)
     """Frames per step (each gives 2 global and ``local_crops_number`` local crops)."""
-    lr: float = bounded(5e-4, 0.0)
+    lr: float = bounded(2e-3, 0.0)
     """Peak learning rate per 256 frames of batch (DINO's linear scaling rule: lr x batch_size / 256), reached
-    after ``warmup_epochs`` and then lowered to ``min_lr`` along a cosine."""
+    after ``warmup_epochs`` and then lowered to ``min_lr`` along a cosine. DINO's 5e-4 is for 100 epochs of
+    ImageNet; a run of a few thousand steps needs more (5e-4 at the default batch of 64)."""
     min_lr: float = bounded(1e-6, 0.0)
     """The learning rate at the end of the cosine."""
-    warmup_epochs: int = bounded(1, 0)
+    warmup_epochs: int = bounded(2, 0)
     """Epochs of the learning rate's linear warm-up from 0 (DINO: 10 of 100)."""
     weight_decay: float = bounded(0.04, 0.0)
     """AdamW weight decay at the start (weights only: biases and norms are not decayed), raised along a cosine."""

@@ -84,17 +84,20 @@ def ema_update(teacher: nn.Module, student: nn.Module, momentum: float) -> None:
 
 # --------------------------------------------------------------------------- networks
 class DINOHead(nn.Module):
-    """DINO's projection head: an MLP (GELU) to a ``bottleneck_dim`` vector, l2-normalised, then a weight-normalised
-    linear layer without bias to the ``out_dim`` prototypes (its gain fixed at 1 when ``norm_last_layer``)."""
+    """DINO's projection head: an MLP (GELU, with batch norm after each hidden layer when ``use_bn``) to a
+    ``bottleneck_dim`` vector, l2-normalised, then a weight-normalised linear layer without bias to the ``out_dim``
+    prototypes (its gain fixed at 1 when ``norm_last_layer``)."""
 
     def __init__(self, in_dim: int, out_dim: int, hidden_dim: int = 2048, bottleneck_dim: int = 256,
-                 layers: int = 3, norm_last_layer: bool = True):
+                 layers: int = 3, norm_last_layer: bool = True, use_bn: bool = False):
         super().__init__()
         dims = [in_dim] + [hidden_dim] * (layers - 1) + [bottleneck_dim]
         mlp: list[nn.Module] = []
         for i, (a, b) in enumerate(zip(dims, dims[1:])):
             mlp.append(nn.Linear(a, b))
             if i < len(dims) - 2:
+                if use_bn:
+                    mlp.append(nn.BatchNorm1d(b))
                 mlp.append(nn.GELU())
         self.mlp = nn.Sequential(*mlp)
         for m in self.mlp:
@@ -137,7 +140,7 @@ def build_models(cfg, image_size: int) -> tuple[DINOModel, DINOModel]:
         torch.manual_seed(cfg.seed)
         backbone, kind = new_backbone(cfg.arch, image_size=image_size, patch_size=patch_size(cfg))
         head = DINOHead(backbone.config.hidden_size, cfg.out_dim, cfg.hidden_dim, cfg.bottleneck_dim,
-                        cfg.head_layers, cfg.norm_last_layer)
+                        cfg.head_layers, cfg.norm_last_layer, cfg.use_bn_in_head)
     student = DINOModel(backbone, kind, head)
     teacher = copy.deepcopy(student).requires_grad_(False)
     return student, teacher

@@ -1,9 +1,12 @@
 """``softac pretrain dino``: a DINO run directory, trained, checkpointed and resumed exactly.
 
 OUT_DIR holds ``config.yaml``, ``checkpoint.pt`` (student, teacher, heads, optimiser, centre, crop generator, log
-rows), ``pretrain.csv`` (loss and schedules per logged step), the frames (``frames.npz`` unless ``data.cache`` names
-another file) and ``vit/``: the teacher's backbone as a Hugging Face model directory (``config.json`` and
-``model.safetensors``), which ``env.racing.vit_path`` loads as it loads the published DINO weights.
+rows), ``pretrain.csv`` (per logged step: the loss, the teacher's entropy per frame and of the batch's mean, the KL
+between teacher and student, the schedules), the frames (``frames.npz`` unless ``data.cache`` names another file),
+``vit/``: the teacher's backbone as a Hugging Face model directory (``config.json`` and ``model.safetensors``), which
+``env.racing.vit_path`` loads as it loads the published DINO weights, and ``vit_init/``: the same backbone before
+the first step, the random-init control of the same shape for ``softac probe --vit OUT_DIR/vit_init --vit
+OUT_DIR/vit``.
 
 Every step's randomness comes from the run's own generators (the frame order of epoch e from ``(seed, e)``, the
 crops from one generator whose state the checkpoint keeps), so ``--resume`` gives the losses the uninterrupted run
@@ -175,15 +178,17 @@ class DinoPretraining:
         self.optimizer.step()
         dino.ema_update(self.teacher, self.student, s["momentum"])
         with torch.no_grad():
-            # H(P_t): loss = H(P_t) + KL(P_t || P_s), and the two collapses show in it (DINO, fig. 7): every frame
-            # on one prototype drives it to 0, a uniform teacher to log K.
+            # The two collapses of DINO (fig. 7): a uniform teacher has H(P_t) = log K per frame; every frame on one
+            # prototype has the batch's mean distribution's entropy H(mean P_t) at 0 (exp of it: the prototypes in
+            # use). Learning keeps the first well under log K and the second well above 0. loss = H(P_t) + KL.
             p_t = torch.softmax((teacher_out - self.center) / s["teacher_temp"], dim=-1)
             entropy = -(p_t * torch.log(p_t.clamp(min=1e-12))).sum(-1).mean().item()
+            mean_p = p_t.mean(dim=(0, 1))
+            batch_entropy = -(mean_p * torch.log(mean_p.clamp(min=1e-12))).sum().item()
         self.center = dino.update_center(self.center, teacher_out, cfg.center_momentum)
         self.step += 1
-        # KL(P_t || P_s) = loss - H(P_t): what the student has still to learn. Both near 0: every frame on one
-        # prototype; entropy near log K with KL near 0: uniform. Learning shows as entropy well inside (0, log K).
-        return {"loss": loss.item(), "teacher_entropy": entropy, "kl": loss.item() - entropy, **s}
+        return {"loss": loss.item(), "teacher_entropy": entropy, "batch_entropy": batch_entropy,
+                "kl": loss.item() - entropy, **s}
 
     # ------------------------------------------------------------------ files
     def state_dict(self) -> dict:

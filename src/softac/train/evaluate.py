@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import torch
 
@@ -11,7 +9,7 @@ from softac.algos.common import obs_to_tensor
 from softac.config import SELECTION_SEED, TEST_SEED, EnvConfig
 from softac.envs import make_env
 from softac.envs.spec import SUCCESS, EpisodeMetric, probe
-from softac.envs.tasks import LEGACY_METRICS, metric_text
+from softac.envs.tasks import LEGACY_METRICS, metric_text, scored_env
 
 
 def selection_seeds(run_seed: int, episodes: int) -> range:
@@ -35,9 +33,10 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     averaged over the episodes whose last step reports them, each under its name; ``metrics`` in the result
     says which were declared.
     """
-    scored = dataclasses.replace(env_cfg, bipedal=dataclasses.replace(env_cfg.bipedal, refined_reward=False))
+    scored = scored_env(env_cfg)
     env = make_env(scored, factory=factory)
     returns, lengths, succeeded = [], [], []  # succeeded: the returns of the episodes that report success
+    ends = []  # per episode, the declared metrics its last step reported (a test's per-episode record)
     metrics = probe(env, env_cfg.id).metrics if metrics is None else tuple(metrics)
     at_end = [(m, []) for m in metrics]
     device = torch.device(device)
@@ -67,6 +66,7 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
             for m, values in at_end:
                 if m.info_key in info:
                     values.append(float(info[m.info_key]))
+            ends.append({m.name: float(info[m.info_key]) for m, _ in at_end if m.info_key in info})
             if SUCCESS in metrics and info.get(SUCCESS.info_key):
                 succeeded.append(total)
     finally:
@@ -76,7 +76,7 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
     r = np.asarray(returns)
     out = {"return_mean": float(r.mean()), "return_std": float(r.std()), "return_min": float(r.min()),
            "return_max": float(r.max()), "length_mean": float(np.mean(lengths)), "episodes": episodes,
-           "returns": returns, "lengths": lengths}
+           "returns": returns, "lengths": lengths, "episode_metrics": ends}
     out.update({m.name: float(np.mean(values)) for m, values in at_end if values})
     if succeeded:  # report 003's other test figure: the mean return of the successful episodes
         out["success_return_mean"] = float(np.mean(succeeded))

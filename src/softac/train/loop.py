@@ -712,7 +712,8 @@ def write_env_spec(spec, run_dir: Path) -> None:
             "action_low": spec.action_low.tolist(), "action_high": spec.action_high.tolist(),
             "frame_stacks": list(spec.frame_stacks),
             "metrics": [{"info_key": m.info_key, "name": m.name, "label": m.label, "percent": m.percent}
-                        for m in spec.metrics]}
+                        for m in spec.metrics],
+            "reward_terms": list(spec.reward_terms)}
     atomic_write(run_dir / "env_spec.yaml", yaml.safe_dump(data, sort_keys=False))
 
 
