@@ -12,6 +12,7 @@ from softac import cli, load
 from softac.agent import evaluate_policy
 from softac.compare import load_experiment, write_report
 from softac.config import ConfigError
+from test_best import _write
 
 # A run that makes no update (learning_starts beyond its steps): its policy is the initial actor, which is all a
 # test of the testing needs, on 40-step BipedalWalker episodes of one fixed terrain.
@@ -102,14 +103,6 @@ def test_eval_takes_env_overrides_and_refuses_others_in_one_line(compared, capsy
         assert code == 2 and not out and err.count("\n") == 1 and said in err, err
         if said != "'random', 'fixed'":  # what may be overridden is named
             assert "env.bipedal.terrain, env.bipedal.terrain_seed" in err
-
-
-def _write(path, rows):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
 
 
 def test_the_test_columns_pool_episodes_over_seeds(tmp_path):

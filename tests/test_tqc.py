@@ -13,15 +13,7 @@ from softac.losses.tqc import (mean_quantile, quantile_critic_grad, quantile_cri
                                truncated_quantile_target)
 from softac.nets import FlatEncoder, QEnsemble
 
-from test_fast_path import ACT, SPACE, _assert_same_steps, _obs, _pair
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+from test_fast_path import ACT, SPACE, _assert_same_steps, _obs, _one_thread, _pair  # noqa: F401 (autouse fixture)
 
 
 def test_truncated_target_by_hand():
