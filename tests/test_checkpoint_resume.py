@@ -31,6 +31,10 @@ def test_round_trip_and_refusals(tmp_path, tiny_cfg):
     with pytest.raises(CheckpointError, match="truncated or not a softac checkpoint") as e:
         load_checkpoint(tmp_path / "cut.pt")
     assert "\n" not in str(e.value)
+    for junk in (b"junk\n", b"\x80\x02}q"):  # not a zip: torch reads them as legacy pickles, which fail otherwise
+        (tmp_path / "junk.pt").write_bytes(junk)
+        with pytest.raises(CheckpointError, match="truncated or not a softac checkpoint"):
+            load_checkpoint(tmp_path / "junk.pt")
     torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not a softac checkpoint"):
         load_checkpoint(tmp_path / "other.pt")

@@ -161,6 +161,40 @@ def test_resumed_pretraining_gives_the_same_losses(frames_file, tmp_path, capsys
     assert "--resume to go on with it, --force" in capsys.readouterr().err
 
 
+def test_force_clears_neither_a_training_run_nor_a_run_in_use(frames_file, tmp_path, capsys):
+    from softac import config as C
+    from softac.store import RunLock
+
+    run = tmp_path / "sac"  # what `softac train` leaves: its own config.yaml and checkpoint.pt
+    run.mkdir()
+    C.save_yaml(C.Config(), run / "config.yaml")
+    (run / "checkpoint.pt").write_bytes(b"the run's weights")
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    assert main(["pretrain", "dino", *TINY, "epochs=1", f"out_dir={run}", f"data.cache={frames_file}", "--force"]) == 2
+    assert "is not a `softac pretrain dino` run" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+
+    import yaml
+
+    from softac.pretrain.config import DinoConfig, to_dict
+
+    dino_run = tmp_path / "dino"  # a pretraining's files, while another process still trains in it
+    dino_run.mkdir()
+    (dino_run / "config.yaml").write_text(yaml.safe_dump(to_dict(DinoConfig())))
+    (dino_run / "checkpoint.pt").write_bytes(b"its weights")
+    lock = RunLock(dino_run)
+    try:
+        assert main(["pretrain", "dino", *TINY, "epochs=1", f"out_dir={dino_run}", f"data.cache={frames_file}",
+                     "--force"]) == 2
+        assert "is in use by" in capsys.readouterr().err
+        assert (tmp_path / "dino" / "checkpoint.pt").exists()
+    finally:
+        lock.release()
+    (tmp_path / "file").write_text("")
+    assert main(["pretrain", "dino", *TINY, f"out_dir={tmp_path / 'file'}"]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+
+
 def test_bad_pretraining_settings_are_one_line(capsys):
     for bad, said in ((["arch=vit-huge"], "arch: 'vit-huge' is not valid"),
                       (["global_crops_scale=[0.9,0.2]"], "low <= high"),
@@ -201,6 +235,18 @@ def test_probe_refuses_mismatched_shapes_in_one_line(capsys):
         linear_probe(X, np.zeros((10, 2)), np.zeros((3, 5)), np.zeros((3, 2)))
     assert main(["probe"]) == 2
     assert "name at least one encoder" in capsys.readouterr().err
+
+
+def test_probe_refuses_its_arguments_before_collecting_frames(tmp_path, monkeypatch, capsys):
+    import softac.pretrain.frames as frames
+
+    monkeypatch.setattr(frames, "collect", lambda *a, **k: pytest.fail("frames collected for a refused command"))
+    assert main(["probe", "--vit", "random", "--data", str(tmp_path / "no" / "frames.npz")]) == 2
+    assert "there is no folder" in capsys.readouterr().err
+    for held_out in ("0", "1", "1.5"):  # every episode held out would leave nothing to fit
+        with pytest.raises(SystemExit):
+            main(["probe", "--vit", "random", "--held-out", held_out])
+        assert "--held-out: expected a fraction strictly between 0 and 1" in capsys.readouterr().err
 
 
 def test_probe_and_attention_maps_of_a_vit_through_the_cli(frames_file, tmp_path, capsys):

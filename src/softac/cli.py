@@ -259,6 +259,8 @@ def cmd_probe(args) -> None:
     if args.data and Path(args.data).exists():
         fs = FrameSet.load(args.data)
     else:
+        if args.data:  # refused before the frames are collected, not after
+            check_out(Path(args.data), "--data", suffixes=(".npz",))
         env = DinoConfig().env
         if args.run:
             from softac.train.checkpoint import load_checkpoint
@@ -357,6 +359,17 @@ def at_least(lo: int):
             raise argparse.ArgumentTypeError(f"{n} is out of range; valid: a whole number >= {lo}")
         return n
     return whole_number
+
+
+def fraction(text: str) -> float:
+    """An argparse ``type``: a number strictly between 0 and 1."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction between 0 and 1, got {text!r}") from None
+    if not 0.0 < x < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction strictly between 0 and 1, got {text!r}")
+    return x
 
 
 COUNT = at_least(1)  # episodes, frames, frames per second, CPUs
@@ -497,7 +510,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--targets", nargs="+", default=["speed", "heading_error", "lateral_offset"],
                     help="state leaves to predict (softac/Racing-v0: speed, lateral_speed, heading_error, "
                     "lateral_offset, progress, angular_velocity, steering_angle)")
-    pb.add_argument("--held-out", type=float, default=0.25, help="fraction of the episodes held out for R^2")
+    pb.add_argument("--held-out", type=fraction, default=0.25, help="fraction of the episodes held out for R^2 "
+                    "(at least one episode, and at least one fitted)")
     pb.add_argument("--stack", type=COUNT, default=4, help="frames per stack whose ViT tokens are probed "
                     "(the agent's env.racing.frame_stack)")
     pb.add_argument("--arch", default="dino-vits16", help="backbone shape for --vit random or a weights file")

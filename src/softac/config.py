@@ -287,7 +287,9 @@ class NeuralLearnerConfig(LearnerConfig):
     critics, PPO's one) moves over the run, as RL Zoo's ``lin_`` schedules: from its setting at step 0 to
     ``lr_floor`` times it at ``run.total_steps``, in a straight line (``linear``) or a half cosine (``cosine``);
     ``constant`` keeps it (softac.schedules has the formulas). A function of the env step, so a resumed run continues
-    it exactly; lengthening a run on resume stretches what is left of it. The training log then has the rates."""
+    it exactly. Lengthening a run on resume (a larger ``run.total_steps``) puts it on the longer run's schedule from
+    the resumed step on: the rate there jumps up to that schedule's value (progress is step / the new total). The
+    training log then has the rates."""
     lr_floor: float = bounded(0.0, 0.0, 1.0)
     """The learning rates at the end of a ``linear`` or ``cosine`` ``lr_schedule``, as a fraction of their setting
     (RL Zoo's linear schedules end at 0)."""

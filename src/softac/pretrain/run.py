@@ -32,7 +32,7 @@ from softac.log import CSVLog
 from softac.pretrain import dino
 from softac.pretrain.config import RESUMABLE, DinoConfig, from_dict, to_dict
 from softac.pretrain.frames import FrameSet, load_or_collect
-from softac.store import RunLock, atomic_write
+from softac.store import RunLock, atomic_write, check_not_in_use
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "pretrain.csv"
@@ -234,14 +234,28 @@ def copy_fp32(module: torch.nn.Module) -> torch.nn.Module:
     return copy.deepcopy(module).float().cpu()
 
 
+def _is_pretraining(run_dir: Path) -> bool:
+    """Whether ``run_dir``'s config.yaml is a pretraining's: a training run holds config.yaml and checkpoint.pt
+    too, and --force must never clear one."""
+    try:
+        saved_config(run_dir)
+    except ConfigError:
+        return False
+    return True
+
+
 def _prepare(run_dir: Path, resume: bool, force: bool) -> None:
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"out_dir {run_dir} is a file, not a directory; give another out_dir")
+    # Before anything is read or removed: --force on a run another process is training would clear it under it.
+    check_not_in_use(run_dir)
     has = [f for f in SIGNATURE if (run_dir / f).exists()]
     if resume:
         if not (run_dir / CHECKPOINT).exists():
             raise ConfigError(f"--resume {run_dir}: no {CHECKPOINT} there to go on from")
         return
     if run_dir.exists() and any(p.name != ".lock" for p in run_dir.iterdir()):
-        if not has:
+        if not has or not _is_pretraining(run_dir):
             raise ConfigError(f"{run_dir} exists and is not a `softac pretrain dino` run; give another out_dir")
         if not force:
             raise ConfigError(f"{run_dir} holds a pretraining already: --resume to go on with it, --force to start "

@@ -61,7 +61,9 @@ def load_checkpoint(run_or_file: str | Path, device="cpu", need: tuple[str, ...]
     p = find_checkpoint(run_or_file)
     try:
         state = torch.load(p, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ValueError, OSError) as e:
+    # (KeyError, IndexError: a file that is not a zip, read as a legacy pickle, refers to memo entries it lacks)
+    except (RuntimeError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ValueError, OSError, KeyError,
+            IndexError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"{p} is truncated or not a softac checkpoint ({first[:120]})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT or "config" not in state:
