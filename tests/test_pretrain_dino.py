@@ -195,6 +195,16 @@ def test_force_clears_neither_a_training_run_nor_a_run_in_use(frames_file, tmp_p
     assert "is a file, not a directory" in capsys.readouterr().err
 
 
+def test_a_refused_pretraining_leaves_no_run_in_the_way_of_the_next(frames_file, tmp_path, capsys):
+    out = tmp_path / "dino"
+    # 96 frames: a batch of 128 cannot be drawn, and the refusal writes no config.yaml that would block a retry.
+    assert main(["pretrain", "dino", *TINY, "batch_size=128", f"out_dir={out}", f"data.cache={frames_file}"]) == 2
+    assert "batch_size: 128 is more than the" in capsys.readouterr().err
+    assert not (out / "config.yaml").exists()
+    assert main(["pretrain", "dino", *TINY, "epochs=1", "--until", "1", f"out_dir={out}",
+                 f"data.cache={frames_file}"]) == 0, capsys.readouterr().err
+
+
 def test_bad_pretraining_settings_are_one_line(capsys):
     for bad, said in ((["arch=vit-huge"], "arch: 'vit-huge' is not valid"),
                       (["global_crops_scale=[0.9,0.2]"], "low <= high"),

@@ -254,7 +254,7 @@ def _prepare(run_dir: Path, resume: bool, force: bool) -> None:
         if not (run_dir / CHECKPOINT).exists():
             raise ConfigError(f"--resume {run_dir}: no {CHECKPOINT} there to go on from")
         return
-    if run_dir.exists() and any(p.name != ".lock" for p in run_dir.iterdir()):
+    if run_dir.exists() and any(p.name not in (".lock", "frames.npz") for p in run_dir.iterdir()):
         if not has or not _is_pretraining(run_dir):
             raise ConfigError(f"{run_dir} exists and is not a `softac pretrain dino` run; give another out_dir")
         if not force:
@@ -281,10 +281,12 @@ def pretrain_dino(cfg: DinoConfig, resume: bool = False, force: bool = False, un
     try:
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
-        atomic_write(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
         cache = Path(cfg.data.cache) if cfg.data.cache else run_dir / "frames.npz"
         frames = load_or_collect(cfg.data, cfg.env, cache, cfg.progress)
         run = DinoPretraining(cfg, run_dir, frames)
+        # Only a pretraining that could be built is a run (config.yaml): a refused one leaves at most its frames
+        # cache, which the next attempt in this out_dir reads instead of collecting again.
+        atomic_write(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
         log = CSVLog(run_dir / LOG)
         if resume:
             run.load_state_dict(torch.load(run_dir / CHECKPOINT, map_location="cpu", weights_only=True))
