@@ -1,4 +1,4 @@
-description: Report 001's 3D biped on MuJoCo (softac/Biped3D-v0) - SAC with learned alpha walks to a flag 5-10 m away under the nine-term shaped reward
+description: Report 001's 3D biped on MuJoCo (softac/Biped3D-v0) - SAC with learned alpha, to walk to a flag 5-10 m away under the nine-term shaped reward (not yet tuned)
 env:
   id: softac/Biped3D-v0
   biped3d:
