@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import signal
 import sys
 import tempfile
 import time
@@ -33,6 +32,7 @@ from softac.pretrain import dino
 from softac.pretrain.config import RESUMABLE, DinoConfig, from_dict, to_dict
 from softac.pretrain.frames import FrameSet, load_or_collect
 from softac.store import RunLock, atomic_write, check_not_in_use
+from softac.train.loop import Interrupted
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "pretrain.csv"
@@ -46,11 +46,8 @@ class NonFinitePretrainLoss(ValueError):
     """The DINO loss became NaN or inf; nothing of that step is saved."""
 
 
-class PretrainInterrupted(KeyboardInterrupt):
-    def __init__(self, signum: int, step: int, run_dir: Path):
-        self.signum, self.step, self.run_dir = signum, step, run_dir
-        super().__init__(f"interrupted by {signal.Signals(signum).name} at step {step}: checkpoint written to "
-                         f"{run_dir / CHECKPOINT}; `softac pretrain dino --resume {run_dir}` goes on from there")
+class PretrainInterrupted(Interrupted):
+    resume = "softac pretrain dino --resume"
 
 
 @dataclass

@@ -64,10 +64,12 @@ class NonFiniteState(NonFiniteLoss):
 class Interrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM stopped the training loop, which wrote a checkpoint at ``step`` first."""
 
+    resume = "softac train --resume"  # the command that goes on from the checkpoint
+
     def __init__(self, signum: int, step: int, run_dir: Path):
         self.signum, self.step, self.run_dir = signum, step, run_dir
         super().__init__(f"interrupted by {signal.Signals(signum).name} at step {step}: checkpoint written to "
-                         f"{run_dir / CHECKPOINT}; `softac train --resume {run_dir}` goes on from there")
+                         f"{run_dir / CHECKPOINT}; `{self.resume} {run_dir}` goes on from there")
 
 
 @dataclass
