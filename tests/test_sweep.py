@@ -177,7 +177,8 @@ def test_interrupted_sweep_resumes_with_the_same_command_on_two_processes(tmp_pa
     assert "1 interrupted queued again" in done.stdout
     trials = _trials(out)
     finished = [t for t in trials if t.state.name == "COMPLETE"]
-    assert len(finished) == 3 and len(trials) == 4
+    workers = "".join(f"--- {p.name}\n{p.read_text()}" for p in sorted((out / "workers").glob("*.log")))
+    assert len(finished) == 3 and len(trials) == 4, [(t.number, t.state.name, t.user_attrs) for t in trials] + [workers]
     (again,) = [t for t in finished if t.user_attrs.get("resumes") == 0]
     assert again.params == interrupted.params
     assert {t.user_attrs["worker"] for t in finished} == {0, 1}  # both processes ran trials
@@ -193,6 +194,21 @@ def test_interrupted_sweep_resumes_with_the_same_command_on_two_processes(tmp_pa
     lines = []
     sweep(str(path), log=lines.append)
     assert "3 of 3 trials" in lines[0] and len(_trials(out)) == 4
+
+
+def test_workers_that_fail_make_the_sweep_fail_with_their_last_line(tmp_path, monkeypatch, capsys):
+    import softac.sweep as sweep_module
+
+    def broken(sw, command):  # the file the workers read, made unreadable after the first process checked it
+        (sw.out_dir / "sweep.yaml").write_text("sweep: 3\n")
+        return sw.out_dir / "sweep.yaml"
+
+    monkeypatch.setattr(sweep_module, "write_sweep_file", broken)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["sweep", str(_file(tmp_path, n_trials=2)), "--jobs", "2"])
+    message = str(e.value)
+    assert message.startswith("error: worker 0 exited with 2 (") and "worker 1 exited with 2" in message
+    assert "sweep.yaml" in message and "\n" not in message and (tmp_path / "sweep" / "sweep.md").exists()
 
 
 def test_a_bad_trial_is_pruned_keeps_its_checkpoint_and_best_yaml_trains(tmp_path, capsys):

@@ -318,7 +318,7 @@ def _sweep_command(args) -> str:
 
 
 def cmd_sweep(args) -> None:
-    from softac.sweep import load_sweep, run_worker, sweep, trial_threads
+    from softac.sweep import WorkersFailed, load_sweep, run_worker, sweep, trial_threads
     from softac.train.loop import sigterm_as_sigint
 
     old_term = sigterm_as_sigint()  # a `kill` stops the running trial at a whole step, with its checkpoint
@@ -330,6 +330,8 @@ def cmd_sweep(args) -> None:
             return
         out = sweep(args.sweep_file, args.overrides, args.jobs, args.n_trials, args.max_total_trials, args.storage,
                     args.out_dir, args.ray, args.cpus_per_trial, command=_sweep_command(args))
+    except WorkersFailed as e:
+        raise SystemExit(f"error: {e}") from None
     except KeyboardInterrupt:
         raise SystemExit("interrupted; the running trial kept its checkpoint, and the same `softac sweep` command "
                          "goes on with it (finished trials are kept in the storage)") from None

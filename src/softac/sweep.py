@@ -40,6 +40,7 @@ import difflib
 import json
 import math
 import os
+import random
 import subprocess
 import sys
 import time
@@ -71,6 +72,11 @@ FREE_KEYS = {"description", "run.progress", "run.threads", "algo.compile", "env.
 GRID_MAX = 10_000
 HEARTBEAT_S, GRACE_S = 30, 120  # a trial whose process died goes back in the queue after GRACE_S
 INSTALL = "softac sweep needs Optuna: pip install 'softac[sweep]'"
+LOCKED_TRIES = 6  # SQLite answers "database is locked" to processes that open it at the same instant: wait, retry
+
+
+class WorkersFailed(RuntimeError):
+    """Some of ``softac sweep --jobs N``'s processes exited with an error; the sweep's table was still written."""
 
 
 def _optuna():
@@ -385,8 +391,22 @@ def make_pruner(sweep: Sweep):
                                        n_warmup_steps=p.get("warmup_steps", sweep.base_cfg.run.total_steps // 3))
 
 
+def _locked(e: Exception) -> bool:
+    return "database is locked" in str(e) or "database is locked" in str(getattr(e, "__cause__", "") or "")
+
+
 def open_study(sweep: Sweep, sampler=None, heartbeat: bool = True):
     """Create or load the sweep's study; one that holds another sweep's trials is refused, untouched."""
+    for attempt in range(LOCKED_TRIES):
+        try:
+            return _open_study(sweep, sampler, heartbeat)
+        except C.ConfigError as e:
+            if attempt == LOCKED_TRIES - 1 or not _locked(e):
+                raise
+            time.sleep(0.25 * 2 ** attempt + random.random() * 0.25)
+
+
+def _open_study(sweep: Sweep, sampler=None, heartbeat: bool = True):
     optuna = _optuna()
     storage = make_storage(sweep, heartbeat)
     try:
@@ -605,7 +625,7 @@ def trial_threads(sweep: Sweep, jobs: int) -> int | None:
 
 def run_workers(sweep: Sweep, until: int, jobs: int, log=print, poll_s: float = 1.0) -> list[int]:
     """``jobs`` worker processes on the shared storage, each a ``softac sweep --worker``; this process prints a
-    line per finished trial. Returns the exit codes of the workers that failed."""
+    line per finished trial. Returns (index, exit code, log) of each worker that failed."""
     threads = trial_threads(sweep, jobs)
     env = {**os.environ, **{k: str(threads) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}}
     logs = sweep.out_dir / "workers"
@@ -640,10 +660,12 @@ def run_workers(sweep: Sweep, until: int, jobs: int, log=print, poll_s: float = 
     finally:
         for _, out in procs:
             out.close()
-    failed = [k for k, (p, _) in enumerate(procs) if p.returncode != 0]
-    for k in failed:
-        log(f"worker {k} exited with {procs[k][0].returncode}; see {logs / f'worker{k}.log'}")
-    return failed
+    return [(k, p.returncode, logs / f"worker{k}.log") for k, (p, _) in enumerate(procs) if p.returncode != 0]
+
+
+def _last_line(path: Path) -> str:
+    lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()] if path.exists() else []
+    return lines[-1].strip()[:200] if lines else "(no output)"
 
 
 def write_sweep_file(sweep: Sweep, command: str) -> Path:
@@ -685,6 +707,7 @@ def sweep(name_or_path: str, overrides=(), jobs: int = 1, n_trials: int | None =
     log(f"{sw.path}: {len(sw.space.dims)} keys x {len(sw.seeds)} seeds per trial, {sw.sampler} sampler, "
         f"{sw.pruner['name']} pruner; {start} of {sw.max_total_trials} trials in {storage_url(sw)}"
         + (f", {again} interrupted queued again" if again else "") + f"; running to {until}, {where}")
+    failed = []
     try:
         if ray is not None:
             from softac.ray_cluster import sweep_on_ray
@@ -693,9 +716,14 @@ def sweep(name_or_path: str, overrides=(), jobs: int = 1, n_trials: int | None =
         elif jobs == 1:
             run_worker(sw, until, log=log)
         else:
-            run_workers(sw, until, jobs, log)
+            failed = run_workers(sw, until, jobs, log)
     finally:
         out = write_report(sw, command)
+    if failed:
+        # A worker that died left its trial running; it is queued again after GRACE_S, by a worker or the next start.
+        raise WorkersFailed("; ".join(f"worker {k} exited with {rc} ({path}: {_last_line(path)})"
+                                      for k, rc, path in failed)
+                            + f"; the table in {out['md']} has the trials that finished, and the same command goes on")
     return out
 
 
