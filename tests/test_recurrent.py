@@ -153,6 +153,12 @@ def _updated(algo, batch):
     return torch.cat([p.detach().flatten() for m in (algo.actor, algo.critic) for p in m.parameters()])
 
 
+def _metrics(algo, batch):
+    algo = copy.deepcopy(algo)
+    torch.manual_seed(123)
+    return algo.update(batch)
+
+
 @pytest.mark.parametrize("critic", ["expected", "quantile"])
 def test_burn_in_and_padded_steps_carry_no_loss(critic):
     algo, buf = _algo_and_batch(burn_in=2, critic=critic)
@@ -172,6 +178,9 @@ def test_burn_in_and_padded_steps_carry_no_loss(critic):
     later[:, 1 + 2:] = bad
     inputs.obs["obs"][later] = 7.0
     assert torch.equal(_updated(algo, pad), base)
+    # ...and the logged figures are those of the steps that carry loss.
+    logged = [_metrics(algo, b) for b in (batch, pad)]
+    assert all(torch.equal(logged[0][k], logged[1][k]) for k in ("q", "entropy", "loss_q", "loss_pi"))
     # Burn-in steps carry no loss: with windows apart, their rewards and terminations do not matter...
     apart = torch.tensor([0, 40, 80, 120, 160, 200])
     base_apart = _updated(algo, buf.windows_at(apart))

@@ -13,7 +13,7 @@ from softac import fast
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
-from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target
+from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, masked_mean, polyak_, soft_target
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets import recurrent
@@ -195,7 +195,9 @@ class SAC:
                 q_pi = self.critic(batch.obs, action, features=features)
         loss_pi = actor_loss(log_prob, self.policy_value(q_pi), alpha, mask)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
-                   "q": q.detach().mean(), "entropy": -log_prob.detach().mean()}
+                   # over the steps that carry loss: a window batch's padding would pull both toward 0
+                   "q": masked_mean(q.detach().flatten(2).mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
+                   "entropy": masked_mean(-log_prob.detach(), mask)}
         steps = [(self.critic_opt, loss_q)] if simultaneous else []
         steps.append((self.actor_opt, loss_pi))
         if self.alpha_opt is not None:

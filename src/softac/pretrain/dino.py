@@ -26,6 +26,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from softac import schedules
 from softac.nets.vit import ARCHS, new_backbone, normalise
 
 
@@ -35,11 +36,10 @@ def cosine_schedule(step: int, total: int, base: float, final: float, warmup: in
     ``warmup`` steps, then ``final + (base - final) (1 + cos(pi (step - warmup) / (total - warmup))) / 2``, which is
     ``base`` right after the warm-up and ``final`` at ``step = total``."""
     if step < warmup:
-        return start + (base - start) * step / warmup
+        return schedules.value("linear", start, base, step / warmup)
     if total <= warmup:
         return base
-    progress = min(step - warmup, total - warmup) / (total - warmup)
-    return final + 0.5 * (base - final) * (1.0 + math.cos(math.pi * progress))
+    return schedules.value("cosine", base, final, (step - warmup) / (total - warmup))
 
 
 def teacher_temperature(step: int, warmup: int, start: float, end: float) -> float:
