@@ -9,7 +9,7 @@ import torch.nn.functional as F
 
 from softac.algos.sac import SAC
 from softac.config import ConfigError, SACConfig, load_config
-from softac.losses.tqc import (mean_quantile, quantile_critic_grad, quantile_critic_loss, quantile_fractions,
+from softac.losses.tqc import (mean_quantile, quantile_critic_loss, quantile_critic_loss_and_grad, quantile_fractions,
                                truncated_quantile_target)
 from softac.nets import FlatEncoder, QEnsemble
 
@@ -39,8 +39,9 @@ def test_quantile_huber_loss_by_hand():
     loss = quantile_critic_loss(theta, y)
     torch.testing.assert_close(loss, torch.tensor(1.8125 / 4 + 1.5 / 4))
     loss.backward()
-    grad = quantile_critic_grad(theta.detach(), y)
+    loss_too, grad = quantile_critic_loss_and_grad(theta.detach(), y)
     torch.testing.assert_close(grad, theta.grad)
+    torch.testing.assert_close(loss_too, loss.detach())
     # theta_1^1 = 0: -(1/4 * 0.5 + 1/4 * clamp(3) = 1) / (B M K = 4)
     torch.testing.assert_close(grad[0, 0, 0], torch.tensor(-0.375 / 4))
     torch.testing.assert_close(mean_quantile(theta.detach()), torch.tensor([1.25]))
@@ -52,7 +53,7 @@ def test_the_fit_quantiles_are_the_target_quantiles():
     atoms = torch.arange(400.0).unsqueeze(0)  # uniform on 0..399
     theta = torch.zeros(1, 1, 4)
     for _ in range(200):  # gradient descent on J_Z (its gradient is checked against autograd above)
-        theta -= 400.0 * quantile_critic_grad(theta, atoms)
+        theta -= 400.0 * quantile_critic_loss_and_grad(theta, atoms)[1]
     torch.testing.assert_close(theta.flatten(), torch.tensor([50.0, 150.0, 250.0, 350.0]), atol=3.0, rtol=0)
 
 

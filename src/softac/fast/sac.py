@@ -36,7 +36,7 @@ from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
-from softac.losses.tqc import mean_quantile, quantile_critic_grad, quantile_critic_loss, truncated_quantile_target
+from softac.losses.tqc import mean_quantile, quantile_critic_loss_and_grad, truncated_quantile_target
 
 
 def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
@@ -67,11 +67,11 @@ def _td_target(spec, reward, discount, next_q, next_log_prob, alpha) -> torch.Te
     return soft_target(reward, discount, aggregate(next_q, spec.aggregation), next_log_prob, alpha)
 
 
-def _critic_grad(spec, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """dJ_Q / d(critic outputs), ``[N, B, outputs]``."""
+def _critic_loss_and_grad(spec, q: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """J_Q and dJ_Q / d(critic outputs), ``[N, B, outputs]``."""
     if spec.drop_quantiles is not None:
-        return quantile_critic_grad(q, y)
-    return ((q - y) / q.shape[1]).unsqueeze(-1)
+        return quantile_critic_loss_and_grad(q, y)
+    return critic_loss(q, y), ((q - y) / q.shape[1]).unsqueeze(-1)
 
 
 def _policy_grad(spec, q_pi: torch.Tensor) -> torch.Tensor:
@@ -141,7 +141,8 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
         q_both, saved_c = mlp_forward(spec.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
         q_both = _critic_output(spec, q_both)
         q, q_pi = q_both[:, :b], q_both[:, b:]
-        grad_q = torch.cat([_critic_grad(spec, q, y), _policy_grad(spec, q_pi)], 1)
+        loss_q, grad_critic = _critic_loss_and_grad(spec, q, y)
+        grad_q = torch.cat([grad_critic, _policy_grad(spec, q_pi)], 1)
         dxc, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         grad_action = dxc[b:, -n_act:]
@@ -153,8 +154,9 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
         out, saved = mlp_forward(spec.activation, x_both, w_both[:n_c], w_both[n_c:])
         out = _critic_output(spec, out)
         q, y = out[:n], target_of(out[n:])
+        loss_q, grad_critic = _critic_loss_and_grad(spec, q, y)
         _, dwc, dbc = mlp_backward(spec.activation, [t[:n] for t in saved], [w[:n] for w in w_both[:n_c]],
-                                   _critic_grad(spec, q, y))
+                                   grad_critic)
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         # Then Q(s, a~) on the stepped critics.
         wc = cast(critic[0])
@@ -164,7 +166,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
                                  need_w=False)
         grad_action = dxc[:, -n_act:]
     quantile = spec.drop_quantiles is not None
-    metrics = {"loss_q": quantile_critic_loss(q, y) if quantile else critic_loss(q, y),
+    metrics = {"loss_q": loss_q,
                "loss_pi": actor_loss(log_prob, mean_quantile(q_pi) if quantile else aggregate(q_pi, spec.aggregation),
                                      alpha),
                "alpha": alpha, "q": q.mean(), "entropy": -log_prob.mean()}

@@ -52,15 +52,18 @@ def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor, mask: to
     return masked_mean(quantile_huber(u, tau).mean((2, 3)), mask).sum()
 
 
-def quantile_critic_grad(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1), u_i = y_i - theta_n^m
-    (the Huber loss's derivative is u inside [-1, 1], its sign outside): ``quantile_critic_loss``'s gradient
-    written out, for the hand-written update.  ``[N, B, M]``"""
+def quantile_critic_loss_and_grad(quantiles: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """J_Z (``quantile_critic_loss``, no mask) and its gradient written out for the hand-written update, from one
+    ``[N, B, M, K]`` tensor of pairs:  dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1),
+    u_i = y_i - theta_n^m (the Huber loss's derivative is u inside [-1, 1], its sign outside).
+    ``quantiles: [N, B, M]``, ``target: [B, K]`` -> (scalar, ``[N, B, M]``)"""
     _, b, m = quantiles.shape
     tau = quantile_fractions(m, quantiles.device).view(1, 1, -1, 1)
     u = target[None, :, None, :] - quantiles.unsqueeze(-1)
     weight = (tau - (u < 0).to(u.dtype)).abs()
-    return -(weight * u.clamp(-1.0, 1.0)).sum(-1) / (b * m * target.shape[-1])
+    small = u.abs() <= 1.0
+    loss = (weight * torch.where(small, 0.5 * u * u, u.abs() - 0.5)).mean((1, 2, 3)).sum()
+    return loss, -(weight * u.clamp(-1.0, 1.0)).sum(-1) / (b * m * target.shape[-1])
 
 
 def mean_quantile(quantiles: torch.Tensor) -> torch.Tensor:
