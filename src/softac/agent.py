@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, from_dict, load_raw, to_dict
+from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, flatten, from_dict, load_raw, to_dict
 from softac.envs.make import env_factory, env_spec, import_env_modules
 from softac.envs.spec import EnvSpec
 from softac.policy import actor_encoder, load_learner, run_spec
@@ -400,7 +400,7 @@ def settings_overrides(settings: dict, learner: str) -> list[tuple[str, object]]
             if not isinstance(value, dict):
                 raise ConfigError(f"{key}: expected a mapping of {key} settings (e.g. run={{'eval_every': 5000}}), "
                                   f"got {value!r}")
-            out += _flatten(value, key)
+            out += list(flatten(value, f"{key}.").items())
         elif "." in key or key in top:
             out.append((key, value))
         elif key in algo_keys:
@@ -411,16 +411,6 @@ def settings_overrides(settings: dict, learner: str) -> list[tuple[str, object]]
         if key == "algo.name" and value != learner:
             raise ConfigError(f"algo.name: this agent's learner is {learner!r}; for {value!r} use its class "
                               f"(softac.{value.upper()}) or softac.load")
-    return out
-
-
-def _flatten(mapping: dict, prefix: str) -> list[tuple[str, object]]:
-    out = []
-    for k, v in mapping.items():
-        if isinstance(v, dict) and k != "kwargs":  # env.kwargs is one setting, a mapping of its own
-            out += _flatten(v, f"{prefix}.{k}")
-        else:
-            out.append((f"{prefix}.{k}", v))
     return out
 
 
