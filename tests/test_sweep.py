@@ -211,6 +211,19 @@ def test_workers_that_fail_make_the_sweep_fail_with_their_last_line(tmp_path, mo
     assert "sweep.yaml" in message and "\n" not in message and (tmp_path / "sweep" / "sweep.md").exists()
 
 
+def test_a_process_that_joins_a_running_sweep_draws_other_settings(tmp_path):
+    from softac.sweep import worker_sampler
+
+    sw = load_sweep(str(_file(tmp_path, start_with=[{"algo.lr_actor": 1e-3}])))
+    first = worker_sampler(sw)  # the first process: trial 0 (start_with) waits, nothing runs
+    study = open_study(sw)
+    study.ask()  # trial 0 runs; a second process joins now, with as many trials in the storage
+    second = worker_sampler(sw)
+    draws = [open_study(sw, sampler).ask().suggest_float("algo.lr_actor", 1e-4, 1e-2, log=True)
+             for sampler in (first, second)]
+    assert draws[0] != draws[1]
+
+
 def test_a_bad_trial_is_pruned_keeps_its_checkpoint_and_best_yaml_trains(tmp_path, capsys):
     # Episodes of 20 steps score far above episodes of 200 (a pendulum's return is a sum of per-step costs),
     # so the third trial's first evaluation is far below the median of the first two: it is pruned there.

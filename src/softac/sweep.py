@@ -591,14 +591,22 @@ def trial_line(t) -> str:
 
 
 # --------------------------------------------------------------------------- running trials
+def worker_sampler(sweep: Sweep, worker: int = 0):
+    """The sampler of one process on the storage, its seed offset by the worker's index and the trials there. A
+    process that joins a running sweep (the same command in a second terminal) finds trials running: its seed moves
+    on by them too, or it would draw the very settings the first process drew at that count."""
+    trials = open_study(sweep).get_trials(deepcopy=False)
+    running = sum(t.state.name == "RUNNING" for t in trials)
+    return make_sampler(sweep, 1000 * worker + 100_000 * running + len(trials))
+
+
 def run_worker(sweep: Sweep, until: int, worker: int = 0, threads: int | None = None, log=print) -> int:
     """Run trials in this process until ``until`` trials count (finished or running) and none waits, at most
     ``sweep.n_trials``; returns how many ran. Failed trials (a diverging learner, a bad combination) are
     recorded and the sweep goes on."""
     from softac.train.loop import NonFiniteLoss
 
-    probe = open_study(sweep)
-    study = open_study(sweep, make_sampler(sweep, 1000 * worker + len(probe.trials)))
+    study = open_study(sweep, worker_sampler(sweep, worker))
     ran = 0
     while ran < sweep.n_trials and (counted(study) < until or waiting(study)):
         numbers = []
