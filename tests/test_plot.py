@@ -50,13 +50,13 @@ def runs(tmp_path):
 def drawn(monkeypatch):
     """The figures plot functions save, kept to be read back."""
     figs = []
-    save = plot._save
+    save = plot.save_figure
 
     def keep(fig, out, title):
         figs.append(fig)
         return save(fig, out, title)
 
-    monkeypatch.setattr(plot, "_save", keep)
+    monkeypatch.setattr(plot, "save_figure", keep)
     return figs
 
 

@@ -29,7 +29,6 @@ the summary figures). A test is run again only when the run's checkpoint has mov
 from __future__ import annotations
 
 import csv
-import json
 import math
 import re
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ import numpy as np
 import yaml
 
 from softac import config as C
+from softac.plot import override_text
 
 TEST_OPTIONS = ("episodes", "seed", "stochastic")
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*$")  # a test's name is a file name in RUN/tests/
@@ -61,16 +61,11 @@ class PolicyTest:
                 "seed": self.seed, "stochastic": self.stochastic}
 
     def describe(self) -> str:
-        env = ", ".join(f"{k}={_text(v)}" for k, v in self.overrides) or "the run's own env"
+        env = ", ".join(f"{k}={override_text(v)}" for k, v in self.overrides) or "the run's own env"
         extra = [f"{self.episodes} episodes"] if self.episodes else []
         extra += ["sampled actions"] if self.stochastic else []
         extra += [f"episode seeds from {self.seed:,}"] if self.seed != C.TEST_SEED else []
         return env + (f" ({', '.join(extra)})" if extra else "")
-
-
-def _text(v) -> str:
-    """A value as a key=value override spells it (true, null, [1, 2])."""
-    return v if isinstance(v, str) else json.dumps(v)
 
 
 def parse_tests(spec, where: str) -> list[PolicyTest]:
@@ -291,7 +286,7 @@ def plot_tests(exp, out: Path, title: str | None = None) -> Path | None:
     from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
 
-    from softac.plot import _save
+    from softac.plot import save_figure
 
     panels = []
     for label in exp.labels:
@@ -342,7 +337,7 @@ def plot_tests(exp, out: Path, title: str | None = None) -> Path | None:
     keys += [Line2D([], [], color="tab:green", lw=0.8, ls=":", label=f"threshold {exp.threshold:g}")] \
         if exp.threshold is not None else []
     fig.legend(handles=keys, loc="outside lower center", ncols=len(keys), fontsize=8, frameon=False)
-    return _save(fig, out, title)
+    return save_figure(fig, out, title)
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
@@ -364,7 +359,7 @@ def plot_training_returns(groups: dict[str, list], out: Path, title: str | None 
     from matplotlib.ticker import MaxNLocator
 
     from softac.log import read_csv
-    from softac.plot import _save
+    from softac.plot import save_figure
 
     series = {label: [(d, read_csv(Path(d) / "episodes.csv")) for d in dirs if (Path(d) / "episodes.csv").exists()]
               for label, dirs in groups.items()}
@@ -395,5 +390,5 @@ def plot_training_returns(groups: dict[str, list], out: Path, title: str | None 
         ax.grid(alpha=0.3)
         if len(runs) > 1:
             ax.legend(fontsize=7)
-    return _save(fig, out, (title + "\n" if title else "")
+    return save_figure(fig, out, (title + "\n" if title else "")
                  + "training episodes' return as trained (faint), mean of the last 100 episodes (solid)")

@@ -20,12 +20,12 @@ NOT_SETTINGS = ("run.seed", "run.name", "run.out_dir", "run.progress", "run.log_
 WRAP = 48  # characters per legend line: a long label wraps instead of being cut off
 
 
-def _text(v) -> str:
+def override_text(v) -> str:
     """A value as a key=value override spells it (null, true, [256,256])."""
     if v is None or isinstance(v, bool):
         return {None: "null", True: "true", False: "false"}[v]
     if isinstance(v, (list, tuple)):
-        return "[" + ",".join(map(_text, v)) + "]"
+        return "[" + ",".join(map(override_text, v)) + "]"
     return str(v)
 
 
@@ -33,7 +33,7 @@ def _settings(run_dir: Path) -> dict[str, str] | None:
     """The run's flattened config without what cannot change its curve; None for a directory without one."""
     if not (run_dir / "config.yaml").exists():
         return None
-    flat = {k: _text(v) for k, v in flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).items()}
+    flat = {k: override_text(v) for k, v in flatten(yaml.safe_load((run_dir / "config.yaml").read_text()) or {}).items()}
     return {k: v for k, v in flat.items() if not any(k == n or k.startswith(n + ".") for n in NOT_SETTINGS)}
 
 
@@ -101,7 +101,7 @@ def curves(dirs: list[Path], x: str, y: str = "return_mean", file: str = "eval.c
     return grid, ys.mean(0), ys.std(0)
 
 
-def _save(fig, out, title: str | None) -> Path:
+def save_figure(fig, out, title: str | None) -> Path:
     import matplotlib.pyplot as plt
 
     if title:
@@ -185,7 +185,7 @@ def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, l
             ax.grid(alpha=0.3)
         handles.append((band, line))  # the legend's key shows the band behind the line
     _legend_below(fig, handles, list(text.values()), ncols, _band(groups))
-    return _save(fig, out, title)
+    return save_figure(fig, out, title)
 
 
 def _columns(dirs, file: str) -> set[str]:
@@ -244,7 +244,7 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
 
     keys = [(Patch(color=colors[g], alpha=0.2), Line2D([], [], color=colors[g])) for g in groups]
     _legend_below(fig, keys, list(text.values()), ncols, _band(groups))
-    return _save(fig, out, title)
+    return save_figure(fig, out, title)
 
 
 def episode_reward_terms(actor, env_cfg, seed: int = 0) -> tuple[dict[str, np.ndarray], float]:
@@ -317,4 +317,4 @@ def plot_terms(run, out: Path, seed: int = 0, title: str | None = None) -> Path:
     if title is None:
         title = (f"{cfg.env.id} {cfg.algo.name} at {state['step']} env steps: reward terms over one evaluation "
                  f"episode (seed {seed}), return {total:.1f}")
-    return _save(fig, out, title)
+    return save_figure(fig, out, title)

@@ -540,12 +540,12 @@ def _final(run: Path) -> tuple[str, str]:
 def _settings(cfg: dict) -> dict[str, str]:
     """A run config as ``key=value`` pairs without what cannot change a result (softac.plot's NOT_SETTINGS: the
     seed, where the run is written, a preset's prose, ...); an env's kwargs key by key."""
-    from softac.plot import NOT_SETTINGS, _text
+    from softac.plot import NOT_SETTINGS, override_text
 
     def flat(d: dict, prefix: str) -> dict[str, str]:
         out = {}
         for k, v in d.items():
-            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": _text(v)})
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": override_text(v)})
         return out
     return {k: v for k, v in flat(cfg, "").items() if not any(k == n or k.startswith(n + ".") for n in NOT_SETTINGS)}
 
