@@ -166,7 +166,7 @@ def cmd_plot(args) -> None:
 def cmd_presets(args) -> None:
     paths = C.preset_paths()
     # The packaged sweep files too (`softac sweep NAME`), marked as such: `softac train` does not run them.
-    sweeps = {p.stem: p for p in sorted((C.EXPERIMENTS_DIR / "sweeps").glob("*.yaml"))}
+    sweeps = {p.stem: p for p in sorted((C.EXPERIMENTS_DIR / "sweeps").glob("*.yaml"), key=lambda p: p.stem)}
     width = max(map(len, [*paths, *sweeps])) if paths or sweeps else 0
     for name, path, tag in [*((n, n, "") for n in paths), *((n, str(p), "(softac sweep) ") for n, p in sweeps.items())]:
         try:

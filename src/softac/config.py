@@ -875,7 +875,7 @@ def from_dict(data: dict) -> Config:
 # --------------------------------------------------------------------------- presets, YAML, overrides
 def preset_paths() -> dict[str, Path]:
     """The packaged presets by name, read from the installed package wherever the command runs from."""
-    return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"))}
+    return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"), key=lambda p: p.stem)}
 
 
 class DuplicateKeyError(yaml.constructor.ConstructorError):
