@@ -392,7 +392,7 @@ def make_pruner(sweep: Sweep):
 
 
 def _locked(e: Exception) -> bool:
-    return "database is locked" in str(e) or "database is locked" in str(getattr(e, "__cause__", "") or "")
+    return "database is locked" in str(e)  # make_storage / _open_study keep the backend's first line in the message
 
 
 def open_study(sweep: Sweep, sampler=None, heartbeat: bool = True):

@@ -196,7 +196,7 @@ class SAC:
         loss_pi = actor_loss(log_prob, self.policy_value(q_pi), alpha, mask)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    # over the steps that carry loss: a window batch's padding would pull both toward 0
-                   "q": masked_mean(q.detach().flatten(2).mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
+                   "q": masked_mean(q.detach().mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
                    "entropy": masked_mean(-log_prob.detach(), mask)}
         steps = [(self.critic_opt, loss_q)] if simultaneous else []
         steps.append((self.actor_opt, loss_pi))
