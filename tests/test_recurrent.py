@@ -498,3 +498,43 @@ def test_a_shared_memory_whose_encoder_the_actor_would_train_is_refused_in_one_l
         with pytest.raises(ConfigError, match=match) as e:
             make_algo(cfg.algo, spec.observation_space, 1)
         assert "\n" not in str(e.value)
+
+
+class TokenEnv(FlashEnv):
+    """FlashEnv seen through a frozen ViT: each frame of the stack as 4 tokens of 6 float16 numbers (the racing
+    task's ``env.racing.vit`` leaf, ``[S, T, D]``), the cue's brightness in every token of the first frame."""
+
+    frame_stacks = ()
+
+    def __init__(self, length: int = 5, number: int = 0):
+        super().__init__(length, number)
+        self.observation_space = gym.spaces.Dict({"tokens": gym.spaces.Box(-np.inf, np.inf, (2, 4, 6), np.float16),
+                                                  "state": gym.spaces.Box(-1.0, 1.0, (1,), np.float32)})
+
+    def _obs(self):
+        tokens = ((self.stack[:, 8:12, 8:14].astype(np.float32) - 128) / 100).astype(np.float16)
+        return {"tokens": tokens, "state": np.array([self.cue], np.float32)}
+
+
+def test_recurrent_sac_over_vit_tokens_updates_and_resumes_exactly(tmp_path):
+    """The DINO agent's leaf (stored float16 ViT tokens, read by a trainable head) under an LSTM: updates run, a
+    resumed run gives the same weights, and the exported actor reads the tokens."""
+    from softac.policy import load_learner
+    from softac.train import train
+
+    cfg = lambda *o: _frames_cfg("algo.actor_keys=[tokens]", "algo.critic_keys=[tokens,state]", "algo.image_shift=0",
+                                 "algo.frames_centred=false", *o)
+    train(cfg(), run_dir=tmp_path / "full", env=TokenEnv)
+    train(cfg("run.total_steps=13"), run_dir=tmp_path / "half", env=TokenEnv)
+    train(cfg(), resume=True, run_dir=tmp_path / "half", env=TokenEnv)
+    (_, full, _), (_, resumed, _) = load_learner(tmp_path / "full"), load_learner(tmp_path / "half")
+    initial = make_algo(cfg().algo, env_spec(cfg().env, factory=TokenEnv).observation_space, 1)
+    for name in ("actor", "critic", "critic_target"):
+        for (k, a), b in zip(getattr(full, name).state_dict().items(), getattr(resumed, name).state_dict().values()):
+            assert torch.equal(a, b), (name, k)
+    assert any(not torch.equal(a, b) for a, b in zip(full.actor.state_dict().values(),
+                                                     initial.actor.state_dict().values()))
+    from softac.export import export_onnx
+
+    info = export_onnx(tmp_path / "full")
+    assert info["inputs"][0] == "tokens" and info["max_abs_diff"] < 1e-3
