@@ -159,7 +159,10 @@ def test_interrupted_sweep_resumes_with_the_same_command_on_two_processes(tmp_pa
     path = _file(tmp_path, n_trials=3)
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "softac.cli", "sweep", str(path)]
-    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Ctrl-C's SIGINT as a terminal's foreground process gets it: a test run as a background job of a shell (nohup
+    # ... &, some CI runners) ignores SIGINT, and its children would inherit that and never see the interrupt.
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     checkpoint = out / "trials" / "000" / "seed0" / "checkpoint.pt"
     while not checkpoint.exists() and first.poll() is None:
         time.sleep(0.02)
