@@ -464,6 +464,17 @@ def _frames_cfg(*overrides):
         *overrides])
 
 
+def _assert_resumed_and_moved(full, resumed, initial) -> None:
+    """The resumed run's nets equal the uninterrupted run's, and training moved them from the initial ones."""
+    moved = False
+    for name in ("actor", "critic", "critic_target"):
+        for (k, a), b in zip(getattr(full, name).state_dict().items(), getattr(resumed, name).state_dict().values()):
+            assert torch.equal(a, b), (name, k)
+        moved |= any(not torch.equal(a, b) for a, b in zip(getattr(full, name).state_dict().values(),
+                                                             getattr(initial, name).state_dict().values()))
+    assert moved
+
+
 def test_recurrent_sac_over_frames_updates_and_resumes_exactly(tmp_path):
     """An asymmetric LSTM agent (actor: frames; critics: frames and the privileged cue) with TQC critics, DrQ's shift
     and centred frames: a few updates run, and a run resumed from its checkpoint gives the same weights."""
@@ -476,13 +487,7 @@ def test_recurrent_sac_over_frames_updates_and_resumes_exactly(tmp_path):
     (_, full, sf), (_, resumed, _) = load_learner(tmp_path / "full"), load_learner(tmp_path / "half")
     assert full.actor.encoder.base.keys == ("image",) and full.critic.encoder.base.keys == ("image", "state")
     initial = make_algo(_frames_cfg().algo, env_spec(_frames_cfg().env, factory=FlashEnv).observation_space, 1)
-    moved = False
-    for name in ("actor", "critic", "critic_target"):
-        for (k, a), b in zip(getattr(full, name).state_dict().items(), getattr(resumed, name).state_dict().values()):
-            assert torch.equal(a, b), (name, k)
-        moved |= any(not torch.equal(a, b) for a, b in zip(getattr(full, name).state_dict().values(),
-                                                             getattr(initial, name).state_dict().values()))
-    assert moved
+    _assert_resumed_and_moved(full, resumed, initial)
     # The deployed actor reads frames alone (not the critics' "state" leaf, whose name its memory input has).
     from softac.export import export_onnx
 
@@ -529,11 +534,7 @@ def test_recurrent_sac_over_vit_tokens_updates_and_resumes_exactly(tmp_path):
     train(cfg(), resume=True, run_dir=tmp_path / "half", env=TokenEnv)
     (_, full, _), (_, resumed, _) = load_learner(tmp_path / "full"), load_learner(tmp_path / "half")
     initial = make_algo(cfg().algo, env_spec(cfg().env, factory=TokenEnv).observation_space, 1)
-    for name in ("actor", "critic", "critic_target"):
-        for (k, a), b in zip(getattr(full, name).state_dict().items(), getattr(resumed, name).state_dict().values()):
-            assert torch.equal(a, b), (name, k)
-    assert any(not torch.equal(a, b) for a, b in zip(full.actor.state_dict().values(),
-                                                     initial.actor.state_dict().values()))
+    _assert_resumed_and_moved(full, resumed, initial)
     from softac.export import export_onnx
 
     info = export_onnx(tmp_path / "full")
