@@ -2,16 +2,17 @@
 
     .venv/bin/python bench/recurrent_speed.py                   # PendulumNoVel, 300 timed steps each, 1 thread
     .venv/bin/python bench/recurrent_speed.py --steps 1000 --env Hopper-v5
+    .venv/bin/python bench/recurrent_speed.py --env Hopper-v5 --windows 16 --length 32   # hopper-novel-lstm's batch
 
 Both learners run softac's real training loop (``softac.train.train``) on the same velocity-masked task with the
-same batch in transitions: the LSTM SAC takes 32 windows of L = 64 steps (2048 transitions, zero start, no burn-in),
-the MLP SAC 2048 transitions; 256x256 heads, lr 3e-4, one gradient step per env step. Only the steps after the
+same batch in transitions: the LSTM SAC takes 32 windows of L = 64 steps (2048 transitions, zero start, no burn-in;
+``--windows``/``--length`` set another, e.g. a preset's), the MLP SAC as many transitions; 256x256 heads, lr 3e-4, one gradient step per env step. Only the steps after the
 warm-up (random actions, no updates) are timed; the runs alternate (MLP, LSTM, LSTM, MLP, ...) so machine noise hits
 both alike, and the ratio is of the medians. Issue 23's goal: the LSTM's steps/s >= 0.33 of the MLP's.
 
 It then times the LSTM update alone (``SAC.update`` on sampled windows) against its recurrent floor: the passes of
 the LSTM layer one update needs (target critic, actor at s', critic, critic after its step, actor: 5 forwards, of
-which the critic's and the actor's loss take a backward each) on the same [32, 65] inputs, with everything else
+which the critic's and the actor's loss take a backward each) on the same [windows, L + 1] inputs, with everything else
 (encoders, heads, losses, Adam) left out. The load average is printed with every run: on a shared machine identical
 runs differ by up to 2x, so read the ratio, not the absolute rates.
 """
@@ -32,7 +33,7 @@ from softac.config import load_config
 from softac.log import read_csv
 from softac.train import train
 
-WINDOWS, LENGTH = 32, 64
+WINDOWS, LENGTH = 32, 64  # issue 23's goal setting: 32 windows of 64 steps
 
 
 def load() -> str:
@@ -46,9 +47,9 @@ def overrides(args, memory: bool) -> list[str]:
               f"run.seed={args.seed}", "algo.lr_actor=3e-4", "algo.lr_critic=3e-4", "algo.lr_alpha=3e-4",
               "algo.hidden_sizes=[256,256]", f"buffer.capacity={max(10_000, 2 * (args.warmup + args.steps))}"]
     if memory:
-        return common + ["algo.memory=lstm", "algo.memory_hidden=128", f"algo.sequence_length={LENGTH}",
-                         f"algo.batch_size={WINDOWS}"]
-    return common + [f"algo.batch_size={WINDOWS * LENGTH}"]
+        return common + ["algo.memory=lstm", f"algo.memory_hidden={args.memory_hidden}",
+                         f"algo.sequence_length={args.length}", f"algo.batch_size={args.windows}"]
+    return common + [f"algo.batch_size={args.windows * args.length}"]
 
 
 def timed_run(args, memory: bool) -> float:
@@ -72,7 +73,7 @@ def update_and_floor(args) -> tuple[float, float]:
     cfg = load_config("pendulum", overrides(args, True))
     spec = env_spec(cfg.env)
     algo = make_algo(cfg.algo, spec.observation_space, spec.action_dim)
-    buf = make_replay(spec, 20_000, cfg.algo.gamma, WINDOWS, sequences=algo.replay_sequences)
+    buf = make_replay(spec, 20_000, cfg.algo.gamma, args.windows, sequences=algo.replay_sequences)
     rng = np.random.default_rng(0)
     dim = spec.observation_space["obs"].shape[0]
     for t in range(10_000):
@@ -88,7 +89,7 @@ def update_and_floor(args) -> tuple[float, float]:
         algo.update(b)
     update_ms = (time.perf_counter() - t) / len(batches) * 1e3
     rnn = algo.actor.encoder.rnn
-    x = torch.randn(WINDOWS, LENGTH + 1, rnn.input_size)
+    x = torch.randn(args.windows, args.length + 1, rnn.input_size)
 
     def passes():
         outs = [rnn(x)[0] for _ in range(5)]
@@ -106,15 +107,21 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="Pendulum-v1")
     p.add_argument("--steps", type=int, default=300, help="timed env steps per run (each with one update)")
-    p.add_argument("--warmup", type=int, default=2 * LENGTH * WINDOWS // 8, help="random steps before the updates")
+    p.add_argument("--windows", type=int, default=WINDOWS, help="LSTM windows per update (algo.batch_size)")
+    p.add_argument("--length", type=int, default=LENGTH, help="steps per window (algo.sequence_length)")
+    p.add_argument("--memory-hidden", type=int, default=128, help="LSTM width (algo.memory_hidden)")
+    p.add_argument("--warmup", type=int, default=None,
+                   help="random steps before the updates (default: a quarter of the batch in transitions)")
     p.add_argument("--pairs", type=int, default=1, help="MLP/LSTM pairs, alternating")
     p.add_argument("--updates", type=int, default=20, help="updates timed for the update-vs-floor line")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
+    if args.warmup is None:
+        args.warmup = args.length * args.windows // 4
     torch.set_num_threads(args.threads)
-    print(f"{args.env} with velocities masked; batch {WINDOWS * LENGTH} transitions (LSTM: {WINDOWS} windows of "
-          f"{LENGTH}); {args.steps} timed steps after {args.warmup}; {args.threads} thread(s)")
+    print(f"{args.env} with velocities masked; batch {args.windows * args.length} transitions (LSTM: {args.windows} "
+          f"windows of {args.length}, {args.memory_hidden} wide); {args.steps} timed steps after {args.warmup}; {args.threads} thread(s)")
     rates: dict[str, list[float]] = {"mlp": [], "lstm": []}
     for i in range(args.pairs):
         for name in (("mlp", "lstm") if i % 2 == 0 else ("lstm", "mlp")):

@@ -17,5 +17,4 @@ compare:
   learners:
     sac-v1: {preset: report004-hardcore, overrides: {algo.learn_alpha: false, algo.alpha: 0.2}}
     sac-v2: {preset: report004-hardcore}
-    # recurrent SAC v2 (report 004 experiment 2) joins as a third row once the recurrent learner exists:
-    # sac-v2-lstm: {preset: report004-hardcore-lstm}
+    # report004-hardcore-lstm's compare runs these two beside the recurrent SAC v2 (report 004 experiment 2)
