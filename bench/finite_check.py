@@ -1,4 +1,4 @@
-"""What the finite-weights check costs at a checkpoint: the bipedal-walker SAC ([256, 256], Adam state after real
+"""What the finite-weights check costs at a checkpoint: the bipedal-walker-sac SAC ([256, 256], Adam state after real
 updates), the check (one inf-norm per tensor and one host sync) against the checkpoint write it guards.
 
     .venv/bin/python bench/finite_check.py
@@ -20,7 +20,7 @@ def main() -> None:
     from softac.train.loop import Trainer, _floats, first_non_finite, prepare_run_dir
 
     torch.set_num_threads(1)
-    cfg = load_config("bipedal-walker", ["run.total_steps=600", "algo.learning_starts=500", "run.progress=false",
+    cfg = load_config("bipedal-walker-sac", ["run.total_steps=600", "algo.learning_starts=500", "run.progress=false",
                                          "run.eval_every=100000000", "run.checkpoint_every=100000000",
                                          "buffer.save_with_checkpoint=false", "algo.compile=off"])
     with tempfile.TemporaryDirectory() as d:
@@ -48,7 +48,7 @@ def main() -> None:
             trainer.close()
             log.close()
             lock.release()
-    print(f"bipedal-walker SAC state: {n:,} floats (weights, targets, Adam moments)")
+    print(f"bipedal-walker-sac state: {n:,} floats (weights, targets, Adam moments)")
     print(f"finite check {check * 1e3:.2f} ms (the state_dict it reads: {state_dict * 1e3:.2f} ms); "
           f"checkpoint write {write * 1e3:.1f} ms; the check is {check / write:.1%} of the write")
 

@@ -223,7 +223,7 @@ def first_non_finite(state) -> str | None:
     """The name of the first NaN- or inf-holding value in ``state`` (a learner's state dict), None if none does.
 
     Cheap where all is well: one sum per tensor and a single host sync (a sum is NaN or inf wherever an element
-    is; ~0.3 ms for a bipedal-walker SAC with its Adam moments, ``bench/finite_check.py``). Only where a sum is not
+    is; ~0.3 ms for a bipedal-walker-sac SAC with its Adam moments, ``bench/finite_check.py``). Only where a sum is not
     finite, which a sum of huge but finite values can also be, is each tensor checked element by element."""
     entries = list(_floats(state))
     tensors = [v for _, v in entries if isinstance(v, torch.Tensor) and v.numel()]
