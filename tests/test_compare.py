@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from softac import cli
-from softac.compare import compare, last_step, load_experiment, write_report
+from softac.compare import _markdown, compare, last_step, load_experiment, write_report
 from softac.config import ConfigError
 
 TINY = {"run.eval_every": 150, "run.eval_episodes": 1, "run.checkpoint_every": 150, "run.log_every": 150,
@@ -219,6 +219,18 @@ def test_the_report001_grid_builds():
     assert not by["sac-fixed-min"].learn_alpha and by["sac-learned"].learn_alpha
     assert {(a.hidden_sizes, a.batch_size, a.lr_actor, a.lr_critic, a.tau) for a in by.values()} == {
         ((512, 512), 64, 1e-3, 2e-3, 0.005)}
+
+
+def test_report004_experiment2_runs_the_lstm_beside_the_mlps_on_seed_42(tmp_path):
+    exp = load_experiment("report004-hardcore-lstm", ["run.total_steps=30000"], out_dir=str(tmp_path))
+    assert exp.labels == ["sac-v1", "sac-v2", "sac-v2-lstm"] and exp.seeds == [42]
+    by = {j.label: j.cfg for j in exp.jobs}
+    assert [by[n].algo.memory for n in exp.labels] == ["none", "none", "lstm"]
+    assert {c.env.id for c in by.values()} == {"BipedalWalkerHardcore-v3"}
+    assert {c.run.seed for c in by.values()} == {42} and {c.run.total_steps for c in by.values()} == {30_000}
+    assert not by["sac-v1"].algo.learn_alpha and by["sac-v2"].algo.learn_alpha
+    # The table names a packaged experiment as it is typed, not by this installation's path to it.
+    assert "`softac compare report004-hardcore-lstm run.total_steps=30000`" in _markdown(exp, [])
 
 
 def test_a_run_alone_may_take_more_threads():

@@ -406,8 +406,10 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         head += [f"{t.name}: success", f"{t.name}: mean return (± std over seeds)",
                  f"{t.name}: mean return of the successful episodes"]
     head += ["wall time per run", "steps/s", "last training losses"]
-    command = " ".join(["softac compare", str(exp.path), *(o if isinstance(o, str) else f"{o[0]}={o[1]}"
-                                                          for o in exp.overrides)])
+    # A packaged preset is named as the user typed it, not by where this installation keeps it.
+    packaged = exp.path.resolve().parent == C.EXPERIMENTS_DIR
+    command = " ".join(["softac compare", exp.path.stem if packaged else str(exp.path),
+                        *(o if isinstance(o, str) else f"{o[0]}={o[1]}" for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
              f"`{command}` (ran seeds {exp.seeds}; the table has every seed with an evaluation), table written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
