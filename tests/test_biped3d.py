@@ -162,7 +162,7 @@ def test_reaching_the_flag_rewards_once_then_moves_it_or_ends(after_reach):
 
 
 def test_terms_sum_to_the_reward_and_over_the_episode_through_make_env():
-    cfg = load_config("biped3d", ["env.biped3d.episode_steps=60"]).env
+    cfg = load_config("biped3d", ["env.biped3d.episode_steps=60", "env.biped3d.terminate_on_fall=false"]).env
     env = make_env(cfg)
     obs, _ = env.reset(seed=1)
     rng = np.random.default_rng(0)
@@ -212,8 +212,9 @@ def test_a_missing_opengl_backend_is_said_in_one_line(monkeypatch):
 def test_train_logs_each_term_per_episode_and_plots_them(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     run = tmp_path / "run"
-    tiny = ["env.biped3d.episode_steps=50", "algo.hidden_sizes=[16,16]", "algo.batch_size=16",
-            "algo.learning_starts=150", "run.total_steps=200", "run.eval_every=200", "run.eval_episodes=1",
+    # Fixed 50-step episodes (no fall ending them), so the episode count and the per-row means are known.
+    tiny = ["env.biped3d.episode_steps=50", "env.biped3d.terminate_on_fall=false", "algo.hidden_sizes=[16,16]",
+            "algo.batch_size=16", "algo.learning_starts=150", "run.total_steps=200", "run.eval_every=200", "run.eval_episodes=1",
             "run.log_every=100", "run.checkpoint_every=100", "run.progress=false", "buffer.capacity=1000"]
     assert main(["train", "biped3d", *tiny, "--run-dir", str(run)]) == 0, capsys.readouterr().err
     # Tables and plots that read runs without torch find the terms in the run's spec.

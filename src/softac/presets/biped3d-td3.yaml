@@ -3,6 +3,7 @@ env:
   id: softac/Biped3D-v0
   biped3d:
     episode_steps: 2500
+    terminate_on_fall: true    # as biped3d: a fall ends the episode
 algo:
   name: td3
   lr_actor: 3.0e-4

@@ -1,8 +1,12 @@
-description: Report 001's 3D biped on MuJoCo (softac/Biped3D-v0) - SAC with learned alpha, to walk to a flag 5-10 m away under the nine-term shaped reward (not yet tuned)
+description: Report 001's 3D biped on MuJoCo (softac/Biped3D-v0) - SAC with learned alpha, to walk to a flag 5-10 m away under the nine-term shaped reward; a fall ends the episode
 env:
   id: softac/Biped3D-v0
   biped3d:
     episode_steps: 2500        # report 001's fig. 4: 2,500-step episodes at 50 Hz (50 s)
+    # A fall ends the episode. Report 001's robot may lie fallen and get up again; trained that way (seed 0,
+    # 200k steps) it still reached a flag in at most 2 of 5 evaluations, its replay filled with steps on the
+    # ground, where with falls ending the episode it walked to flags from 175k on (BENCHMARKS.md).
+    terminate_on_fall: true
 algo:
   name: sac
   learn_alpha: true            # target entropy -dim(A) = -10
