@@ -6,9 +6,10 @@
 
 Both learners run softac's real training loop (``softac.train.train``) on the same velocity-masked task with the
 same batch in transitions: the LSTM SAC takes 32 windows of L = 64 steps (2048 transitions, zero start, no burn-in;
-``--windows``/``--length`` set another, e.g. a preset's), the MLP SAC as many transitions; 256x256 heads, lr 3e-4, one gradient step per env step. Only the steps after the
-warm-up (random actions, no updates) are timed; the runs alternate (MLP, LSTM, LSTM, MLP, ...) so machine noise hits
-both alike, and the ratio is of the medians. Issue 23's goal: the LSTM's steps/s >= 0.33 of the MLP's.
+``--windows``/``--length`` set another, e.g. a preset's), the MLP SAC as many transitions; 256x256 heads, lr 3e-4,
+one gradient step per env step. Only the steps after the warm-up (random actions, no updates) are timed; the runs
+alternate (MLP, LSTM, LSTM, MLP, ...) so machine noise hits both alike, and the ratio is of the medians. Issue 23's
+goal: the LSTM's steps/s >= 0.33 of the MLP's.
 
 It then times the LSTM update alone (``SAC.update`` on sampled windows) against its recurrent floor: the passes of
 the LSTM layer one update needs (target critic, actor at s', critic, critic after its step, actor: 5 forwards, of
@@ -121,7 +122,8 @@ def main() -> None:
         args.warmup = args.length * args.windows // 4
     torch.set_num_threads(args.threads)
     print(f"{args.env} with velocities masked; batch {args.windows * args.length} transitions (LSTM: {args.windows} "
-          f"windows of {args.length}, {args.memory_hidden} wide); {args.steps} timed steps after {args.warmup}; {args.threads} thread(s)")
+          f"windows of {args.length}, {args.memory_hidden} wide); {args.steps} timed steps after {args.warmup}; "
+          f"{args.threads} thread(s)")
     rates: dict[str, list[float]] = {"mlp": [], "lstm": []}
     for i in range(args.pairs):
         for name in (("mlp", "lstm") if i % 2 == 0 else ("lstm", "mlp")):

@@ -214,8 +214,9 @@ def test_train_logs_each_term_per_episode_and_plots_them(tmp_path, monkeypatch, 
     run = tmp_path / "run"
     # Fixed 50-step episodes (no fall ending them), so the episode count and the per-row means are known.
     tiny = ["env.biped3d.episode_steps=50", "env.biped3d.terminate_on_fall=false", "algo.hidden_sizes=[16,16]",
-            "algo.batch_size=16", "algo.learning_starts=150", "run.total_steps=200", "run.eval_every=200", "run.eval_episodes=1",
-            "run.log_every=100", "run.checkpoint_every=100", "run.progress=false", "buffer.capacity=1000"]
+            "algo.batch_size=16", "algo.learning_starts=150", "run.total_steps=200", "run.eval_every=200",
+            "run.eval_episodes=1", "run.log_every=100", "run.checkpoint_every=100", "run.progress=false",
+            "buffer.capacity=1000"]
     assert main(["train", "biped3d", *tiny, "--run-dir", str(run)]) == 0, capsys.readouterr().err
     # Tables and plots that read runs without torch find the terms in the run's spec.
     assert yaml.safe_load((run / "env_spec.yaml").read_text())["reward_terms"] == list(TERMS)

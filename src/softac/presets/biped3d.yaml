@@ -4,8 +4,9 @@ env:
   biped3d:
     episode_steps: 2500        # report 001's fig. 4: 2,500-step episodes at 50 Hz (50 s)
     # A fall ends the episode. Report 001's robot may lie fallen and get up again; trained that way (seed 0,
-    # 200k steps) it still reached a flag in at most 2 of 5 evaluations, its replay filled with steps on the
-    # ground, where with falls ending the episode it walked to flags from 175k on (BENCHMARKS.md).
+    # 200k steps) it reached a flag in at most 2 of an evaluation's 5 episodes, its replay filled with steps on
+    # the ground, where with falls ending the episode every seed of 3 walked to flags from 150k-175k on
+    # (BENCHMARKS.md).
     terminate_on_fall: true
 algo:
   name: sac
