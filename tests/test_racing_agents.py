@@ -283,3 +283,57 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     lines = bench.per_run({"asymmetric": ([SimpleNamespace(run_dir=run, seed=0)], [score])}, since=20)
     assert lines[3] == "- asymmetric seed 0: tracks 800.0, 900.0; from 0k steps Q 4.0-4.0, loss_q 0.25-0.25"
     assert "| return / score | 1.0 / 5 | 2.0 / 7 |" in lines[7] and "| Q | 3.0 | 4.0 |" in lines[8]
+
+
+def test_state_prediction_loss_is_half_the_squared_error_per_sample():
+    from softac.losses.sac import state_prediction_loss
+
+    pred = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
+    state = torch.tensor([[0.0, 0.0], [3.0, 0.0]])
+    # 1/2 (1 + 4) and 1/2 (9), averaged over the batch
+    assert state_prediction_loss(pred, state).item() == pytest.approx((2.5 + 4.5) / 2)
+
+
+@pytest.mark.parametrize("actor_update", ["after_critic", "simultaneous"])
+def test_state_prediction_trains_the_shared_cnn_to_carry_the_privileged_state(space, actor_update):
+    """algo.state_prediction: a linear decoder from the shared CNN's features to the critics' own vector leaves,
+    stepped with the critics; its error falls on a batch whose state the frames determine."""
+    algo = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), state_prediction=1.0,
+                actor_update=actor_update, lr_critic=1e-3)
+    dec, cnn = algo.state_decoder, algo.critic.encoder.leaf["image"]
+    assert dec.image_keys == ("image",) and dec.state_keys == ("state",)
+    opt_params = {id(p) for g in algo.critic_opt.param_groups for p in g["params"]}
+    assert {id(p) for p in dec.parameters()} <= opt_params
+    batch = _batch(space, n=16)
+    # a state the frames determine: each sample's mean brightness, in every component
+    batch.obs["state"][:] = batch.obs["image"].float().mean((1, 2, 3), keepdim=False)[:, None] / 255.0
+
+    def error():
+        from softac.nets.cnn import frames_to_float
+        with torch.no_grad():
+            feats = {"image": cnn(frames_to_float(batch.obs["image"]))}
+            return (dec(feats) - dec.target(batch.obs)).pow(2).mean().item()
+
+    first = error()
+    for _ in range(30):
+        metrics = algo.update(batch)
+    assert "loss_state" in metrics and torch.isfinite(metrics["loss_state"])
+    assert error() < 0.5 * first
+    # the decoder goes with the checkpoint
+    other = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), state_prediction=1.0)
+    other.load_state_dict(algo.state_dict())
+    assert all(torch.equal(a, b) for a, b in zip(dec.parameters(), other.state_decoder.parameters()))
+
+
+def test_state_prediction_without_a_shared_image_leaf_or_a_privileged_leaf_is_one_line(space):
+    from softac.config import ConfigError
+
+    with pytest.raises(ConfigError, match="share_encoder=true"):
+        _sac(space, actor_keys=("image",), critic_keys=("image", "state"), state_prediction=1.0, share_encoder=False)
+    with pytest.raises(ConfigError, match="there are none"):
+        _sac(space, actor_keys=("image", "state"), critic_keys=("image", "state"), state_prediction=1.0)
+    # a checkpoint of an agent without the decoder does not load into one with it
+    plain = _sac(space, actor_keys=("image",), critic_keys=("image", "state"))
+    with pytest.raises(ConfigError, match="state_prediction=0"):
+        _sac(space, actor_keys=("image",), critic_keys=("image", "state"),
+             state_prediction=1.0).load_state_dict(plain.state_dict())

@@ -352,6 +352,12 @@ class SACConfig(OffPolicyConfig):
     (report 000 §3.3); off gives each network its own encoder."""
     actor_encoder_grad: bool = False
     """With a shared encoder, the actor loss trains it too; off, the actor reads its features detached."""
+    state_prediction: float = bounded(0.0, 0.0)
+    """Asymmetric agents: weight of an auxiliary loss in which the shared encoder's image features (those the actor
+    reads) predict, through a linear decoder, the vector leaves the critics read and the actor does not (the
+    privileged state). The critics' loss alone trains that encoder to carry only what the state leaves do not; with
+    this term its features also carry the state (speed, heading) the image-only actor has to infer. Trained with
+    the critics' optimiser; 0 is off."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off. With a

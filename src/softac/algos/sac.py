@@ -13,13 +13,14 @@ from softac import fast
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
-from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, masked_mean, polyak_, soft_target
+from softac.losses.sac import (actor_loss, aggregate, alpha_loss, critic_loss, masked_mean, polyak_, soft_target,
+                               state_prediction_loss)
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets import recurrent
 from softac.schedules import LearnerSchedules
 from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
-from softac.nets.encoders import is_image_leaf, resolve_keys, shared_without_gradients
+from softac.nets.encoders import is_image_leaf, resolve_keys, shared_without_gradients, state_decoder
 
 
 def _is_frame_stack(v: torch.Tensor) -> bool:
@@ -82,6 +83,14 @@ class SAC:
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
                                      detach_shared=not cfg.actor_encoder_grad)
         actor_type = SquashedGaussianActor
+        # The auxiliary target that makes the shared image features carry the privileged state (state_prediction).
+        self.state_decoder = None
+        if cfg.state_prediction:
+            if cfg.memory != "none":
+                raise ConfigError("algo.state_prediction > 0 works on feed-forward nets; with algo.memory="
+                                  f"{cfg.memory} set algo.state_prediction=0")
+            self.state_decoder = state_decoder(obs_space, actor_encoder, critic_encoder, cfg.actor_keys,
+                                               cfg.critic_keys).to(self.device)
         if cfg.memory != "none":  # recurrent SAC: an LSTM or GRU between each encoder and its head
             actor_encoder, critic_encoder, actor_type = recurrent.recurrent_nets(cfg, obs_space, action_dim,
                                                                                  actor_encoder, critic_encoder)
@@ -106,7 +115,7 @@ class SAC:
         # A detached shared encoder belongs to the critic's optimizer alone.
         self.actor_opt = adam([p for p in self.actor.parameters()
                                if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
-        self.critic_opt = adam(self.critic.parameters(), cfg.lr_critic)
+        self.critic_opt = adam([*self.critic.parameters(), *self._decoder_parameters()], cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
         # What moves over the run (softac.schedules, set by the loop): the three learning rates, the target entropy.
         self.schedules = LearnerSchedules(
@@ -134,6 +143,9 @@ class SAC:
         # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
         self._hand_written = fast.hand_written_update(self)
         self.hand_written_gradients = self._hand_written is not None
+
+    def _decoder_parameters(self) -> list[torch.nn.Parameter]:
+        return list(self.state_decoder.parameters()) if self.state_decoder is not None else []
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes enough updates to
@@ -178,14 +190,21 @@ class SAC:
         with torch.no_grad():
             next_q = self.critic_target(batch.next_obs, next_action)
             y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
-        # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
+        # state_prediction: the shared image features of s, encoded once for Q(s, a) and for the decoder g.
+        shared = ({k: self.critic.encoder.leaf[k](batch.obs[k]) for k in self.state_decoder.image_keys}
+                  if self.state_decoder is not None else None)
         if simultaneous:
-            q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action)
+            q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
-        else:  # the critics' step first; J_pi then reads the stepped critics
-            q = self.critic(batch.obs, batch.action)
+        else:
+            q = self.critic(batch.obs, batch.action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
-            gradient_step(self.critic_opt, loss_q)
+        loss_critics = loss_q
+        if shared is not None:  # J_Q + lambda J_s: one step of the critics' optimiser over the encoder and g
+            loss_s = state_prediction_loss(self.state_decoder(shared), self.state_decoder.target(batch.obs))
+            loss_critics = loss_q + cfg.state_prediction * loss_s
+        if not simultaneous:  # the critics' step first; J_pi then reads the stepped critics
+            gradient_step(self.critic_opt, loss_critics)
             # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
             # one encoder pass (a CNN's on pixels) instead of two.
             features = (self.critic.encoder.leaf_features(batch.obs, self._reused_leaves) if self._reused_leaves
@@ -193,12 +212,15 @@ class SAC:
             action, log_prob = self.actor.sample(batch.obs, noise=noise, features=features)
             with frozen(self.critic):
                 q_pi = self.critic(batch.obs, action, features=features)
+        # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
         loss_pi = actor_loss(log_prob, self.policy_value(q_pi), alpha, mask)
         metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
                    # over the steps that carry loss: a window batch's padding would pull both toward 0
                    "q": masked_mean(q.detach().mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
                    "entropy": masked_mean(-log_prob.detach(), mask)}
-        steps = [(self.critic_opt, loss_q)] if simultaneous else []
+        if shared is not None:
+            metrics["loss_state"] = loss_s.detach()
+        steps = [(self.critic_opt, loss_critics)] if simultaneous else []
         steps.append((self.actor_opt, loss_pi))
         if self.alpha_opt is not None:
             # Temperature: minimise J(alpha) = E[-alpha (log pi + H_bar)]. J_pi reads alpha detached and
@@ -235,7 +257,7 @@ class SAC:
         critic_params = {id(p) for p in self.critic.parameters()}
         out = {}
         for name in dict.fromkeys(self.cfg.reset):
-            params = list(self.critic.parameters()) if name == "critic" else \
+            params = [*self.critic.parameters(), *self._decoder_parameters()] if name == "critic" else \
                 [p for p in self.actor.parameters() if id(p) not in critic_params]
             out[name] = (params, [p.detach().clone() for p in params])
         return out
@@ -262,14 +284,21 @@ class SAC:
                  "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
         if self.alpha_opt is not None:
             state["alpha_opt"] = self.alpha_opt.state_dict()
+        if self.state_decoder is not None:
+            state["state_decoder"] = self.state_decoder.state_dict()
         if self.memory is not None:
             state["memory"] = self.memory.state_dict()  # each training env's recurrent state: --resume is exact
         return state
 
     def load_state_dict(self, state: dict) -> None:
+        if self.state_decoder is not None and "state_decoder" not in state:  # checked before anything is loaded
+            raise ConfigError("the checkpoint has no state decoder: it was trained with algo.state_prediction=0; "
+                              "resume it with that setting")
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
+        if self.state_decoder is not None:
+            self.state_decoder.load_state_dict(state["state_decoder"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.actor_opt.load_state_dict(state["actor_opt"])

@@ -59,6 +59,12 @@ def critic_loss(q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = No
     return masked_mean(0.5 * (q - y).pow(2), mask).sum()
 
 
+def state_prediction_loss(predicted: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+    """J_s = E[ 1/2 ||g(phi(o)) - s||^2 ]: the privileged state s regressed from the image features phi(o) by the
+    decoder g, an auxiliary target that makes phi carry what the critics also read as s (``[B, D]`` each)."""
+    return 0.5 * (predicted - state).pow(2).sum(-1).mean()
+
+
 def actor_loss(log_prob: torch.Tensor, q_pi: torch.Tensor, alpha: torch.Tensor,
                mask: torch.Tensor | None = None) -> torch.Tensor:
     """J_pi = E_s[ alpha log pi(a~|s) - Q(s, a~) ],  a~ reparameterised   (eq. 7)."""

@@ -121,6 +121,49 @@ def shared_without_gradients(reader: nn.Module, owner: nn.Module) -> tuple[str, 
                  if isinstance(m, Detached) and k in owner.leaf and m.module is owner.leaf[k])
 
 
+class StateDecoder(nn.Module):
+    """g: the features of the image leaves the actor shares with the critics -> the vector leaves only the critics
+    read (the privileged state), one linear map (``SACConfig.state_prediction``)."""
+
+    def __init__(self, space: gym.spaces.Dict, encoder: LeafEncoder, image_keys: tuple[str, ...],
+                 state_keys: tuple[str, ...]):
+        super().__init__()
+        self.image_keys, self.state_keys = tuple(image_keys), tuple(state_keys)
+        in_dim = sum(encoder.leaf[k].out_dim for k in self.image_keys)
+        self.linear = nn.Linear(in_dim, sum(int(torch.Size(space[k].shape).numel()) for k in self.state_keys))
+
+    def forward(self, features: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.linear(torch.cat([features[k].float() for k in self.image_keys], dim=-1))
+
+    def target(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The privileged leaves of ``obs``, flattened and concatenated: ``[B, D]``."""
+        return torch.cat([obs[k].reshape(obs[k].shape[0], -1).float() for k in self.state_keys], dim=-1)
+
+
+def state_decoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
+                  actor_keys, critic_keys) -> StateDecoder:
+    """The decoder of ``SACConfig.state_prediction``, or a one-line error when the nets have no image leaf in common
+    or the critics read no vector leaf the actor lacks."""
+    from softac.config import ConfigError
+
+    shared = ()
+    if isinstance(actor_encoder, LeafEncoder) and isinstance(critic_encoder, LeafEncoder):
+        shared = tuple(k for k, m in actor_encoder.leaf.items() if k in critic_encoder.leaf
+                       and (m.module if isinstance(m, Detached) else m) is critic_encoder.leaf[k])
+    if not shared:
+        raise ConfigError("algo.state_prediction > 0 trains the image encoder the actor shares with the critics, and "
+                          "they share none: it needs algo.share_encoder=true and an image or ViT-token leaf in "
+                          "both algo.actor_keys and algo.critic_keys (or algo.state_prediction=0)")
+    actor = set(resolve_keys(space, actor_keys))
+    privileged = tuple(k for k in resolve_keys(space, critic_keys)
+                       if k not in actor and not (is_image_leaf(space[k]) or is_token_leaf(space[k])))
+    if not privileged:
+        raise ConfigError(f"algo.state_prediction > 0 predicts the vector leaves the critics read and the actor does "
+                          f"not, and there are none (actor: {', '.join(sorted(actor))}; critics: "
+                          f"{', '.join(resolve_keys(space, critic_keys))}); set algo.state_prediction=0")
+    return StateDecoder(space, critic_encoder, shared, privileged)
+
+
 def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | None = None,
                  detach_shared: bool = True) -> nn.Module:
     """The encoder of the leaves ``keys``: flat when they are all vectors, else one encoder per leaf.

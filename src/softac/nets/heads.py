@@ -168,15 +168,16 @@ class QEnsemble(nn.Module):
         return self._out(self.net(x).float())
 
     def q_and_policy_q(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
-                       policy_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                       policy_action: torch.Tensor,
+                       features: dict[str, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``Q(s, a)`` and ``Q(s, a~)`` on the same weights, each ``[N, B]`` (quantiles: ``[N, B, M]``).
 
         ``Q(s, a)`` trains the critic (gradients reach its weights); ``Q(s, a~)`` is for the actor's loss:
         gradients reach ``a~`` only, as if the critic were frozen. On the fused path both are one pass over
         the 2B stacked rows (a pass at 256 rows costs nearly what one at 512 does: it is overhead-bound);
-        the plain path runs the two passes, the second with the weights frozen.
+        the plain path runs the two passes, the second with the weights frozen (``features``: as ``forward``'s).
         """
-        features = self.encoder(obs)
+        features = self.encoder(obs, features)
         if self.fused is None:
             q = self._out(self.net(torch.cat([features, action], dim=-1)).float())
             with frozen(self):

@@ -16,5 +16,9 @@ compare:
     asymmetric: {preset: racing-asymmetric}
     # random-init ViT-S/16 unless the weights are given: overrides: {env.racing.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
+    # the asymmetric agent whose shared CNN also predicts the car state from the frames (a linear decoder trained with
+    # the critics): the critics' loss alone need not make the CNN encode what they read as state, and the
+    # image-only actor reads nothing else
+    asymmetric-state-prediction: {preset: racing-asymmetric, overrides: {algo.state_prediction: 1.0}}
     # the upper bound: no pixels at all, the privileged state only
     state-only: {preset: racing-state, overrides: {run.total_steps: 250000}}
