@@ -8,7 +8,8 @@ stands at a random distance and bearing from the pelvis at every reset and after
 
 Observation leaves (report 001: joints, orientation, speeds, the target's relative position, foot contacts):
 
-* ``joint_pos`` [10]: joint angles mapped to [-1, 1] by the inverse of T (the action's own scale), order of JOINTS;
+* ``joint_pos`` [10]: joint angles mapped to [-1, 1] by the inverse of T (the action's own scale; a joint pushed past
+  its soft limit reads a little beyond), order of JOINTS;
 * ``joint_vel`` [10]: joint angular velocities (rad/s);
 * ``orientation`` [3]: the world's up axis in the pelvis frame (roll and pitch; (0, 0, 1) standing upright);
 * ``height`` [1]: pelvis height above the floor (m);
@@ -127,7 +128,9 @@ class Biped3DEnv(gym.Env):
         n = len(JOINTS)
         box = lambda shape, lo=-np.inf, hi=np.inf: spaces.Box(lo, hi, shape, np.float32)
         self.observation_space = spaces.Dict({
-            "joint_pos": box((n,), -1.0, 1.0), "joint_vel": box((n,)),
+            # T^-1 gives -1 and 1 at the limits; MuJoCo's limits are soft, and a hard fall carries a joint a little past
+            # them, so the box is unbounded (as Gymnasium's MuJoCo tasks declare theirs)
+            "joint_pos": box((n,)), "joint_vel": box((n,)),
             "orientation": box((3,), -1.0, 1.0), "height": box((1,)),
             "linear_velocity": box((3,)), "angular_velocity": box((3,)),
             "flag": box((3,)), "foot_contact": box((2,), 0.0, 1.0),
