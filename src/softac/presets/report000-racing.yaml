@@ -1,4 +1,4 @@
-description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric and state-only SAC on softac/Racing-v0, 3 seeds
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
