@@ -20,7 +20,7 @@ from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets import recurrent
 from softac.schedules import LearnerSchedules
 from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
-from softac.nets.encoders import is_image_leaf, resolve_keys, shared_without_gradients, state_decoder
+from softac.nets.encoders import is_image_leaf, resolve_keys, make_state_decoder, shared_without_gradients
 
 
 def _is_frame_stack(v: torch.Tensor) -> bool:
@@ -89,8 +89,8 @@ class SAC:
             if cfg.memory != "none":
                 raise ConfigError("algo.state_prediction > 0 works on feed-forward nets; with algo.memory="
                                   f"{cfg.memory} set algo.state_prediction=0")
-            self.state_decoder = state_decoder(obs_space, actor_encoder, critic_encoder, cfg.actor_keys,
-                                               cfg.critic_keys).to(self.device)
+            self.state_decoder = make_state_decoder(obs_space, actor_encoder, critic_encoder, cfg.actor_keys,
+                                                    cfg.critic_keys).to(self.device)
         if cfg.memory != "none":  # recurrent SAC: an LSTM or GRU between each encoder and its head
             actor_encoder, critic_encoder, actor_type = recurrent.recurrent_nets(cfg, obs_space, action_dim,
                                                                                  actor_encoder, critic_encoder)

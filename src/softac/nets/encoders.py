@@ -111,14 +111,20 @@ class LeafEncoder(nn.Module):
         return {k: self.leaf[k](obs[k]) for k in keys}
 
 
+def shared_leaves(reader: nn.Module, owner: nn.Module, detached_only: bool = False) -> tuple[str, ...]:
+    """The leaves whose encoder ``reader`` reuses from ``owner`` (``share_encoder``), read with gradients or through
+    a ``Detached`` view; ``detached_only``: the latter alone."""
+    if not (isinstance(reader, LeafEncoder) and isinstance(owner, LeafEncoder)):
+        return ()
+    return tuple(k for k, m in reader.leaf.items() if k in owner.leaf and (isinstance(m, Detached) or not detached_only)
+                 and (m.module if isinstance(m, Detached) else m) is owner.leaf[k])
+
+
 def shared_without_gradients(reader: nn.Module, owner: nn.Module) -> tuple[str, ...]:
     """The leaves whose encoder ``reader`` reads from ``owner`` without gradients (the actor's ``Detached`` view of
     the critics' shared encoder): features of those leaves that ``owner`` computed are ``reader``'s too, as long
     as the encoder's weights have not changed in between."""
-    if not (isinstance(reader, LeafEncoder) and isinstance(owner, LeafEncoder)):
-        return ()
-    return tuple(k for k, m in reader.leaf.items()
-                 if isinstance(m, Detached) and k in owner.leaf and m.module is owner.leaf[k])
+    return shared_leaves(reader, owner, detached_only=True)
 
 
 class StateDecoder(nn.Module):
@@ -140,16 +146,13 @@ class StateDecoder(nn.Module):
         return torch.cat([obs[k].reshape(obs[k].shape[0], -1).float() for k in self.state_keys], dim=-1)
 
 
-def state_decoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
+def make_state_decoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
                   actor_keys, critic_keys) -> StateDecoder:
     """The decoder of ``SACConfig.state_prediction``, or a one-line error when the nets have no image leaf in common
     or the critics read no vector leaf the actor lacks."""
     from softac.config import ConfigError
 
-    shared = ()
-    if isinstance(actor_encoder, LeafEncoder) and isinstance(critic_encoder, LeafEncoder):
-        shared = tuple(k for k, m in actor_encoder.leaf.items() if k in critic_encoder.leaf
-                       and (m.module if isinstance(m, Detached) else m) is critic_encoder.leaf[k])
+    shared = shared_leaves(actor_encoder, critic_encoder)
     if not shared:
         raise ConfigError("algo.state_prediction > 0 trains the image encoder the actor shares with the critics, and "
                           "they share none: it needs algo.share_encoder=true and an image or ViT-token leaf in "
