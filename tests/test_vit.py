@@ -55,7 +55,7 @@ def test_loads_from_a_local_directory_and_reports_missing_or_mismatched_weights(
     empty.mkdir()
     with pytest.raises(ViTWeightsError, match=r"no ViT weights in .*config\.json and model\.safetensors"):
         load_backbone(str(empty))
-    with pytest.raises(ViTWeightsError, match="no ViT weights at"):
+    with pytest.raises(ViTWeightsError, match="no ViT weights at .*softac pretrain dino arch=dino-vits16"):
         load_backbone(str(tmp_path / "nowhere"))
     cfg = json.loads((model_dir / "config.json").read_text())
     cfg["hidden_size"] = 48

@@ -72,8 +72,9 @@ def normalise(x: torch.Tensor) -> torch.Tensor:
 
 def _where(arch: str, fallback: bool = True) -> str:
     hub = HUB_NAMES.get(arch, "facebook/dino-vits16")
-    return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory and set "
-            f"env.racing.vit_path to it" + (", or set vit_path: null for a random-init backbone" if fallback else ""))
+    return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory, or pretrain them with "
+            f"`softac pretrain dino arch={arch} out_dir=D` (D/vit), and set env.racing.vit_path to it"
+            + (", or set vit_path: null for a random-init backbone" if fallback else ""))
 
 
 def load_backbone(path: str | None, arch: str = "dino-vits16", quiet: bool = False) -> tuple[nn.Module, str, bool]:

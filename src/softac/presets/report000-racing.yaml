@@ -1,4 +1,4 @@
-description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
@@ -16,6 +16,9 @@ compare:
     asymmetric: {preset: racing-asymmetric}
     # random-init ViT-S/16 unless the weights are given: overrides: {env.racing.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
+    # the same agent on a ViT-S/16 DINO-pretrained offline on the task's own frames (issue: no weights can be downloaded);
+    # make the weights first: softac pretrain dino seed=0 out_dir=runs/dino-vits16 threads=2 (~1 h of 2 cores in bf16)
+    dino-pretrained-asymmetric: {preset: racing-dino-asymmetric, overrides: {env.racing.vit_path: runs/dino-vits16/vit}}
     # the asymmetric agent whose shared CNN also predicts the car state from the frames (a linear decoder trained with
     # the critics): the critics' loss alone need not make the CNN encode what they read as state, and the
     # image-only actor reads nothing else
