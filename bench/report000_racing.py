@@ -9,10 +9,10 @@ every run with a checkpoint (finished or not: a partial run is scored where it s
 deterministic policy scored (and the score kept in the run's ``carracing_score.json``, which stands in for a
 finished run kept without its checkpoint) with CarRacing-v3's own rules (``env.racing.rules=carracing``: its
 reward and its endings) on tracks no run trained or evaluated on, so results compare with
-published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issue's two learning goals as
-the runs stand: the asymmetric agent's return within 10 % of the symmetric one's at equal steps (the mean of
-each seed's last 5 evaluations up to the last step both reached), and >= 800 CarRacing-v3 score by 500k env
-frames (agent steps x action repeat).
+published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issues' learning goals as
+the runs stand: each asymmetric agent's return within 10 % of the symmetric one's at equal steps on every seed
+(the mean of each seed's last 5 evaluations up to the last step both reached), >= 800 CarRacing-v3 score by 500k
+env frames (agent steps x action repeat), and >= 700 at 300k for the agent on the DINO-pretrained ViT.
 """
 
 from __future__ import annotations
@@ -74,7 +74,8 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
             scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
         racing = jobs[0].cfg.env.racing
-        note = "random-init ViT backbone (no vit_path given)" if racing.features == "vit" and racing.vit_path is None else ""
+        note = ("" if racing.features != "vit" else "random-init ViT backbone (no vit_path given)"
+                if racing.vit_path is None else f"ViT weights {racing.vit_path}")
         value = np.array([s["return_mean"] for s in scores])
         lines.append(f"| {label} | {', '.join(str(j.seed) for j in jobs)} | {min(s['step'] for s in scores)} "
                      f"(of {jobs[0].cfg.run.total_steps}) | {value.mean():.1f} ± {value.std():.1f} | "
@@ -116,29 +117,48 @@ def _evals(job) -> dict[int, float]:
     return {int(r["step"]): r["return_mean"] for r in read_csv(path)} if path.exists() else {}
 
 
-def goals(exp, scored: dict, pair=("asymmetric", "symmetric"), target: float = 800.0,
-          frames: int = 500_000) -> list[str]:
-    """Issue 5's two learning goals, from the runs as they stand."""
+# The asymmetric agents measured against the symmetric one at equal steps (goal: >= 0.90 on every seed).
+PAIRS = (("asymmetric", "symmetric"), ("asymmetric-state-prediction", "symmetric"))
+# CarRacing-v3 score goals (score, by env frames): >= 800 by 500k, and for the agent on the DINO-pretrained ViT
+# >= 700 at report 000's 300k frames.
+SCORE_GOALS = {"dino-pretrained-asymmetric": (700.0, 300_000)}
+SCORE_GOAL = (800.0, 500_000)
+
+
+def equal_steps_ratio(curves: dict, a: str, b: str, seeds) -> tuple[int, float, float, dict[int, float]]:
+    """``(step, a's, b's, {seed: ratio})``: the mean of each seed's last RECENT evaluations up to the last step that
+    every seed of both agents reached, averaged over the seeds, and per seed the ratio of a's to b's."""
+    step = min(max(set(curves[(a, s)]) & set(curves[(b, s)]), default=0) for s in seeds)
+
+    def recent(lab, among):
+        return float(np.mean([np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:])
+                              for s in among]))
+    per_seed = {s: recent(a, [s]) / recent(b, [s]) if recent(b, [s]) else float("nan") for s in seeds}
+    return step, recent(a, seeds), recent(b, seeds), per_seed
+
+
+def goals(exp, scored: dict, pairs=PAIRS, score_goals=SCORE_GOALS) -> list[str]:
+    """The issues' learning goals, from the runs as they stand."""
     out = ["", "## The goals", ""]
-    a, b = pair
-    seeds = sorted({j.seed for j in exp.jobs if j.label == a} & {j.seed for j in exp.jobs if j.label == b})
-    curves = {(lab, s): _evals(j) for lab in pair for j in exp.jobs if j.label == lab and (s := j.seed) in seeds}
-    common = [s for s in seeds if curves[(a, s)] and curves[(b, s)]]
-    if common:
-        # The last step every common seed of both agents evaluated at; the mean of the last RECENT evals up to it.
-        step = min(max(set(curves[(a, s)]) & set(curves[(b, s)]), default=0) for s in common)
-        recent = lambda lab, among=common: np.mean([
-            np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:]) for s in among])
-        ra, rb = recent(a), recent(b)
-        ok = ra >= 0.9 * rb
-        ratio = ra / rb if rb else float("nan")
-        each = "; ".join(f"seed {s} {recent(a, [s]) / recent(b, [s]):.2f}" for s in common)
+    for a, b in pairs:
+        if a not in exp.labels or b not in exp.labels:
+            continue
+        seeds = sorted({j.seed for j in exp.jobs if j.label == a} & {j.seed for j in exp.jobs if j.label == b})
+        curves = {(lab, j.seed): _evals(j) for lab in (a, b) for j in exp.jobs if j.label == lab and j.seed in seeds}
+        common = [s for s in seeds if curves[(a, s)] and curves[(b, s)]]
+        if not common:
+            out.append(f"- {a} against {b}: no seed has runs of both yet.")
+            continue
+        step, ra, rb, per_seed = equal_steps_ratio(curves, a, b, common)
+        ok = all(r >= 0.9 for r in per_seed.values())
+        verdict = ("met" if ok and len(common) == len(exp.seeds) else "not met" if not ok
+                   else f"not decided yet ({len(common)} of {len(exp.seeds)} seeds)")
+        each = "; ".join(f"seed {s} {r:.2f}" for s, r in per_seed.items())
         out.append(f"- {a} against {b} at equal steps ({step} env steps, seeds {', '.join(map(str, common))}, mean of "
-                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ratio:.2f} ({each}); "
-                   f"goal (within 10 %) {'met' if ok else 'not met'}.")
-    else:
-        out.append(f"- {a} against {b}: no seed has runs of both yet.")
+                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ra / rb if rb else float('nan'):.2f} "
+                   f"({each}); goal (within 10 % on every seed) {verdict}.")
     for label, (jobs, scores) in scored.items():
+        target, frames = score_goals.get(label, SCORE_GOAL)
         repeat = jobs[0].cfg.env.racing.action_repeat
         seen = min(s["step"] for s in scores) * repeat
         value = float(np.mean([s["return_mean"] for s in scores]))

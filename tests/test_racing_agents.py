@@ -285,6 +285,24 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     assert "| return / score | 1.0 / 5 | 2.0 / 7 |" in lines[7] and "| Q | 3.0 | 4.0 |" in lines[8]
 
 
+def test_the_equal_steps_goal_is_per_seed_over_the_last_evaluations_both_reached():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "bench" / "report000_racing.py"
+    spec = importlib.util.spec_from_file_location("report000_racing", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    steps = range(10, 110, 10)
+    curves = {("a", 0): {k: 90.0 for k in steps}, ("b", 0): {k: 100.0 for k in steps},
+              # seed 1: b ran on to 120 (ignored: a stopped at 100); a's last 5 up to 100 average 40, b's 100
+              ("a", 1): {**{k: 200.0 for k in steps}, **{k: 40.0 for k in range(60, 110, 10)}},
+              ("b", 1): {k: 100.0 for k in range(10, 130, 10)}}
+    step, ra, rb, per_seed = bench.equal_steps_ratio(curves, "a", "b", [0, 1])
+    assert step == 100 and ra == pytest.approx(65.0) and rb == pytest.approx(100.0)
+    assert per_seed == pytest.approx({0: 0.9, 1: 0.4})
+
+
 def test_state_prediction_loss_is_half_the_squared_error_per_sample():
     from softac.losses.sac import state_prediction_loss
 
