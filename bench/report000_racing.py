@@ -74,8 +74,10 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
             scores.append(s)
         evals = [read_csv(j.run_dir / "eval.csv")[-1] for j in jobs if (j.run_dir / "eval.csv").exists()]
         racing = jobs[0].cfg.env.racing
-        note = ("" if racing.features != "vit" else "random-init ViT backbone (no vit_path given)"
-                if racing.vit_path is None else f"ViT weights {racing.vit_path}")
+        note = ""
+        if racing.features == "vit":
+            note = (f"ViT weights {racing.vit_path}" if racing.vit_path
+                    else "random-init ViT backbone (no vit_path given)")
         value = np.array([s["return_mean"] for s in scores])
         lines.append(f"| {label} | {', '.join(str(j.seed) for j in jobs)} | {min(s['step'] for s in scores)} "
                      f"(of {jobs[0].cfg.run.total_steps}) | {value.mean():.1f} ± {value.std():.1f} | "
@@ -129,12 +131,11 @@ def equal_steps_ratio(curves: dict, a: str, b: str, seeds) -> tuple[int, float, 
     """``(step, a's, b's, {seed: ratio})``: the mean of each seed's last RECENT evaluations up to the last step that
     every seed of both agents reached, averaged over the seeds, and per seed the ratio of a's to b's."""
     step = min(max(set(curves[(a, s)]) & set(curves[(b, s)]), default=0) for s in seeds)
-
-    def recent(lab, among):
-        return float(np.mean([np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:])
-                              for s in among]))
-    per_seed = {s: recent(a, [s]) / recent(b, [s]) if recent(b, [s]) else float("nan") for s in seeds}
-    return step, recent(a, seeds), recent(b, seeds), per_seed
+    recent = {(lab, s): float(np.mean([v for k, v in sorted(curves[(lab, s)].items()) if k <= step][-RECENT:]))
+              for lab in (a, b) for s in seeds}
+    per_seed = {s: recent[(a, s)] / recent[(b, s)] if recent[(b, s)] else float("nan") for s in seeds}
+    mean = lambda lab: float(np.mean([recent[(lab, s)] for s in seeds]))
+    return step, mean(a), mean(b), per_seed
 
 
 def goals(exp, scored: dict, pairs=PAIRS, score_goals=SCORE_GOALS) -> list[str]:
@@ -155,7 +156,8 @@ def goals(exp, scored: dict, pairs=PAIRS, score_goals=SCORE_GOALS) -> list[str]:
                    else f"not decided yet ({len(common)} of {len(exp.seeds)} seeds)")
         each = "; ".join(f"seed {s} {r:.2f}" for s, r in per_seed.items())
         out.append(f"- {a} against {b} at equal steps ({step} env steps, seeds {', '.join(map(str, common))}, mean of "
-                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, ratio {ra / rb if rb else float('nan'):.2f} "
+                   f"the last {RECENT} evaluations): {ra:.1f} against {rb:.1f}, "
+                   f"ratio {ra / rb if rb else float('nan'):.2f} "
                    f"({each}); goal (within 10 % on every seed) {verdict}.")
     for label, (jobs, scores) in scored.items():
         target, frames = score_goals.get(label, SCORE_GOAL)

@@ -256,17 +256,24 @@ def test_centred_frames_match_a_cnn_on_x_minus_half_in_outputs_and_gradients(dty
     assert not any(m.centred for m in cnns(_sac(space)))
 
 
+def _racing_bench():
+    """bench/report000_racing.py as a module (bench/ is not a package)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "report000_racing", Path(__file__).parent.parent / "bench" / "report000_racing.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
 def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tmp_path):
     # results/ tracks a finished run's logs, not its checkpoint: the experiment's table then reads the score the run
     # was given at its last step, and ignores one left from an earlier point of the run.
-    import importlib.util
     import json
-    from pathlib import Path
 
-    path = Path(__file__).parent.parent / "bench" / "report000_racing.py"
-    spec = importlib.util.spec_from_file_location("report000_racing", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _racing_bench()
     run = tmp_path / "asymmetric" / "seed0"
     run.mkdir(parents=True)
     (run / "eval.csv").write_text("step,return_mean\n10,1.0\n20,2.0\n")
@@ -286,13 +293,7 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
 
 
 def test_the_equal_steps_goal_is_per_seed_over_the_last_evaluations_both_reached():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parent.parent / "bench" / "report000_racing.py"
-    spec = importlib.util.spec_from_file_location("report000_racing", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _racing_bench()
     steps = range(10, 110, 10)
     curves = {("a", 0): {k: 90.0 for k in steps}, ("b", 0): {k: 100.0 for k in steps},
               # seed 1: b ran on to 120 (ignored: a stopped at 100); a's last 5 up to 100 average 40, b's 100

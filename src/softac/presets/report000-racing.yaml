@@ -16,7 +16,7 @@ compare:
     asymmetric: {preset: racing-asymmetric}
     # random-init ViT-S/16 unless the weights are given: overrides: {env.racing.vit_path: /models/dino-vits16}
     dino-asymmetric: {preset: racing-dino-asymmetric}
-    # the same agent on a ViT-S/16 DINO-pretrained offline on the task's own frames (issue: no weights can be downloaded);
+    # the same agent on a ViT-S/16 DINO-pretrained offline on the task's own frames (no published weights are needed);
     # make the weights first: softac pretrain dino seed=0 out_dir=runs/dino-vits16 threads=2 (~1 h of 2 cores in bf16)
     dino-pretrained-asymmetric: {preset: racing-dino-asymmetric, overrides: {env.racing.vit_path: runs/dino-vits16/vit}}
     # the asymmetric agent whose shared CNN also predicts the car state from the frames (a linear decoder trained with

@@ -140,9 +140,9 @@ class DinoConfig:
     epochs: int = bounded(20, 1)
     """Passes over the frames; every schedule runs over epochs x floor(frames / batch_size) steps (3,120 with the
     defaults; DINO itself runs 100 epochs of ImageNet). The tiny ViT ran them in 8 to 16 minutes on one thread of
-    a loaded 2-core EPYC (450 to 210 frames/s); ViT-S/16 pretrains at about 10 frames/s per core
-    (bench/dino_pretrain.py), so 20 x 10,000 frames take it about 5.5 hours of one core, and three hours hold
-    about 11 epochs."""
+    a loaded 2-core EPYC (450 to 210 frames/s). ViT-S/16 (bench/dino_pretrain.py) runs at about 10 frames/s per
+    core in fp32 (20 x 10,000 frames: about 5.5 hours of one core) and at 59 frames/s on both cores of an EPYC with
+    native bf16 (56 minutes)."""
     batch_size: int = bounded(64, 1)
     """Frames per step (each gives 2 global and ``local_crops_number`` local crops)."""
     lr: float = bounded(2e-3, 0.0)
