@@ -273,3 +273,34 @@ def test_probe_and_attention_maps_of_a_vit_through_the_cli(frames_file, tmp_path
     frames = torch.as_tensor(FrameSet.load(frames_file).frames[:3])
     heads = vit.attention(frames, heads=True)
     assert heads.shape == (3, 2, 4, 4) and torch.allclose(heads.mean(1), vit.attention(frames))
+
+
+def test_a_runs_replay_gives_its_frames_in_order_and_the_probe_reads_them(tmp_path, capsys):
+    """from_replay: every frame the run's frame buffer holds, in the order written, each episode one chain of prev
+    links, each observed frame with the car state its transition saw; the probe fits on them (--replay)."""
+    from softac.pretrain.frames import from_replay
+
+    run = tmp_path / "run"
+    assert main(["train", "racing-asymmetric", "--run-dir", str(run), "env.racing.size=40", "run.total_steps=120",
+                 "algo.learning_starts=200", "algo.hidden_sizes=[16]", "algo.cnn_channels=[4,8,8]",
+                 "algo.encoder_features=8", "run.eval_every=1000", "run.eval_episodes=1", "run.progress=false",
+                 "env.racing.max_frames=80", "buffer.save_with_checkpoint=true"]) == 0, capsys.readouterr().err
+    fs = from_replay(run)
+    buf = torch.load(run / "checkpoint.pt", weights_only=True)["buffer"]
+    assert len(fs) == buf["frames_written"] and fs.frames.shape[1:] == (40, 40)
+    ep = fs.episodes()
+    starts = np.flatnonzero(fs.prev == np.arange(len(fs)))
+    assert len(starts) == 3 and np.all(np.diff(ep) >= 0)  # 120 steps of 40: three episodes, one after another
+    assert np.all(fs.prev[1:] <= np.arange(1, len(fs)))
+    # The stack of transition t as the buffer rebuilds it, and its state, are the frame set's at obs_frame[t].
+    t = 70
+    j = int(np.flatnonzero(np.all(fs.frames == buf["frames"]["image"][buf["obs_frame"][t]].numpy(), axis=(1, 2)))[0])
+    assert np.allclose(fs.state[j], buf["obs"]["state"][t].numpy())
+    last = fs.last_episodes(2)
+    assert len(last) == int(np.sum(ep >= 1)) and np.array_equal(last.frames, fs.frames[ep >= 1])
+    assert np.all(last.prev <= np.arange(len(last))) and len(np.flatnonzero(last.prev == np.arange(len(last)))) == 2
+    assert main(["probe", "--replay", str(run), "--run", str(run), "--episodes", "3", "--held-out", "0.34"]) == 0
+    out = capsys.readouterr().out
+    assert f"| run {run} | 8 (CNN over 4 frames) |" in out and f"frames: replay of {run / 'checkpoint.pt'}" in out
+    assert main(["probe", "--run", str(run), "--episodes", "2"]) == 2
+    assert "--episodes N picks the last episodes of --replay" in capsys.readouterr().err

@@ -256,7 +256,17 @@ def cmd_probe(args) -> None:
 
     if not args.vit and not args.run:
         raise C.ConfigError("probe: name at least one encoder: --vit WEIGHTS (or --vit random) and/or --run RUN_DIR")
-    if args.data and Path(args.data).exists():
+    if args.episodes and not args.replay:
+        raise C.ConfigError("probe: --episodes N picks the last episodes of --replay RUN's frames; give --replay")
+    if args.replay and args.data:
+        raise C.ConfigError("probe: --replay RUN and --data FILE are two sources of frames; give one")
+    if args.replay:
+        from softac.pretrain.frames import from_replay
+
+        fs = from_replay(args.replay)
+        if args.episodes:
+            fs = fs.last_episodes(args.episodes)
+    elif args.data and Path(args.data).exists():
         fs = FrameSet.load(args.data)
     else:
         if args.data:  # refused before the frames are collected, not after
@@ -278,7 +288,7 @@ def cmd_probe(args) -> None:
     from softac.pretrain.frames import split_episodes
 
     fit, held = split_episodes(fs, args.held_out, args.seed)
-    text = table(rows, tuple(args.targets), len(fit), len(held))
+    text = table(rows, tuple(args.targets), len(fit), len(held), fs.source)
     print(text)
     if args.out:
         from softac.store import atomic_write
@@ -503,6 +513,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "image encoder (CNN, or head over frozen ViT tokens) to probe; repeatable")
     pb.add_argument("--data", help="frames file (.npz): read if it exists, else the collected frames are written "
                     "there")
+    pb.add_argument("--replay", metavar="RUN_DIR", help="the frames of a run's replay buffer (saved in its "
+                    "checkpoint with buffer.save_with_checkpoint=true) instead of the scripted driver's: the "
+                    "agent's own frames, where a trained encoder is probed in the distribution it was trained on")
+    pb.add_argument("--episodes", type=COUNT, help="with --replay: only the last N episodes of the replay (the "
+                    "trained policy's, not the early exploration's)")
     pb.add_argument("--collect", type=at_least(8), default=3000, help="frames to collect with the scripted driver "
                     "when there is no --data file")
     pb.add_argument("--episode-steps", type=COUNT, default=100, help="steps per collected episode (one track and "

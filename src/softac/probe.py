@@ -236,11 +236,12 @@ def probe(fs: FrameSet, encoders: list[tuple[str, object]], targets=TARGETS, hel
     return rows
 
 
-def table(rows: list[dict], targets, n_fit: int, n_test: int) -> str:
+def table(rows: list[dict], targets, n_fit: int, n_test: int, source: str = "") -> str:
     head = "| encoder | features | ridge lambda | " + " | ".join(f"R^2 {t}" for t in targets) + " |"
     lines = [head, "|" + "---|" * (3 + len(targets))]
     for r in rows:
         cells = " | ".join("nan" if math.isnan(r[t]) else f"{r[t]:.3f}" for t in targets)
         lines.append(f"| {r['encoder']} | {r['features']} | {r['lambda']:g} | {cells} |")
     return "\n".join(lines) + f"\n\nLinear probe (ridge, closed form) fitted on {n_fit} frames, R^2 on {n_test} " \
-                              f"held-out frames of other episodes (tracks).\n"
+                              f"held-out frames of other episodes (tracks)" \
+                              f"{'; frames: ' + source if source else ''}.\n"

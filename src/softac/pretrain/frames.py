@@ -52,6 +52,16 @@ class FrameSet:
             j = self.prev[j]
         return out
 
+    def last_episodes(self, n: int) -> "FrameSet":
+        """The frames of the last ``n`` episodes to begin (all of them when there are fewer): of a run's replay, those
+        of the policy as trained, not of its early exploration."""
+        ep = self.episodes()
+        keep = np.flatnonzero(ep > (int(ep.max()) if len(ep) else 0) - n)
+        new_index = np.full(len(self), -1, np.int64)
+        new_index[keep] = np.arange(len(keep))
+        return FrameSet(self.frames[keep], new_index[self.prev[keep]], self.state[keep], self.state_names,
+                        f"{self.source}, its last {n} episodes")
+
     def save(self, path: Path) -> None:
         def write(f):
             np.savez_compressed(f, frames=self.frames, prev=self.prev, state=self.state,
