@@ -23,5 +23,9 @@ compare:
     # the critics): the critics' loss alone need not make the CNN encode what they read as state, and the
     # image-only actor reads nothing else
     asymmetric-state-prediction: {preset: racing-asymmetric, overrides: {algo.state_prediction: 1.0}}
+    # the actor with a CNN of its own, trained by the actor's loss, as in report 000's tmrl agents and Pinto et al.'s
+    # asymmetric actor-critic: the critics' CNN has no reason to encode what their state leaf already tells them,
+    # and in the shared layout that CNN is all the image-only actor reads
+    asymmetric-own-encoder: {preset: racing-asymmetric, overrides: {algo.share_encoder: false}}
     # the upper bound: no pixels at all, the privileged state only
     state-only: {preset: racing-state, overrides: {run.total_steps: 250000}}
