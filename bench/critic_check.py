@@ -7,6 +7,7 @@ For each run (its checkpoint must hold the replay: ``buffer.save_with_checkpoint
 the critics' Q on replayed (s, a) and its |TD error| against the run's own target
 r + gamma (1 - d)(agg Q_targ(s', a') - alpha log pi(a'|s')), as quantiles; and a linear probe: how well the critic's
 CNN features of the frames predict each privileged car-state feature (ridge regression, R^2 on a held-out half);
+what Q reads (its change when the frames, or the car state, of the batch are shuffled across its rows);
 and each convolution's dead filters: channels whose ReLU is off at every position of every checked frame stack, for
 the trained CNN and for a freshly initialised one of the same config (seed 0) on the same frames.
 """
@@ -41,6 +42,10 @@ def check(run: str, n: int, chunk: int = 256) -> None:
     idx = buf.index(torch.as_tensor(np.random.default_rng(0).choice(len(buf), n, replace=False)))
     rewards = buf.reward[buf.index(torch.arange(len(buf)))]
     q, td, feats, targets = [], [], [], []
+    # What Q reads: the critics' Q with one leaf's rows shuffled across the batch (the image of another moment, or
+    # its car state), the action and the other leaf kept; a leaf Q ignores leaves Q unchanged.
+    moved = {k: [] for k in ("image", "state") if k in space.spaces}
+    gen = torch.Generator().manual_seed(0)
     cnn = algo.critic.encoder.leaf["image"]
     torch.manual_seed(0)
     fresh = make_encoder(space, cfg.algo.critic_keys, cfg.algo).leaf["image"]  # the run's CNN, as initialised
@@ -53,6 +58,10 @@ def check(run: str, n: int, chunk: int = 256) -> None:
             y = soft_target(cfg.algo.reward_scale * b.reward, b.discount,
                             aggregate(algo.critic_target(b.next_obs, a2), cfg.algo.aggregation), lp2, alpha)
             qi = algo.critic(b.obs, b.action)
+            perm = torch.randperm(len(b.action), generator=gen)
+            for k in moved:
+                shuffled = {**b.obs, k: b.obs[k][perm]}
+                moved[k].append((algo.critic(shuffled, b.action) - qi).abs().flatten())
             q.append(qi.flatten())
             td.append((qi - y).abs().flatten())
             feats.append(cnn(b.obs["image"]).double())
@@ -66,6 +75,9 @@ def check(run: str, n: int, chunk: int = 256) -> None:
     print("  Q quantiles 0.1 / 50 / 99.9 %: " + " / ".join(f"{v:.1f}" for v in np.quantile(q, [0.001, 0.5, 0.999]))
           + f", max {q.max():.1f}")
     print("  |TD error| quantiles 50 / 90 / 99 %: " + " / ".join(f"{v:.2f}" for v in np.quantile(td, [0.5, 0.9, 0.99])))
+    if moved:
+        print("  what Q reads: mean |Q change| with a leaf shuffled across the batch, against Q's std "
+              f"{q.std():.2f}: " + ", ".join(f"{k} {torch.cat(v).float().mean():.2f}" for k, v in moved.items()))
     f, y = torch.cat(feats).numpy(), torch.cat(targets).numpy()
     x = np.c_[f, np.ones(len(f))]
     half = len(x) // 2
