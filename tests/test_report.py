@@ -66,7 +66,7 @@ def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, 
     assert "out_dir: results/report000-racing" in page
     # Every Markdown table of comparison.md and carracing.md is an HTML table, plus the runs' table.
     tables = sum(_pipe_tables((racing / f).read_text()) for f in ("comparison.md", "carracing.md"))
-    assert tables == 18 and _parse(page).tables == tables + 1
+    assert tables == 21 and _parse(page).tables == tables + 1
     assert '<td class="num">268.2 ± 20.3</td>' in page and '<td class="num">874.8 ± 11.6</td>' in page
     # Both figures, byte for byte.
     assert _images(page) == [(racing / f).read_bytes() for f in ("comparison.png", "comparison_training.png")]
