@@ -49,7 +49,7 @@ def _pipe_tables(text: str) -> int:
 
 @pytest.fixture
 def racing(tmp_path):
-    """A copy of report 000's comparison (its tables, figures and the 16 runs' logs)."""
+    """A copy of report 000's comparison (its tables, figures and the runs' logs)."""
     if not (RACING / "comparison.md").exists():
         pytest.skip("results/report000-racing is not in this checkout")
     return Path(shutil.copytree(RACING, tmp_path / "report000-racing"))
@@ -64,9 +64,10 @@ def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, 
     # The command from the table's header, and the experiment file it names.
     assert "<pre><code>softac compare report000-racing</code></pre>" in page
     assert "out_dir: results/report000-racing" in page
-    # Every Markdown table of comparison.md and carracing.md is an HTML table, plus the runs' table.
+    # Every Markdown table of comparison.md and carracing.md is an HTML table, plus the runs' table: the comparison,
+    # the scores' summary and one evaluation curve per run.
     tables = sum(_pipe_tables((racing / f).read_text()) for f in ("comparison.md", "carracing.md"))
-    assert tables == 21 and _parse(page).tables == tables + 1
+    assert tables == 2 + len(list(racing.glob("*/seed*/eval.csv"))) and _parse(page).tables == tables + 1
     assert '<td class="num">268.2 ± 20.3</td>' in page and '<td class="num">874.8 ± 11.6</td>' in page
     # Both figures, byte for byte.
     assert _images(page) == [(racing / f).read_bytes() for f in ("comparison.png", "comparison_training.png")]
