@@ -121,7 +121,7 @@ def _evals(job) -> dict[int, float]:
 
 # The asymmetric agents measured against the symmetric one at equal steps (goal: >= 0.90 on every seed).
 PAIRS = (("asymmetric", "symmetric"), ("asymmetric-state-prediction", "symmetric"),
-         ("asymmetric-own-encoder", "symmetric"))
+         ("asymmetric-own-encoder", "symmetric"), ("asymmetric-observation-critic", "symmetric"))
 # CarRacing-v3 score goals (score, by env frames): >= 800 by 500k, and for the agent on the DINO-pretrained ViT
 # >= 700 at report 000's 300k frames.
 SCORE_GOALS = {"dino-pretrained-asymmetric": (700.0, 300_000)}

@@ -344,6 +344,66 @@ def test_state_prediction_trains_the_shared_cnn_to_carry_the_privileged_state(sp
     assert all(torch.equal(a, b) for a, b in zip(dec.parameters(), other.state_decoder.parameters()))
 
 
+@pytest.mark.parametrize("actor_update", ["after_critic", "simultaneous"])
+def test_the_observation_critic_trains_the_shared_cnn_from_the_frames_alone(space, actor_update):
+    """algo.observation_critic: critics of the image leaf alone on the critics' own CNN, stepped with them toward
+    y_o from their own Polyak target (which reads the critics' target CNN); the actor still maximises the
+    privileged critics' Q."""
+    algo = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), observation_critic=1.0,
+                actor_update=actor_update, lr_critic=1e-3)
+    obs_critic, cnn = algo.observation_critic, algo.critic.encoder.leaf["image"]
+    assert obs_critic.encoder.keys == ("image",) and obs_critic.encoder.leaf["image"] is cnn
+    assert algo.observation_critic_target.encoder.leaf["image"] is algo.critic_target.encoder.leaf["image"]
+    opt_params = {id(p) for g in algo.critic_opt.param_groups for p in g["params"]}
+    assert {id(p) for p in obs_critic.parameters()} <= opt_params
+    assert len(opt_params) == len([*algo.critic_opt.param_groups[0]["params"]])  # the CNN once
+    batch = _batch(space, n=16)
+    # a reward the frames determine (each sample's mean brightness), and no future: y_o = r
+    batch.reward[:] = batch.obs["image"].float().mean((1, 2, 3)) / 64.0
+    batch.discount[:] = 0.0
+
+    def error():
+        with torch.no_grad():
+            from softac.nets.cnn import frames_to_float
+            obs = {**batch.obs, "image": frames_to_float(batch.obs["image"])}
+            return (obs_critic(obs, batch.action) - batch.reward).pow(2).mean().item()
+
+    first = error()
+    target_head = [p.detach().clone() for p in algo.observation_critic_target.net.parameters()]
+    for _ in range(40):
+        metrics = algo.update(batch)
+    assert "loss_q_observation" in metrics and torch.isfinite(metrics["loss_q_observation"])
+    assert error() < 0.5 * first
+    # its target follows by Polyak
+    assert not all(torch.equal(a, b) for a, b in zip(target_head, algo.observation_critic_target.net.parameters()))
+    # it goes with the checkpoint, and a checkpoint without it does not load
+    other = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), observation_critic=1.0)
+    other.load_state_dict(algo.state_dict())
+    assert all(torch.equal(a, b) for a, b in zip(obs_critic.parameters(), other.observation_critic.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(algo.observation_critic_target.parameters(),
+                                                  other.observation_critic_target.parameters()))
+    plain = _sac(space, actor_keys=("image",), critic_keys=("image", "state"))
+    from softac.config import ConfigError
+    with pytest.raises(ConfigError, match="observation_critic=0"):
+        other.load_state_dict(plain.state_dict())
+    with pytest.raises(ConfigError, match="share_encoder=true"):
+        _sac(space, actor_keys=("image",), critic_keys=("image", "state"), observation_critic=1.0, share_encoder=False)
+    with pytest.raises(ConfigError, match="there are none"):
+        _sac(space, actor_keys=("image", "state"), critic_keys=("image", "state"), observation_critic=1.0)
+
+
+def test_the_observation_critic_changes_what_the_shared_cnn_learns(space):
+    """The same seed and batch with lambda_o = 1 and 0: the CNN's update differs, so y_o's gradient reaches it."""
+    batch = _batch(space, n=16)
+    cnns = []
+    for weight in (0.0, 1.0):
+        algo = _sac(space, actor_keys=("image",), critic_keys=("image", "state"), observation_critic=weight)
+        torch.manual_seed(1)
+        algo.update(batch)
+        cnns.append([p.detach().clone() for p in algo.critic.encoder.leaf["image"].parameters()])
+    assert not all(torch.allclose(a, b) for a, b in zip(*cnns))
+
+
 def test_state_prediction_without_a_shared_image_leaf_or_a_privileged_leaf_is_one_line(space):
     from softac.config import ConfigError
 

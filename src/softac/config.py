@@ -358,6 +358,13 @@ class SACConfig(OffPolicyConfig):
     privileged state). The critics' loss alone trains that encoder to carry only what the state leaves do not; with
     this term its features also carry the state (speed, heading) the image-only actor has to infer. Trained with
     the critics' optimiser; 0 is off."""
+    observation_critic: float = bounded(0.0, 0.0)
+    """Asymmetric agents: weight of the TD loss of a second critic ensemble that reads only the actor's leaves (the
+    observation) through the critics' shared image encoder, with gradients, and is trained with the critics (its
+    own Polyak target, the same soft target from the actor's a'). The privileged critics can value a state from its
+    state leaves, so their loss need not make that encoder carry what the image-only actor must read (the heading,
+    the edge of the track); this critic's loss trains it as the symmetric agent's is trained. The actor still
+    maximises the privileged critics' Q; 0 is off."""
     image_shift: int = bounded(0, 0, 16)
     """DrQ's random shift: each sampled frame stack (of s and of s', drawn apart) moved by up to this many pixels
     each way, edges repeated, before the encoders read it (DrQ uses 4 for 84-pixel frames); 0 is off. With a

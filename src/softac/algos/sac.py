@@ -20,7 +20,8 @@ from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets import recurrent
 from softac.schedules import LearnerSchedules
 from softac.nets.cnn import frames_to_float, random_shift, set_compute_dtype
-from softac.nets.encoders import is_image_leaf, resolve_keys, make_state_decoder, shared_without_gradients
+from softac.nets.encoders import (is_image_leaf, make_observation_encoder, make_state_decoder, resolve_keys,
+                                  shared_leaves, shared_without_gradients)
 
 
 def _is_frame_stack(v: torch.Tensor) -> bool:
@@ -83,14 +84,23 @@ class SAC:
         actor_encoder = make_encoder(obs_space, cfg.actor_keys, cfg, critic_encoder if cfg.share_encoder else None,
                                      detach_shared=not cfg.actor_encoder_grad)
         actor_type = SquashedGaussianActor
+        for option in ("state_prediction", "observation_critic"):
+            if getattr(cfg, option) and cfg.memory != "none":
+                raise ConfigError(f"algo.{option} > 0 works on feed-forward nets; with algo.memory={cfg.memory} "
+                                  f"set algo.{option}=0")
         # The auxiliary target that makes the shared image features carry the privileged state (state_prediction).
         self.state_decoder = None
         if cfg.state_prediction:
-            if cfg.memory != "none":
-                raise ConfigError("algo.state_prediction > 0 works on feed-forward nets; with algo.memory="
-                                  f"{cfg.memory} set algo.state_prediction=0")
             self.state_decoder = make_state_decoder(obs_space, actor_encoder, critic_encoder, cfg.actor_keys,
                                                     cfg.critic_keys).to(self.device)
+        # The auxiliary critics of the actor's leaves alone, on the shared image encoder (observation_critic).
+        observation_encoder = None
+        if cfg.observation_critic:
+            observation_encoder = make_observation_encoder(obs_space, actor_encoder, critic_encoder, cfg.actor_keys,
+                                                           cfg.critic_keys, cfg)
+        # The image leaves the update encodes once for every net that reads them with gradients (both options above).
+        self._shared_image_keys = (shared_leaves(actor_encoder, critic_encoder)
+                                   if self.state_decoder is not None or observation_encoder is not None else ())
         if cfg.memory != "none":  # recurrent SAC: an LSTM or GRU between each encoder and its head
             actor_encoder, critic_encoder, actor_type = recurrent.recurrent_nets(cfg, obs_space, action_dim,
                                                                                  actor_encoder, critic_encoder)
@@ -99,15 +109,22 @@ class SAC:
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes, cfg.n_critics, cfg.activation,
                                 cfg.n_quantiles if cfg.critic == "quantile" else None,
                                 cfg.critic_layer_norm).to(self.device)
+        self.observation_critic = None if observation_encoder is None else QEnsemble(
+            observation_encoder, action_dim, cfg.hidden_sizes, cfg.n_critics, cfg.activation,
+            cfg.n_quantiles if cfg.critic == "quantile" else None, cfg.critic_layer_norm).to(self.device)
         dtype = fast.fused_dtype(cfg, self.device)
         # Pixels: bf16 precision runs the CNNs' convolutions in bf16 too (fp32 masters; see NatureCNN), and the
         # update converts each frame batch once, straight to that dtype.
         cnn_dtype = torch.bfloat16 if dtype == torch.bfloat16 else None
         self._frame_dtype = cnn_dtype or torch.float32
-        for net in (self.actor, self.critic):
+        critics = torch.nn.ModuleList([self.critic, *self._auxiliary_critics()])
+        for net in (self.actor, *critics):
             net.use_fused(dtype)
             set_compute_dtype(net, cnn_dtype)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        # One copy of the critics together: the observation critic's target reads the critics' target encoder.
+        targets = copy.deepcopy(critics).requires_grad_(False)
+        self.critic_target = targets[0]
+        self.observation_critic_target = targets[1] if self.observation_critic is not None else None
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)
         self.target_entropy = float(-action_dim if cfg.target_entropy is None else cfg.target_entropy)
@@ -115,7 +132,7 @@ class SAC:
         # A detached shared encoder belongs to the critic's optimizer alone.
         self.actor_opt = adam([p for p in self.actor.parameters()
                                if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
-        self.critic_opt = adam([*self.critic.parameters(), *self._decoder_parameters()], cfg.lr_critic)
+        self.critic_opt = adam([*self.critic.parameters(), *self._auxiliary_parameters()], cfg.lr_critic)
         self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
         # What moves over the run (softac.schedules, set by the loop): the three learning rates, the target entropy.
         self.schedules = LearnerSchedules(
@@ -124,8 +141,8 @@ class SAC:
                                             "lr_alpha": (self.alpha_opt, cfg.lr_alpha)},
             cfg.exploration_schedule, ("target_entropy", self.target_entropy, cfg.exploration_end,
                                        lambda value: setattr(self, "target_entropy", value)))
-        self._online = list(self.critic.parameters())
-        self._target = list(self.critic_target.parameters())
+        self._online = list(critics.parameters())
+        self._target = list(targets.parameters())
         self._initial = self._initial_weights() if cfg.reset_every else {}
         # The leaves the actor reads from the critics' encoder without gradients (a shared CNN): after the critics'
         # step pi(.|s) and Q(s, a~) read one pass of it over s.
@@ -144,8 +161,15 @@ class SAC:
         self._hand_written = fast.hand_written_update(self)
         self.hand_written_gradients = self._hand_written is not None
 
-    def _decoder_parameters(self) -> list[torch.nn.Parameter]:
-        return list(self.state_decoder.parameters()) if self.state_decoder is not None else []
+    def _auxiliary_critics(self) -> list[QEnsemble]:
+        return [self.observation_critic] if self.observation_critic is not None else []
+
+    def _auxiliary_parameters(self) -> list[torch.nn.Parameter]:
+        """What the critics' optimiser steps besides the critics: the state decoder, the observation critic's heads
+        (its image encoder is the critics')."""
+        critic_params = {id(p) for p in self.critic.parameters()}
+        nets = [*([self.state_decoder] if self.state_decoder is not None else []), *self._auxiliary_critics()]
+        return [p for net in nets for p in net.parameters() if id(p) not in critic_params]
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes enough updates to
@@ -187,12 +211,20 @@ class SAC:
             next_action, next_log_prob = self.actor.sample(batch.next_obs)
         # Critics: minimise J_Q toward y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')).
         # TQC (critic: quantile): y is the kN atoms left of the target critics' pooled quantiles, [B, kN].
+        # observation_critic: y_o from its own target critics, which read only the actor's leaves of s'.
+        observation_critic, keys = self.observation_critic, self._shared_image_keys
         with torch.no_grad():
-            next_q = self.critic_target(batch.next_obs, next_action)
+            next_shared = ({k: self.critic_target.encoder.leaf[k](batch.next_obs[k]) for k in keys}
+                           if observation_critic is not None else None)
+            next_q = self.critic_target(batch.next_obs, next_action, features=next_shared)
             y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
-        # state_prediction: the shared image features of s, encoded once for Q(s, a) and for the decoder g.
-        shared = ({k: self.critic.encoder.leaf[k](batch.obs[k]) for k in self.state_decoder.image_keys}
-                  if self.state_decoder is not None else None)
+            if observation_critic is not None:
+                y_o = self.soft_target(cfg.reward_scale * batch.reward, batch.discount,
+                                       self.observation_critic_target(batch.next_obs, next_action, features=next_shared),
+                                       next_log_prob, alpha)
+        # state_prediction, observation_critic: the shared image features of s, encoded once for Q(s, a) and for
+        # the decoder g or Q_o(o, a).
+        shared = {k: self.critic.encoder.leaf[k](batch.obs[k]) for k in keys} if keys else None
         if simultaneous:
             q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
@@ -200,9 +232,12 @@ class SAC:
             q = self.critic(batch.obs, batch.action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
         loss_critics = loss_q
-        if shared is not None:  # J_Q + lambda J_s: one step of the critics' optimiser over the encoder and g
+        if self.state_decoder is not None:  # J_Q + lambda J_s: one step of the critics' optimiser over the encoder and g
             loss_s = state_prediction_loss(self.state_decoder(shared), self.state_decoder.target(batch.obs))
             loss_critics = loss_q + cfg.state_prediction * loss_s
+        if observation_critic is not None:  # J_Q + lambda_o J_Q_o: its loss reaches the shared encoder too
+            loss_o = self.critic_loss(observation_critic(batch.obs, batch.action, features=shared), y_o)
+            loss_critics = loss_critics + cfg.observation_critic * loss_o
         if not simultaneous:  # the critics' step first; J_pi then reads the stepped critics
             gradient_step(self.critic_opt, loss_critics)
             # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
@@ -218,8 +253,10 @@ class SAC:
                    # over the steps that carry loss: a window batch's padding would pull both toward 0
                    "q": masked_mean(q.detach().mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
                    "entropy": masked_mean(-log_prob.detach(), mask)}
-        if shared is not None:
+        if self.state_decoder is not None:
             metrics["loss_state"] = loss_s.detach()
+        if observation_critic is not None:
+            metrics["loss_q_observation"] = loss_o.detach()
         steps = [(self.critic_opt, loss_critics)] if simultaneous else []
         steps.append((self.actor_opt, loss_pi))
         if self.alpha_opt is not None:
@@ -257,7 +294,7 @@ class SAC:
         critic_params = {id(p) for p in self.critic.parameters()}
         out = {}
         for name in dict.fromkeys(self.cfg.reset):
-            params = [*self.critic.parameters(), *self._decoder_parameters()] if name == "critic" else \
+            params = [*self.critic.parameters(), *self._auxiliary_parameters()] if name == "critic" else \
                 [p for p in self.actor.parameters() if id(p) not in critic_params]
             out[name] = (params, [p.detach().clone() for p in params])
         return out
@@ -286,6 +323,9 @@ class SAC:
             state["alpha_opt"] = self.alpha_opt.state_dict()
         if self.state_decoder is not None:
             state["state_decoder"] = self.state_decoder.state_dict()
+        if self.observation_critic is not None:
+            state["observation_critic"] = self.observation_critic.state_dict()
+            state["observation_critic_target"] = self.observation_critic_target.state_dict()
         if self.memory is not None:
             state["memory"] = self.memory.state_dict()  # each training env's recurrent state: --resume is exact
         return state
@@ -294,11 +334,17 @@ class SAC:
         if self.state_decoder is not None and "state_decoder" not in state:  # checked before anything is loaded
             raise ConfigError("the checkpoint has no state decoder: it was trained with algo.state_prediction=0; "
                               "resume it with that setting")
+        if self.observation_critic is not None and "observation_critic" not in state:
+            raise ConfigError("the checkpoint has no observation critic: it was trained with "
+                              "algo.observation_critic=0; resume it with that setting")
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
         if self.state_decoder is not None:
             self.state_decoder.load_state_dict(state["state_decoder"])
+        if self.observation_critic is not None:
+            self.observation_critic.load_state_dict(state["observation_critic"])
+            self.observation_critic_target.load_state_dict(state["observation_critic_target"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.actor_opt.load_state_dict(state["actor_opt"])

@@ -146,25 +146,43 @@ class StateDecoder(nn.Module):
         return torch.cat([obs[k].reshape(obs[k].shape[0], -1).float() for k in self.state_keys], dim=-1)
 
 
-def make_state_decoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
-                  actor_keys, critic_keys) -> StateDecoder:
-    """The decoder of ``SACConfig.state_prediction``, or a one-line error when the nets have no image leaf in common
-    or the critics read no vector leaf the actor lacks."""
+def privileged_split(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module, actor_keys,
+                     critic_keys, option: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """An asymmetric agent's leaves: the image leaves whose encoder the actor shares with the critics, and the vector
+    leaves only the critics read (the privileged state); a one-line error naming ``option`` when either is empty."""
     from softac.config import ConfigError
 
     shared = shared_leaves(actor_encoder, critic_encoder)
     if not shared:
-        raise ConfigError("algo.state_prediction > 0 trains the image encoder the actor shares with the critics, and "
+        raise ConfigError(f"{option} > 0 trains the image encoder the actor shares with the critics, and "
                           "they share none: it needs algo.share_encoder=true and an image or ViT-token leaf in "
-                          "both algo.actor_keys and algo.critic_keys (or algo.state_prediction=0)")
+                          f"both algo.actor_keys and algo.critic_keys (or {option}=0)")
     actor = set(resolve_keys(space, actor_keys))
     privileged = tuple(k for k in resolve_keys(space, critic_keys)
                        if k not in actor and not (is_image_leaf(space[k]) or is_token_leaf(space[k])))
     if not privileged:
-        raise ConfigError(f"algo.state_prediction > 0 predicts the vector leaves the critics read and the actor does "
-                          f"not, and there are none (actor: {', '.join(sorted(actor))}; critics: "
-                          f"{', '.join(resolve_keys(space, critic_keys))}); set algo.state_prediction=0")
+        raise ConfigError(f"{option} > 0 is for critics that read vector leaves the actor does not, and there "
+                          f"are none (actor: {', '.join(sorted(actor))}; critics: "
+                          f"{', '.join(resolve_keys(space, critic_keys))}); set {option}=0")
+    return shared, privileged
+
+
+def make_state_decoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
+                       actor_keys, critic_keys) -> StateDecoder:
+    """The decoder of ``SACConfig.state_prediction``, or a one-line error when the nets have no image leaf in common
+    or the critics read no vector leaf the actor lacks."""
+    shared, privileged = privileged_split(space, actor_encoder, critic_encoder, actor_keys, critic_keys,
+                                          "algo.state_prediction")
     return StateDecoder(space, critic_encoder, shared, privileged)
+
+
+def make_observation_encoder(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_encoder: nn.Module,
+                             actor_keys, critic_keys, cfg) -> LeafEncoder:
+    """The encoder of ``SACConfig.observation_critic``: the actor's leaves, its image leaves through the critics'
+    own encoders with gradients (so that this critic's loss trains them), or a one-line error as
+    ``privileged_split``'s."""
+    privileged_split(space, actor_encoder, critic_encoder, actor_keys, critic_keys, "algo.observation_critic")
+    return make_encoder(space, actor_keys, cfg, critic_encoder, detach_shared=False)
 
 
 def make_encoder(space: gym.spaces.Dict, keys, cfg=None, shared: nn.Module | None = None,

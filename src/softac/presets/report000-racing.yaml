@@ -1,4 +1,4 @@
-description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction, an actor CNN of its own or an auxiliary image-only critic
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
@@ -27,5 +27,9 @@ compare:
     # asymmetric actor-critic: the critics' CNN has no reason to encode what their state leaf already tells them,
     # and in the shared layout that CNN is all the image-only actor reads
     asymmetric-own-encoder: {preset: racing-asymmetric, overrides: {algo.share_encoder: false}}
+    # the shared CNN also trained by critics of the frames alone (the symmetric agent's critics, as an auxiliary
+    # loss): the privileged critics' loss lets that CNN leave out what their state leaf tells them, while these
+    # critics' loss makes it carry what the symmetric agent's CNN does; the actor still maximises the privileged Q
+    asymmetric-observation-critic: {preset: racing-asymmetric, overrides: {algo.observation_critic: 1.0}}
     # the upper bound: no pixels at all, the privileged state only
     state-only: {preset: racing-state, overrides: {run.total_steps: 250000}}
