@@ -117,6 +117,7 @@ algo:
   share_encoder: false
   actor_encoder_grad: false
   state_prediction: 0.0
+  observation_critic: 0.0
   image_shift: 4
   critic: expected
   n_quantiles: 25
