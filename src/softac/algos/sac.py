@@ -219,9 +219,8 @@ class SAC:
             next_q = self.critic_target(batch.next_obs, next_action, features=next_shared)
             y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
             if observation_critic is not None:
-                y_o = self.soft_target(cfg.reward_scale * batch.reward, batch.discount,
-                                       self.observation_critic_target(batch.next_obs, next_action, features=next_shared),
-                                       next_log_prob, alpha)
+                next_q_o = self.observation_critic_target(batch.next_obs, next_action, features=next_shared)
+                y_o = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q_o, next_log_prob, alpha)
         # state_prediction, observation_critic: the shared image features of s, encoded once for Q(s, a) and for
         # the decoder g or Q_o(o, a).
         shared = {k: self.critic.encoder.leaf[k](batch.obs[k]) for k in keys} if keys else None
@@ -232,7 +231,7 @@ class SAC:
             q = self.critic(batch.obs, batch.action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
         loss_critics = loss_q
-        if self.state_decoder is not None:  # J_Q + lambda J_s: one step of the critics' optimiser over the encoder and g
+        if self.state_decoder is not None:  # J_Q + lambda J_s: one step of the critics' optimiser over encoder and g
             loss_s = state_prediction_loss(self.state_decoder(shared), self.state_decoder.target(batch.obs))
             loss_critics = loss_q + cfg.state_prediction * loss_s
         if observation_critic is not None:  # J_Q + lambda_o J_Q_o: its loss reaches the shared encoder too
