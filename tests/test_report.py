@@ -49,10 +49,12 @@ def _pipe_tables(text: str) -> int:
 
 @pytest.fixture
 def racing(tmp_path):
-    """A copy of report 000's comparison (its tables, figures and the runs' logs)."""
+    """A copy of report 000's comparison (its tables, figures and the runs' logs): the files git keeps of it, not the
+    checkpoints (1-2 GB each) or TensorBoard events a checkout that trained there also holds."""
     if not (RACING / "comparison.md").exists():
         pytest.skip("results/report000-racing is not in this checkout")
-    return Path(shutil.copytree(RACING, tmp_path / "report000-racing"))
+    return Path(shutil.copytree(RACING, tmp_path / "report000-racing",
+                                ignore=shutil.ignore_patterns("*.pt", "tb", "jobs", ".lock")))
 
 
 def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, capsys):
