@@ -239,3 +239,26 @@ def test_a_run_alone_may_take_more_threads():
     spec = "experiments/report000-racing.yaml"
     assert {j.cfg.run.threads for j in load_experiment(spec, [], None, [0]).jobs} == {1}
     assert {j.cfg.run.threads for j in load_experiment(spec, ["run.threads=2"], None, [0]).jobs} == {2}
+
+
+def test_a_run_stopped_by_a_signal_is_reported_as_stopped_not_failed(tmp_path):
+    """`softac train` exits 128 + signum when SIGTERM stops it at a checkpoint: compare says the run stopped and
+    resumes, and keeps "failed" for runs that crashed."""
+    from softac.compare import run_jobs, unfinished_runs
+
+    class Exited:  # a process that has already ended with ``code``
+        def __init__(self, code):
+            self.returncode = code
+
+        def poll(self):
+            return self.returncode
+
+    exp = load_experiment(str(_experiment(tmp_path)), ["run.total_steps=300"])
+    codes = {"sarsa": 128 + signal.SIGTERM, "td3": 1}
+    lines = []
+    failed = run_jobs(exp, 2, lines.append, learners=None, launch=lambda job, cmd, out, env: Exited(codes[job.label]))
+    assert len(failed) == 4
+    assert sum("stopped sarsa__seed" in m and "by SIGTERM" in m and "resumes it" in m for m in lines) == 2
+    assert sum("FAILED td3__seed" in m for m in lines) == 2
+    said = unfinished_runs(failed, tmp_path / "jobs")
+    assert said.startswith("2 runs stopped part-way by a signal") and "2 runs failed (their logs are in" in said

@@ -55,6 +55,9 @@ from softac.envs.tasks import declared_metrics
 COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings", "tests"}
 LEARNER_KEYS = {"preset", "overrides"}
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+# `softac train`'s exit codes when a signal stopped it at a whole step, after writing its checkpoint (128 + signum):
+# an unfinished run the same command resumes, not a failure.
+STOPPED_CODES = {128 + signal.SIGINT: "SIGINT", 128 + signal.SIGTERM: "SIGTERM"}
 RECENT_EVALS = 5  # the table's steadier figure: each run's mean over its last 5 evaluations
 
 
@@ -65,6 +68,7 @@ class Job:
     seed: int
     cfg: C.Config
     run_dir: Path
+    stopped_by: str = ""  # the signal that stopped its last process part-way, checkpointed ("" otherwise)
 
 
 @dataclass
@@ -270,6 +274,11 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
                 stem = f"{job.label}__seed{job.seed}"
                 if proc.returncode == 0:
                     log(f"[{done}/{total}] done {stem} in {time.perf_counter() - t0:.0f}s")
+                elif proc.returncode in STOPPED_CODES:
+                    job.stopped_by = STOPPED_CODES[proc.returncode]
+                    failed.append(job)
+                    log(f"[{done}/{total}] stopped {stem} by {job.stopped_by} (last evaluation at "
+                        f"{last_step(job.run_dir):,} steps); its checkpoint is kept and the same command resumes it")
                 else:
                     failed.append(job)
                     log(f"[{done}/{total}] FAILED {stem} (exit {proc.returncode}); see {spool / (stem + '.log')}")
@@ -283,6 +292,18 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
         if on_main:
             signal.signal(signal.SIGTERM, old_term)
     return failed
+
+
+def unfinished_runs(failed: list[Job], logs: Path) -> str:
+    """What became of the runs that did not finish, in words: how many a signal stopped (checkpointed) and how
+    many failed (their logs in ``logs`` say why)."""
+    stopped = [j for j in failed if j.stopped_by]
+    parts = [f"{len(stopped)} {'run' if len(stopped) == 1 else 'runs'} stopped part-way by a signal, each with its "
+             f"checkpoint"] if stopped else []
+    crashed = len(failed) - len(stopped)
+    if crashed:
+        parts.append(f"{crashed} {'run' if crashed == 1 else 'runs'} failed (their logs are in {logs})")
+    return " and ".join(parts)
 
 
 def _interrupt(signum, frame):
