@@ -1,4 +1,4 @@
-description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction, an actor CNN of its own or an auxiliary image-only critic
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT, its patch tokens pooled 2x2 or all 16) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction, an actor CNN of its own or an auxiliary image-only critic
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
@@ -19,6 +19,11 @@ compare:
     # the same agent on a ViT-S/16 DINO-pretrained offline on the task's own frames (no published weights are needed);
     # make the weights first: softac pretrain dino seed=0 out_dir=runs/dino-vits16 threads=2 (~1 h of 2 cores in bf16)
     dino-pretrained-asymmetric: {preset: racing-dino-asymmetric, overrides: {env.racing.vit_path: runs/dino-vits16/vit}}
+    # the same, reading every patch token of the 4x4 grid instead of their 2x2 average pool: a ridge probe from these
+    # tokens to the car state finds more of it (heading error R^2 0.556 against 0.365, lateral offset 0.661 against 0.501)
+    dino-pretrained-asymmetric-pool4:
+      preset: racing-dino-asymmetric
+      overrides: {env.racing.vit_path: runs/dino-vits16/vit, env.racing.vit_pool: 4}
     # the asymmetric agent whose shared CNN also predicts the car state from the frames (a linear decoder trained with
     # the critics): the critics' loss alone need not make the CNN encode what they read as state, and the
     # image-only actor reads nothing else
