@@ -365,8 +365,9 @@ def test_save_refuses_a_nan_policy_and_writes_nothing(tmp_path):
 def test_recurrent_predict_carries_state_and_restarts_at_episode_start(tmp_path):
     """SB3 RecurrentPPO's contract: the returned state goes back in; episode_start gives the first step's action."""
     env = gym.make("Pendulum-v1")
-    agent = softac.SAC(env, run_dir=tmp_path / "run", **{"algo.memory": "lstm", "algo.memory_hidden": 8, "algo.sequence_length": 4,
-                               "algo.batch_size": 2, "algo.hidden_sizes": [16, 16], "run.progress": False})
+    agent = softac.SAC(env, run_dir=tmp_path / "run", **{"algo.memory": "lstm", "algo.memory_hidden": 8,
+                                                         "algo.sequence_length": 4, "algo.batch_size": 2,
+                                                         "algo.hidden_sizes": [16, 16], "run.progress": False})
     obs, _ = env.reset(seed=0)
     first, state = agent.predict(obs, deterministic=True)
     second, state = agent.predict(obs, state=state, deterministic=True)

@@ -19,8 +19,8 @@ compare:
     # the same agent on a ViT-S/16 DINO-pretrained offline on the task's own frames (no published weights are needed);
     # make the weights first: softac pretrain dino seed=0 out_dir=runs/dino-vits16 threads=2 (~1 h of 2 cores in bf16)
     dino-pretrained-asymmetric: {preset: racing-dino-asymmetric, overrides: {env.racing.vit_path: runs/dino-vits16/vit}}
-    # the same, reading every patch token of the 4x4 grid instead of their 2x2 average pool: a ridge probe from these
-    # tokens to the car state finds more of it (heading error R^2 0.556 against 0.365, lateral offset 0.661 against 0.501)
+    # the same, reading every patch token of the 4x4 grid instead of their 2x2 average pool: a ridge probe from
+    # these tokens to the car state finds more of it (R^2 heading error 0.556 against 0.365, offset 0.661 against 0.501)
     dino-pretrained-asymmetric-pool4:
       preset: racing-dino-asymmetric
       overrides: {env.racing.vit_path: runs/dino-vits16/vit, env.racing.vit_pool: 4}
