@@ -1,4 +1,4 @@
-description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT, its patch tokens pooled 2x2 or all 16) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction, an actor CNN of its own or an auxiliary image-only critic
+description: Report 000 fig. 10 - symmetric, asymmetric, DINO-asymmetric (random-init and DINO-pretrained ViT) and state-only SAC on softac/Racing-v0, 3 seeds, and the asymmetric agent with state prediction, an actor CNN of its own or an auxiliary image-only critic
 extends: racing-asymmetric
 compare:
   seeds: [0, 1, 2]
