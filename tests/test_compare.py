@@ -244,7 +244,7 @@ def test_a_run_alone_may_take_more_threads():
 def test_a_run_stopped_by_a_signal_is_reported_as_stopped_not_failed(tmp_path):
     """`softac train` exits 128 + signum when SIGTERM stops it at a checkpoint: compare says the run stopped and
     resumes, and keeps "failed" for runs that crashed."""
-    from softac.compare import run_jobs, unfinished_runs
+    from softac.compare import run_jobs
 
     class Exited:  # a process that has already ended with ``code``
         def __init__(self, code):
@@ -260,5 +260,3 @@ def test_a_run_stopped_by_a_signal_is_reported_as_stopped_not_failed(tmp_path):
     assert len(failed) == 4
     assert sum("stopped sarsa__seed" in m and "by SIGTERM" in m and "resumes it" in m for m in lines) == 2
     assert sum("FAILED td3__seed" in m for m in lines) == 2
-    said = unfinished_runs(failed, tmp_path / "jobs")
-    assert said.startswith("2 runs stopped part-way by a signal") and "2 runs failed (their logs are in" in said

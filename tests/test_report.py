@@ -49,12 +49,18 @@ def _pipe_tables(text: str) -> int:
 
 @pytest.fixture
 def racing(tmp_path):
-    """A copy of report 000's comparison (its tables, figures and the runs' logs): the files git keeps of it, not the
-    checkpoints (1-2 GB each) or TensorBoard events a checkout that trained there also holds."""
+    """A copy of report 000's comparison (its tables, figures and the runs' logs) as git keeps it: not the checkpoints
+    (1-2 GB each), TensorBoard events or runs still training that a checkout which trains there also holds."""
     if not (RACING / "comparison.md").exists():
         pytest.skip("results/report000-racing is not in this checkout")
-    return Path(shutil.copytree(RACING, tmp_path / "report000-racing",
-                                ignore=shutil.ignore_patterns("*.pt", "tb", "jobs", ".lock")))
+    listed = subprocess.run(["git", "-C", str(RACING), "ls-files", "-z", "."], capture_output=True, text=True)
+    if listed.returncode or not listed.stdout:
+        pytest.skip("not a git checkout: which of results/ is the kept comparison is git's to say")
+    out = tmp_path / "report000-racing"
+    for name in listed.stdout.split("\0")[:-1]:
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(RACING / name, out / name)
+    return out
 
 
 def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, capsys):

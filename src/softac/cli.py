@@ -298,7 +298,7 @@ def cmd_probe(args) -> None:
 
 
 def cmd_compare(args) -> None:
-    from softac.compare import compare, unfinished_runs
+    from softac.compare import compare
 
     if args.out_dir:
         check_out(Path(args.out_dir), "--out-dir", folder=True)
@@ -311,8 +311,9 @@ def cmd_compare(args) -> None:
     print(f"wrote {', '.join(str(p) for p in out.values())}")
     print(out["md"].read_text())
     if failed:
-        raise SystemExit(f"error: {unfinished_runs(failed, out['md'].parent / 'jobs')}; run the same command "
-                         f"again to resume them")
+        raise SystemExit(f"error: {len(failed)} runs did not finish (the lines above say which a signal stopped at "
+                         f"their checkpoints and which failed; logs in {out['md'].parent / 'jobs'}); run the same "
+                         f"command again to resume them")
 
 
 def _sweep_command(args) -> str:

@@ -68,7 +68,6 @@ class Job:
     seed: int
     cfg: C.Config
     run_dir: Path
-    stopped_by: str = ""  # the signal that stopped its last process part-way, checkpointed ("" otherwise)
 
 
 @dataclass
@@ -218,8 +217,9 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
              launch=None) -> list[Job]:
     """Run the unfinished jobs (of ``learners`` only, if given), at most ``jobs`` at a time, each a
     ``softac train`` process on one thread; every ``status_every`` seconds one line says where each running job
-    is (its last evaluation). Returns the jobs that failed (their logs say why). ``launch(job, cmd, out, env)``
-    starts a run and returns what ``subprocess.Popen`` would (a process here by default; a Ray task with
+    is (its last evaluation). Returns the jobs that did not finish, each stopped by a signal at its checkpoint or
+    failed (its log says why), as a line for each says. ``launch(job, cmd, out, env)`` starts a run and returns
+    what ``subprocess.Popen`` would (a process here by default; a Ray task with
     :class:`softac.ray_cluster.RayLauncher`)."""
     chosen = select_learners(exp, learners)
     # Seed by seed, every learner's first: a comparison stopped part-way has runs of each learner to compare.
@@ -275,9 +275,8 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
                 if proc.returncode == 0:
                     log(f"[{done}/{total}] done {stem} in {time.perf_counter() - t0:.0f}s")
                 elif proc.returncode in STOPPED_CODES:
-                    job.stopped_by = STOPPED_CODES[proc.returncode]
                     failed.append(job)
-                    log(f"[{done}/{total}] stopped {stem} by {job.stopped_by} (last evaluation at "
+                    log(f"[{done}/{total}] stopped {stem} by {STOPPED_CODES[proc.returncode]} (last evaluation at "
                         f"{last_step(job.run_dir):,} steps); its checkpoint is kept and the same command resumes it")
                 else:
                     failed.append(job)
@@ -292,18 +291,6 @@ def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every:
         if on_main:
             signal.signal(signal.SIGTERM, old_term)
     return failed
-
-
-def unfinished_runs(failed: list[Job], logs: Path) -> str:
-    """What became of the runs that did not finish, in words: how many a signal stopped (checkpointed) and how
-    many failed (their logs in ``logs`` say why)."""
-    stopped = [j for j in failed if j.stopped_by]
-    parts = [f"{len(stopped)} {'run' if len(stopped) == 1 else 'runs'} stopped part-way by a signal, each with its "
-             f"checkpoint"] if stopped else []
-    crashed = len(failed) - len(stopped)
-    if crashed:
-        parts.append(f"{crashed} {'run' if crashed == 1 else 'runs'} failed (their logs are in {logs})")
-    return " and ".join(parts)
 
 
 def _interrupt(signum, frame):
