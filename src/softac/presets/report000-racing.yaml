@@ -20,7 +20,7 @@ compare:
     # make the weights first: softac pretrain dino seed=0 out_dir=runs/dino-vits16 threads=2 (~1 h of 2 cores in bf16)
     dino-pretrained-asymmetric: {preset: racing-dino-asymmetric, overrides: {env.racing.vit_path: runs/dino-vits16/vit}}
     # the same, reading every patch token of the 4x4 grid instead of their 2x2 average pool: a ridge probe from
-    # these tokens to the car state finds more of it (R^2 heading error 0.556 against 0.365, offset 0.661 against 0.501)
+    # these tokens to the car state finds more of it (softac probe --vit-pool 4; BENCHMARKS, DINO pretraining)
     dino-pretrained-asymmetric-pool4:
       preset: racing-dino-asymmetric
       overrides: {env.racing.vit_path: runs/dino-vits16/vit, env.racing.vit_pool: 4}
