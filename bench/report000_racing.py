@@ -125,7 +125,8 @@ PAIRS = (("asymmetric", "symmetric"), ("asymmetric-state-prediction", "symmetric
 # CarRacing-v3 score goals (score, by env frames): >= 800 by 500k, and for the agent on the DINO-pretrained ViT
 # >= 700 at report 000's 300k frames.
 SCORE_GOALS = {"dino-pretrained-asymmetric": (700.0, 300_000),
-               "dino-pretrained-asymmetric-pool4": (700.0, 300_000)}
+               "dino-pretrained-asymmetric-pool4": (700.0, 300_000),
+               "dino-pretrained-asymmetric-own-head": (700.0, 300_000)}
 SCORE_GOAL = (800.0, 500_000)
 
 

@@ -24,6 +24,12 @@ compare:
     dino-pretrained-asymmetric-pool4:
       preset: racing-dino-asymmetric
       overrides: {env.racing.vit_path: runs/dino-vits16/vit, env.racing.vit_pool: 4}
+    # the DINO agent whose actor has a token head of its own, trained by the actor's loss, as asymmetric-own-encoder's
+    # actor has a CNN of its own: the critics' head need not carry what their state leaf tells them, and with a
+    # shared head that is all the image-only actor reads
+    dino-pretrained-asymmetric-own-head:
+      preset: racing-dino-asymmetric
+      overrides: {env.racing.vit_path: runs/dino-vits16/vit, algo.share_encoder: false}
     # the asymmetric agent whose shared CNN also predicts the car state from the frames (a linear decoder trained with
     # the critics): the critics' loss alone need not make the CNN encode what they read as state, and the
     # image-only actor reads nothing else
