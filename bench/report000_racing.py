@@ -7,7 +7,7 @@ The runs, ``comparison.md`` and ``comparison.png`` (eval return against env step
 training wall time, mean ± std over seeds: report 000's figure 10) are ``softac compare``'s. Then
 every run with a checkpoint (finished or not: a partial run is scored where it stands) has its
 deterministic policy scored (and the score kept in the run's ``carracing_score.json``, which stands in for a
-finished run kept without its checkpoint) with CarRacing-v3's own rules (``env.racing.rules=carracing``: its
+run kept without its checkpoint, finished or stopped) with CarRacing-v3's own rules (``env.racing.rules=carracing``: its
 reward and its endings) on tracks no run trained or evaluated on, so results compare with
 published CarRacing-v3 scores; ``carracing.md`` is that table, followed by the issues' learning goals as
 the runs stand: each asymmetric agent's return within 10 % of the symmetric one's at equal steps on every seed
@@ -44,10 +44,26 @@ def carracing_score(run_dir: Path, episodes: int) -> dict:
 
 
 def stored_score(run_dir: Path) -> dict | None:
-    """The score the run was given while it had its checkpoint, if it is of the run's last step (not stale)."""
+    """The score the run was given while it had its checkpoint, unless the run trained on after it (stale).
+
+    A stopped run's checkpoint (and so its score) is of the step the signal stopped it at, past its last
+    evaluation, so the test is that no log goes beyond the score's step; and, while the checkpoint is here, that the
+    score was written after it."""
     path = run_dir / SCORE_FILE
     score = json.loads(path.read_text()) if path.exists() else None
-    return score if score and score["step"] == last_step(run_dir) else None
+    if not score:
+        return None
+    trained = max(last_step(run_dir), last_logged_step(run_dir))
+    checkpoint = run_dir / "checkpoint.pt"
+    if checkpoint.exists() and checkpoint.stat().st_mtime > path.stat().st_mtime:
+        return None
+    return score if score["step"] >= trained else None
+
+
+def last_logged_step(run_dir: Path) -> int:
+    """The step of the run's last train.csv row (0 before any)."""
+    rows = read_csv(run_dir / "train.csv") if (run_dir / "train.csv").exists() else []
+    return int(rows[-1]["step"]) if rows else 0
 
 
 def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, episodes: int) -> Path:
@@ -57,10 +73,11 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
              f"(scored {datetime.now(timezone.utc).isoformat(timespec='minutes')}).", "",
              "| agent | seeds | env steps (of planned) | CarRacing-v3 score (mean ± std over seeds) | "
              "last eval return | wall time per run | note |", "|---|---|---|---|---|---|---|"]
-    scored = {}
+    scored, unscored = {}, {}
     for label in exp.labels:
         jobs = [j for j in exp.jobs if j.label == label and
                 ((j.run_dir / "checkpoint.pt").exists() or stored_score(j.run_dir) is not None)]
+        unscored[label] = [j for j in exp.jobs if j.label == label and j not in jobs and (j.run_dir / "eval.csv").exists()]
         if not jobs:
             continue
         scores = []
@@ -84,24 +101,31 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
                      f"{np.mean([e['return_mean'] for e in evals]):.1f} | "
                      f"{np.mean([e['time'] for e in evals]):.0f} s | {note} |")
         scored[label] = (jobs, scores)
-    lines += goals(exp, scored) + per_run(scored)
+    lines += goals(exp, scored) + per_run(scored, unscored=unscored)
     out = exp.out_dir / "carracing.md"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return out
 
 
-def per_run(scored: dict, since: int = 60_000) -> list[str]:
+def per_run(scored: dict, since: int = 60_000, unscored: dict | None = None) -> list[str]:
     """Each scored run's tracks, its eval curve (return / CarRacing-v3 score of the same episodes, the critics' Q on
-    the training batch logged at that step), and its Q and loss_q range over every train.csv row from `since` on."""
+    the training batch logged at that step), and its Q and loss_q range over every train.csv row from `since` on;
+    ``unscored`` (label: jobs) are runs with logs but neither a checkpoint nor a score of their last step, listed with
+    their curves too."""
     out = ["", "## Per run", ""]
-    for label, (jobs, scores) in scored.items():
-        for j, sc in zip(jobs, scores):
+    unscored = unscored or {}
+    for label in dict.fromkeys([*scored, *unscored]):
+        jobs, scores = scored.get(label, ([], []))
+        rest = unscored.get(label, [])
+        for j, sc in [*zip(jobs, scores), *((j, None) for j in rest)]:
             ev = read_csv(j.run_dir / "eval.csv") if (j.run_dir / "eval.csv").exists() else []
             tr = read_csv(j.run_dir / "train.csv") if (j.run_dir / "train.csv").exists() else []
             q = {int(r["step"]): r["q"] for r in tr}
             late = [r for r in tr if r["step"] >= since]
-            out.append(f"- {label} seed {j.seed}: tracks {', '.join(f'{r:.1f}' for r in sc['returns'])}" + (
+            tracks = (f"tracks {', '.join(f'{r:.1f}' for r in sc['returns'])}" if sc is not None
+                      else "not scored (no checkpoint, nor a score, of its last step)")
+            out.append(f"- {label} seed {j.seed}: {tracks}" + (
                 f"; from {since // 1000}k steps Q {min(r['q'] for r in late):.1f}-{max(r['q'] for r in late):.1f}, "
                 f"loss_q {min(r['loss_q'] for r in late):.2f}-{max(r['loss_q'] for r in late):.2f}" if late else ""))
             if ev:

@@ -272,6 +272,8 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     # results/ tracks a finished run's logs, not its checkpoint: the experiment's table then reads the score the run
     # was given at its last step, and ignores one left from an earlier point of the run.
     import json
+    import os
+    import time
 
     bench = _racing_bench()
     run = tmp_path / "asymmetric" / "seed0"
@@ -283,6 +285,17 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     assert bench.stored_score(run) == score
     (run / bench.SCORE_FILE).write_text(json.dumps({**score, "step": 10}))
     assert bench.stored_score(run) is None
+    # a run stopped by a signal was scored at its checkpoint's step, past its last evaluation: kept, until its logs
+    # show it trained on, or a newer checkpoint is beside it
+    (run / "train.csv").write_text("step,q\n20,1.0\n24,1.0\n")
+    (run / bench.SCORE_FILE).write_text(json.dumps({**score, "step": 25}))
+    assert bench.stored_score(run)["step"] == 25
+    (run / "checkpoint.pt").write_bytes(b"")
+    os.utime(run / "checkpoint.pt", (time.time() + 5, time.time() + 5))
+    assert bench.stored_score(run) is None
+    (run / "checkpoint.pt").unlink()
+    (run / "train.csv").write_text("step,q\n20,1.0\n26,1.0\n")
+    assert bench.stored_score(run) is None
     # the per-run section of carracing.md reads the same run's logs: tracks, eval curve with its Q, late Q range
     from types import SimpleNamespace
     (run / "eval.csv").write_text("step,return_mean,carracing_score\n10,1.0,5.0\n20,2.0,7.0\n")
@@ -290,6 +303,9 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     lines = bench.per_run({"asymmetric": ([SimpleNamespace(run_dir=run, seed=0)], [score])}, since=20)
     assert lines[3] == "- asymmetric seed 0: tracks 800.0, 900.0; from 0k steps Q 4.0-4.0, loss_q 0.25-0.25"
     assert "| return / score | 1.0 / 5 | 2.0 / 7 |" in lines[7] and "| Q | 3.0 | 4.0 |" in lines[8]
+    # a run whose checkpoint and score are both gone is still listed with its curve
+    lines = bench.per_run({}, since=20, unscored={"asymmetric": [SimpleNamespace(run_dir=run, seed=0)]})
+    assert lines[3].startswith("- asymmetric seed 0: not scored") and "| Q | 3.0 | 4.0 |" in lines[8]
 
 
 def test_the_equal_steps_goal_is_per_seed_over_the_last_evaluations_both_reached():

@@ -1,0 +1,12 @@
+step: 70000
+return_mean: 198.48333333333144
+return_std: 84.91262502648596
+return_min: 78.40000000000045
+return_max: 258.999999999997
+length_mean: 403.6666666666667
+success_rate: 0.0
+carracing_score: 658.6741069511633
+episodes: 3
+seeds:
+- 1000000
+- 1000002

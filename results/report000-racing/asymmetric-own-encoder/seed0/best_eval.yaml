@@ -1,0 +1,13 @@
+step: 130000
+return_mean: 285.64999999999776
+return_std: 3.395094500402986
+return_min: 281.9499999999982
+return_max: 290.149999999998
+length_mean: 387.0
+success_rate: 0.6666666666666666
+carracing_score: 921.5913978494528
+success_return_mean: 286.04999999999814
+episodes: 3
+seeds:
+- 1000000
+- 1000002

@@ -1,0 +1,13 @@
+step: 130000
+return_mean: 281.89999999999736
+return_std: 6.757341686393649
+return_min: 273.6999999999969
+return_max: 290.2499999999981
+length_mean: 432.0
+success_rate: 0.3333333333333333
+carracing_score: 906.0168950734266
+success_return_mean: 290.2499999999981
+episodes: 3
+seeds:
+- 1000001
+- 1000003

@@ -1,0 +1,13 @@
+step: 130000
+return_mean: 277.69999999999817
+return_std: 14.358679140737815
+return_min: 257.59999999999854
+return_max: 290.249999999998
+length_mean: 352.6666666666667
+success_rate: 1.0
+carracing_score: 929.4999999999856
+success_return_mean: 277.69999999999817
+episodes: 3
+seeds:
+- 1000002
+- 1000004

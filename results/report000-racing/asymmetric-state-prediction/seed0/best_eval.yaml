@@ -1,0 +1,13 @@
+step: 80000
+return_mean: 284.1833333333313
+return_std: 4.361256190085301
+return_min: 280.99999999999824
+return_max: 290.3499999999982
+length_mean: 399.6666666666667
+success_rate: 1.0
+carracing_score: 920.1333333333233
+success_return_mean: 284.1833333333313
+episodes: 3
+seeds:
+- 1000000
+- 1000002

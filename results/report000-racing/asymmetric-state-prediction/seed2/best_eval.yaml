@@ -1,0 +1,13 @@
+step: 90000
+return_mean: 276.8999999999982
+return_std: 13.992676656022258
+return_min: 257.2499999999987
+return_max: 288.74999999999784
+length_mean: 368.6666666666667
+success_rate: 1.0
+carracing_score: 926.2999999999855
+success_return_mean: 276.8999999999982
+episodes: 3
+seeds:
+- 1000002
+- 1000004

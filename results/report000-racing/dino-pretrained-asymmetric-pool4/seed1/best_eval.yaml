@@ -1,0 +1,12 @@
+step: 30000
+return_mean: 5.149999999999957
+return_std: 8.556089449431054
+return_min: -0.9499999999999901
+return_max: 17.24999999999985
+length_mean: 223.66666666666666
+success_rate: 0.0
+carracing_score: 14.881343364023635
+episodes: 3
+seeds:
+- 1000001
+- 1000003

@@ -1,0 +1,12 @@
+step: 20000
+return_mean: 2.933333333333323
+return_std: 2.9978696139462047
+return_min: -0.24999999999998884
+return_max: 6.949999999999921
+length_mean: 214.66666666666666
+success_rate: 0.0
+carracing_score: 10.072049923609974
+episodes: 3
+seeds:
+- 1000002
+- 1000004

@@ -1,0 +1,12 @@
+step: 110000
+return_mean: 161.73333333333252
+return_std: 58.55729862469802
+return_min: 97.65000000000101
+return_max: 239.19999999999754
+length_mean: 448.6666666666667
+success_rate: 0.0
+carracing_score: 541.51183216016
+episodes: 3
+seeds:
+- 1000001
+- 1000003

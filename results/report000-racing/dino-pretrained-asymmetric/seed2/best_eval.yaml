@@ -1,0 +1,13 @@
+step: 140000
+return_mean: 265.4166666666638
+return_std: 19.980587801386033
+return_min: 239.54999999999703
+return_max: 288.19999999999754
+length_mean: 455.0
+success_rate: 0.3333333333333333
+carracing_score: 888.3203208555968
+success_return_mean: 288.19999999999754
+episodes: 3
+seeds:
+- 1000002
+- 1000004
