@@ -1,0 +1,12 @@
+step: 50000
+return_mean: 76.18333333333374
+return_std: 26.679153326562453
+return_min: 38.50000000000024
+return_max: 96.65000000000049
+length_mean: 229.66666666666666
+episodes: 3
+success_rate: 0.0
+carracing_score: 271.514096952035
+seeds:
+- 1000001
+- 1000003
