@@ -53,17 +53,11 @@ def stored_score(run_dir: Path) -> dict | None:
     score = json.loads(path.read_text()) if path.exists() else None
     if not score:
         return None
-    trained = max(last_step(run_dir), last_logged_step(run_dir))
+    trained = max(last_step(run_dir), last_step(run_dir, "train.csv"))
     checkpoint = run_dir / "checkpoint.pt"
     if checkpoint.exists() and checkpoint.stat().st_mtime > path.stat().st_mtime:
         return None
     return score if score["step"] >= trained else None
-
-
-def last_logged_step(run_dir: Path) -> int:
-    """The step of the run's last train.csv row (0 before any)."""
-    rows = read_csv(run_dir / "train.csv") if (run_dir / "train.csv").exists() else []
-    return int(rows[-1]["step"]) if rows else 0
 
 
 def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, episodes: int) -> Path:
@@ -146,12 +140,13 @@ def _evals(job) -> dict[int, float]:
 # The asymmetric agents measured against the symmetric one at equal steps (goal: >= 0.90 on every seed).
 PAIRS = (("asymmetric", "symmetric"), ("asymmetric-state-prediction", "symmetric"),
          ("asymmetric-own-encoder", "symmetric"), ("asymmetric-observation-critic", "symmetric"))
-# CarRacing-v3 score goals (score, by env frames): >= 800 by 500k, and for the agent on the DINO-pretrained ViT
-# >= 700 at report 000's 300k frames.
-SCORE_GOALS = {"dino-pretrained-asymmetric": (700.0, 300_000),
-               "dino-pretrained-asymmetric-pool4": (700.0, 300_000),
-               "dino-pretrained-asymmetric-own-head": (700.0, 300_000)}
-SCORE_GOAL = (800.0, 500_000)
+# CarRacing-v3 score goals (score, by env frames): >= 800 by 500k, and for every agent on a DINO-pretrained ViT
+# (one given env.racing.vit_path) >= 700 at report 000's 300k frames.
+SCORE_GOAL, PRETRAINED_VIT_GOAL = (800.0, 500_000), (700.0, 300_000)
+
+
+def score_goal(cfg) -> tuple[float, int]:
+    return PRETRAINED_VIT_GOAL if cfg.env.racing.features == "vit" and cfg.env.racing.vit_path else SCORE_GOAL
 
 
 def equal_steps_ratio(curves: dict, a: str, b: str, seeds) -> tuple[int, float, float, dict[int, float]]:
@@ -165,7 +160,7 @@ def equal_steps_ratio(curves: dict, a: str, b: str, seeds) -> tuple[int, float, 
     return step, mean(a), mean(b), per_seed
 
 
-def goals(exp, scored: dict, pairs=PAIRS, score_goals=SCORE_GOALS) -> list[str]:
+def goals(exp, scored: dict, pairs=PAIRS) -> list[str]:
     """The issues' learning goals, from the runs as they stand."""
     out = ["", "## The goals", ""]
     for a, b in pairs:
@@ -187,7 +182,7 @@ def goals(exp, scored: dict, pairs=PAIRS, score_goals=SCORE_GOALS) -> list[str]:
                    f"ratio {ra / rb if rb else float('nan'):.2f} "
                    f"({each}); goal (within 10 % on every seed) {verdict}.")
     for label, (jobs, scores) in scored.items():
-        target, frames = score_goals.get(label, SCORE_GOAL)
+        target, frames = score_goal(jobs[0].cfg)
         repeat = jobs[0].cfg.env.racing.action_repeat
         seen = min(s["step"] for s in scores) * repeat
         value = float(np.mean([s["return_mean"] for s in scores]))

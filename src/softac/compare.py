@@ -172,9 +172,9 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
 
 
 # --------------------------------------------------------------------------- running
-def last_step(run_dir: Path) -> int:
-    """The step of the run's last evaluation (0 before any)."""
-    rows = read_csv(run_dir / "eval.csv") if (run_dir / "eval.csv").exists() else []
+def last_step(run_dir: Path, log: str = "eval.csv") -> int:
+    """The step of the last row of the run's ``log``: by default its last evaluation (0 before any)."""
+    rows = read_csv(run_dir / log) if (run_dir / log).exists() else []
     return int(rows[-1]["step"]) if rows else 0
 
 
