@@ -227,6 +227,40 @@ def test_a_process_that_joins_a_running_sweep_draws_other_settings(tmp_path):
     assert draws[0] != draws[1]
 
 
+def test_processes_ask_for_trials_in_turn_so_one_queued_trial_goes_to_one(tmp_path, monkeypatch):
+    # SQLite has no row locks: two workers asking at once could both take the one queued trial. A worker asks only
+    # in its turn, and hands the turn on as soon as its trial is its own.
+    import fcntl
+    import threading
+
+    import softac.sweep as S
+
+    training, done = threading.Event(), threading.Event()
+
+    def run_trial(sweep, trial, threads=None, worker=0):
+        training.set()
+        assert done.wait(30)
+        return 0.0
+
+    monkeypatch.setattr(S, "run_trial", run_trial)
+    sw = load_sweep(str(_file(tmp_path, n_trials=1, start_with=[{"algo.lr_actor": 1e-3}])))
+    open_study(sw)  # trial 0 (start_with) waits in the queue
+    other = S.ask_turn(sw)
+    other.acquire()  # another process is asking
+    worker = threading.Thread(target=S.run_worker, args=(sw, 1), kwargs={"log": lambda line: None})
+    worker.start()
+    assert not training.wait(1.0)
+    assert [t.state.name for t in _trials(sw.out_dir)] == ["WAITING"]  # this worker waits its turn
+    other.release()
+    assert training.wait(30)
+    with open(other.path) as f:  # the turn is free again while the trial trains
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    assert [t.state.name for t in _trials(sw.out_dir)] == ["RUNNING"]
+    done.set()
+    worker.join(timeout=30)
+    assert [t.state.name for t in _trials(sw.out_dir)] == ["COMPLETE"]
+
+
 def test_a_bad_trial_is_pruned_keeps_its_checkpoint_and_best_yaml_trains(tmp_path, capsys):
     # Episodes of 20 steps score far above episodes of 200 (a pendulum's return is a sum of per-step costs),
     # so the third trial's first evaluation is far below the median of the first two: it is pruned there.

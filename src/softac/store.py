@@ -207,3 +207,29 @@ class RunLock:
     def __del__(self) -> None:
         with contextlib.suppress(Exception):  # at interpreter exit os may be gone; the kernel drops the lock then
             self.release()
+
+
+class TurnLock:
+    """An exclusive lock on ``path`` (made if missing, with its parents) that processes take in turn: ``acquire``
+    waits for whoever holds it; ``release`` may be called more than once. Where fcntl is missing it does nothing."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        if fcntl is None or self._fd is not None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            os.close(fd)  # closing the descriptor drops the lock

@@ -54,6 +54,7 @@ import yaml
 from softac import config as C
 from softac.callbacks import Callback
 from softac.log import read_csv
+from softac.store import TurnLock
 from softac.sweep_space import Space, check_value, parse_space
 from softac.sweep_space import show, text
 
@@ -600,6 +601,17 @@ def worker_sampler(sweep: Sweep, worker: int = 0):
     return make_sampler(sweep, 1000 * worker + 100_000 * running + len(trials))
 
 
+def ask_turn(sweep: Sweep) -> TurnLock:
+    """The lock that processes on one storage file take in turn to ask for a trial. SQLite has no row locks: two
+    processes asking at the same instant could both take the one queued trial (both read it waiting, both mark it
+    running), and the second would find its run directory in use and fail the trial the first is training. It
+    covers Optuna's stale-trial check too (a dead worker's trial queued again once, not once per process). A
+    database server's storage locks the row itself; its lock file lies in the sweep's directory."""
+    url = storage_url(sweep)
+    file = next((url[len(p):] for p in ("journal:", "sqlite:///") if url.startswith(p)), None)
+    return TurnLock(Path(file + ".ask.lock") if file else sweep.out_dir / "ask.lock")
+
+
 def run_worker(sweep: Sweep, until: int, worker: int = 0, threads: int | None = None, log=print) -> int:
     """Run trials in this process until ``until`` trials count (finished or running) and none waits, at most
     ``sweep.n_trials``; returns how many ran. Failed trials (a diverging learner, a bad combination) are
@@ -607,15 +619,21 @@ def run_worker(sweep: Sweep, until: int, worker: int = 0, threads: int | None = 
     from softac.train.loop import NonFiniteLoss
 
     study = open_study(sweep, worker_sampler(sweep, worker))
+    turn = ask_turn(sweep)
     ran = 0
     while ran < sweep.n_trials and (counted(study) < until or waiting(study)):
         numbers = []
 
         def objective(trial):
+            turn.release()  # the trial is this process's now: the next process may ask for its own
             numbers.append(trial.number)
             return run_trial(sweep, trial, threads, worker)
 
-        study.optimize(objective, n_trials=1, catch=(NonFiniteLoss, C.ConfigError, ValueError))
+        turn.acquire()
+        try:
+            study.optimize(objective, n_trials=1, catch=(NonFiniteLoss, C.ConfigError, ValueError))
+        finally:
+            turn.release()
         ran += 1
         for n in numbers:
             log(trial_line(study.trials[n]))
