@@ -6,6 +6,7 @@
     .venv/bin/python bench/pixel_update.py --precision bf16 --reuse on off --rounds 3   # one encoder pass fewer
     .venv/bin/python bench/pixel_update.py --precision bf16 --image-shift 0 4 --rounds 3  # DrQ's shift's cost
     .venv/bin/python bench/pixel_update.py --precision bf16 --threads 1 2 --rounds 3       # wall ms of a 2nd thread
+    .venv/bin/python bench/pixel_update.py --preset racing-dino-asymmetric --precision fp32 --vit-pool 2 4 --rounds 3
 
 Builds the preset's SAC on the racing observation space (4 gray frames and the car state), feeds it random
 batches of the preset's size and reports CPU ms per update (the process's CPU clock: far steadier than the wall
@@ -42,13 +43,15 @@ def batch(cfg, space, keys, action_dim: int) -> Batch:
 
 
 def update_ms(preset: str, precision: str, n: int, reuse: bool = True,
-              image_shift: int | None = None) -> tuple[float, float]:
+              image_shift: int | None = None, vit_pool: int | None = None) -> tuple[float, float]:
     """``reuse=False``: the actor step encodes s twice, for pi(.|s) and for Q(s, a~), as before the shared
-    encoder's features of s were passed to both; ``image_shift``: ``algo.image_shift`` instead of the preset's."""
+    encoder's features of s were passed to both; ``image_shift``: ``algo.image_shift`` instead of the preset's;
+    ``vit_pool``: ``env.racing.vit_pool`` (the DINO agent's patch grid: 2 gives 4 tokens a frame, 4 gives 16)."""
     from softac.train.loop import read_keys
 
     cfg = load_config(preset, [f"algo.precision={precision}"]
-                      + ([] if image_shift is None else [f"algo.image_shift={image_shift}"]))
+                      + ([] if image_shift is None else [f"algo.image_shift={image_shift}"])
+                      + ([] if vit_pool is None else [f"env.racing.vit_pool={vit_pool}"]))
     racing = cfg.env.racing
     size, stack = racing.size, racing.frame_stack
     leaves = {"image": gym.spaces.Box(0, 255, (stack, size, size), np.uint8),
@@ -80,18 +83,21 @@ def main() -> None:
                    help="the actor step's encoder features of s computed once (on, the default) or twice (off)")
     p.add_argument("--image-shift", type=int, nargs="+", default=[None],
                    help="algo.image_shift values to time (default: the preset's)")
+    p.add_argument("--vit-pool", type=int, nargs="+", default=[None],
+                   help="env.racing.vit_pool values to time, for a DINO preset (default: the preset's)")
     args = p.parse_args()
-    variants = [(pr, r, s, t) for pr in args.precision for r in args.reuse for s in args.image_shift
-                for t in args.threads]
-    name = lambda pr, r, s, t: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
-                                + (f" image_shift={s}" if s is not None else "")
-                                + (f" threads={t}" if len(args.threads) > 1 else ""))
+    variants = [(pr, r, s, t, vp) for pr in args.precision for r in args.reuse for s in args.image_shift
+                for t in args.threads for vp in args.vit_pool]
+    name = lambda pr, r, s, t, vp: (f"precision={pr}" + (f" reuse={r}" if len(args.reuse) > 1 else "")
+                                    + (f" image_shift={s}" if s is not None else "")
+                                    + (f" threads={t}" if len(args.threads) > 1 else "")
+                                    + (f" vit_pool={vp}" if vp is not None else ""))
     res: dict[tuple, list[tuple[float, float]]] = {v: [] for v in variants}
     for k in range(args.rounds):
         for v in variants:
-            pr, r, s, t = v
+            pr, r, s, t, vp = v
             torch.set_num_threads(t)
-            res[v].append(update_ms(args.preset, pr, args.updates, r == "on", s))
+            res[v].append(update_ms(args.preset, pr, args.updates, r == "on", s, vp))
             print(f"round {k + 1}: {args.preset} {name(*v)}: {res[v][-1][0]:.1f} CPU ms per update "
                   f"({res[v][-1][1]:.1f} ms wall)", flush=True)
     for v, ms in res.items():
