@@ -1,12 +1,12 @@
-step: 50000
-return_mean: 76.18333333333374
-return_std: 26.679153326562453
-return_min: 38.50000000000024
-return_max: 96.65000000000049
-length_mean: 229.66666666666666
+step: 90000
+return_mean: 260.83333333333064
+return_std: 11.197718021493374
+return_min: 244.99999999999804
+return_max: 268.99999999999693
+length_mean: 500.0
 episodes: 3
 success_rate: 0.0
-carracing_score: 271.514096952035
+carracing_score: 865.5347226882833
 seeds:
 - 1000001
 - 1000003
