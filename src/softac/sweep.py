@@ -336,11 +336,16 @@ def storage_url(sweep: Sweep) -> str:
                         f"postgresql://...) or a .db / .journal file")
 
 
+def storage_file(url: str) -> str | None:
+    """The file of a SQLite or journal storage URL; None for a database server's."""
+    return next((url[len(p):] for p in ("journal:", "sqlite:///") if url.startswith(p)), None)
+
+
 def make_storage(sweep: Sweep, heartbeat: bool = True):
     """The Optuna storage, opened (and made) here: a path that cannot be written is a one-line error."""
     optuna = _optuna()
     url = storage_url(sweep)
-    file = next((url[len(p):] for p in ("journal:", "sqlite:///") if url.startswith(p)), None)
+    file = storage_file(url)
     if file is not None:
         try:
             Path(file).parent.mkdir(parents=True, exist_ok=True)
@@ -607,8 +612,7 @@ def ask_turn(sweep: Sweep) -> TurnLock:
     running), and the second would find its run directory in use and fail the trial the first is training. It
     covers Optuna's stale-trial check too (a dead worker's trial queued again once, not once per process). A
     database server's storage locks the row itself; its lock file lies in the sweep's directory."""
-    url = storage_url(sweep)
-    file = next((url[len(p):] for p in ("journal:", "sqlite:///") if url.startswith(p)), None)
+    file = storage_file(storage_url(sweep))
     return TurnLock(Path(file + ".ask.lock") if file else sweep.out_dir / "ask.lock")
 
 
