@@ -103,9 +103,9 @@ def score_runs(spec: str, overrides: list[str], out_dir: str | None, seeds, epis
 
 
 def per_run(scored: dict, since: int = 60_000, unscored: dict | None = None) -> list[str]:
-    """Each scored run's tracks, its eval curve (return / CarRacing-v3 score of the same episodes, the critics' Q on
-    the training batch logged at that step), and its Q and loss_q range over every train.csv row from `since` on;
-    ``unscored`` (label: jobs) are runs with logs but neither a checkpoint nor a score of their last step, listed with
+    """Each scored run's tracks, the mean return of its last RECENT evaluations (BENCHMARKS' "last 5"), its eval
+    curve (return / CarRacing-v3 score of the same episodes, the critics' Q on the training batch logged at that
+    step), and its Q and loss_q range over every train.csv row from `since` on; ``unscored`` (label: jobs) are runs with logs but neither a checkpoint nor a score of their last step, listed with
     their curves too."""
     out = ["", "## Per run", ""]
     unscored = unscored or {}
@@ -119,7 +119,9 @@ def per_run(scored: dict, since: int = 60_000, unscored: dict | None = None) -> 
             late = [r for r in tr if r["step"] >= since]
             tracks = (f"tracks {', '.join(f'{r:.1f}' for r in sc['returns'])}" if sc is not None
                       else "not scored (no checkpoint, nor a score, of its last step)")
-            out.append(f"- {label} seed {j.seed}: {tracks}" + (
+            recent = (f"; last {RECENT} evaluations {np.mean([r['return_mean'] for r in ev[-RECENT:]]):.1f}"
+                      if ev else "")
+            out.append(f"- {label} seed {j.seed}: {tracks}{recent}" + (
                 f"; from {since // 1000}k steps Q {min(r['q'] for r in late):.1f}-{max(r['q'] for r in late):.1f}, "
                 f"loss_q {min(r['loss_q'] for r in late):.2f}-{max(r['loss_q'] for r in late):.2f}" if late else ""))
             if ev:

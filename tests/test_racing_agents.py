@@ -301,7 +301,8 @@ def test_a_finished_run_kept_without_its_checkpoint_keeps_its_carracing_score(tm
     (run / "eval.csv").write_text("step,return_mean,carracing_score\n10,1.0,5.0\n20,2.0,7.0\n")
     (run / "train.csv").write_text("step,q,loss_q\n10,3.0,0.5\n20,4.0,0.25\n")
     lines = bench.per_run({"asymmetric": ([SimpleNamespace(run_dir=run, seed=0)], [score])}, since=20)
-    assert lines[3] == "- asymmetric seed 0: tracks 800.0, 900.0; from 0k steps Q 4.0-4.0, loss_q 0.25-0.25"
+    assert lines[3] == ("- asymmetric seed 0: tracks 800.0, 900.0; last 5 evaluations 1.5; from 0k steps Q 4.0-4.0, "
+                        "loss_q 0.25-0.25")
     assert "| return / score | 1.0 / 5 | 2.0 / 7 |" in lines[7] and "| Q | 3.0 | 4.0 |" in lines[8]
     # a run whose checkpoint and score are both gone is still listed with its curve
     lines = bench.per_run({}, since=20, unscored={"asymmetric": [SimpleNamespace(run_dir=run, seed=0)]})
