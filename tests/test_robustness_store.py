@@ -19,7 +19,7 @@ import torch
 from softac import cli
 from softac.config import load_config, save_yaml
 from softac.log import CSVLog
-from softac.store import LOCK, WriteError
+from softac.store import LOCK, MARKER, WriteError, run_marker
 from softac.train.checkpoint import load_checkpoint
 
 TINY = ["algo.hidden_sizes=[32,32]", "algo.batch_size=32", "algo.learning_starts=200", "run.eval_every=100000",
@@ -80,13 +80,82 @@ def test_force_builds_the_new_run_before_it_clears_the_old_and_refuses_what_is_n
     assert code == 2
     one_line(err, "--force: ", "is not a softac run", "nothing in it was deleted")
     assert sorted(p.name for p in thesis.iterdir()) == ["thesis.txt"]
-    # A good --force replaces the old run entirely.
-    (victim / "notes.txt").write_text("old")
+    # A good --force replaces the old run entirely, under a new run id.
+    old_id = run_marker(victim)["id"]
     assert train("run.total_steps=300", "run.seed=5", "--run-dir", victim, "--force", capsys=capsys)[0] == 0
-    assert load_checkpoint(victim)["config"]["run"]["seed"] == 5 and not (victim / "notes.txt").exists()
+    assert load_checkpoint(victim)["config"]["run"]["seed"] == 5 and run_marker(victim)["id"] != old_id
     # A new run refused as it builds leaves no directory behind.
     code, _ = train("algo.actor_keys=[image]", "--run-dir", tmp_path / "new", capsys=capsys)
     assert code == 2 and not (tmp_path / "new").exists()
+
+
+def test_force_removes_only_what_softac_wrote_and_needs_the_runs_identity(tmp_path, capsys):
+    """A folder holding a config.yaml or train.csv of its own (a project, a data folder, an out_dir of runs given as
+    run.name=.) is no run: --force refuses it, naming what is there, and deletes nothing."""
+    project = tmp_path / "project"
+    (project / "src").mkdir(parents=True)
+    (project / ".git").mkdir()
+    for name in ("thesis.tex", "config.yaml", "train.csv"):
+        (project / name).write_text("mine")
+    before = files(project)
+    code, err = train("--run-dir", project, "--force", capsys=capsys)
+    assert code == 2
+    one_line(err, f"--force: {project} is not a softac run (it holds no {MARKER}", "nothing in it was deleted")
+    assert files(project) == before and not (project / MARKER).exists()
+    # A real run with the user's files put in it: refused, naming them; the run and the files stay.
+    out = tmp_path / "runs"
+    assert train("run.total_steps=300", f"run.out_dir={out}", "run.name=a", capsys=capsys)[0] == 0
+    run = out / "a"
+    (run / "images").mkdir()
+    (run / "notes.txt").write_text("mine")
+    kept = files(run)
+    code, err = train("run.total_steps=300", "--run-dir", run, "--force", capsys=capsys)
+    assert code == 2
+    one_line(err, f"--force: {run} holds images/, notes.txt, which softac did not write there")
+    assert files(run) == kept
+    # run.name=. names the out_dir itself, which holds a run (a folder softac did not write directly there).
+    (run / "images").rmdir()
+    (run / "notes.txt").unlink()
+    (out / MARKER).write_text((run / MARKER).read_text())  # even a copied identity file does not make it a run
+    code, err = train("run.total_steps=300", f"run.out_dir={out}", "run.name=.", "--force", capsys=capsys)
+    assert code == 2 and "holds .softac-run" not in err
+    one_line(err, f"holds a/, which softac did not write there")
+    assert load_checkpoint(run)["step"] == 300
+    # A file where the run keeps a folder (tb) counts as not softac's too.
+    (out / MARKER).unlink()
+    (run / "tb").rename(tmp_path / "tb")
+    (run / "tb").write_text("not a folder")
+    code, err = train("run.total_steps=300", "--run-dir", run, "--force", capsys=capsys)
+    assert code == 2
+    one_line(err, "holds tb, which softac did not write there")
+
+
+def test_a_run_from_before_the_identity_file_is_still_known_by_its_checkpoint(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train("run.total_steps=300", "--run-dir", run, capsys=capsys)[0] == 0
+    (run / MARKER).unlink()
+    assert train("run.total_steps=300", "run.seed=4", "--run-dir", run, "--force", capsys=capsys)[0] == 0
+    assert run_marker(run)["id"] and load_checkpoint(run)["config"]["run"]["seed"] == 4
+    # The identity is the run's: a resume keeps it.
+    first = run_marker(run)["id"]
+    assert cli.main(["train", "--resume", str(run), "run.total_steps=400"]) == 0
+    assert run_marker(run)["id"] == first
+
+
+def test_a_run_file_that_is_a_folder_or_a_run_folder_that_is_a_file_is_one_line(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train("run.total_steps=300", "--run-dir", run, capsys=capsys)[0] == 0
+    (run / "train.csv").unlink()
+    (run / "train.csv").mkdir()
+    assert cli.main(["train", "--resume", str(run), "run.total_steps=400"]) == 2
+    one_line(capsys.readouterr().err.strip(), f"{run / 'train.csv'} is a directory where the run keeps its train.csv")
+    (run / "train.csv").rmdir()
+    import shutil
+    shutil.rmtree(run / "tb")
+    (run / "tb").write_text("x")
+    assert cli.main(["train", "--resume", str(run), "run.total_steps=400"]) == 2
+    one_line(capsys.readouterr().err.strip(), f"{run / 'tb'} is a file where the run keeps its tb/ folder")
+    assert load_checkpoint(run)["step"] == 300
 
 
 def test_bad_run_directories_and_resumes_are_one_line_and_change_nothing(tmp_path, capsys):

@@ -8,6 +8,10 @@ the old version and raises :class:`WriteError`: one line naming the file and the
 :class:`RunLock` makes one process the owner of a run directory: an ``flock`` on ``RUN/.lock``. The kernel drops
 the lock whenever the process ends, SIGKILL included, so a lock is never left stale; the file itself stays (a
 lock file removed while others may open it would let two owners lock two different files).
+
+:func:`mark_run_dir` gives a run directory its identity: ``RUN/.softac-run``, a small file naming the run's id,
+written by every run that trains there (a new run, a resumed one, one resumed into a new directory). ``--force``
+clears only a directory that holds it, and only the files softac writes (see ``softac.train.loop``).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import uuid
 from pathlib import Path
 
 try:
@@ -24,6 +29,7 @@ except ImportError:  # Windows: no flock; runs there are not guarded against a s
 
 LOCK = ".lock"
 TMP = ".tmp"  # suffix of the temporary file a write goes to before its rename
+MARKER = ".softac-run"  # a run directory's identity: softac wrote it, with the run's id
 
 
 class WriteError(RuntimeError):
@@ -118,6 +124,31 @@ def fsync_file(path: str | Path) -> None:
         raise write_failure(Path(path), e) from None
     finally:
         os.close(fd)
+
+
+def run_marker(run_dir: str | Path) -> dict | None:
+    """The fields of ``RUN/.softac-run`` (``id``, ``kind``), None where the directory holds no such file (or one
+    that does not read as softac's)."""
+    try:
+        text = (Path(run_dir) / MARKER).read_text()
+    except (OSError, UnicodeDecodeError):
+        return None
+    fields = dict(line.split(": ", 1) for line in text.splitlines() if ": " in line and not line.startswith("#"))
+    return fields if fields.get("id") else None
+
+
+def mark_run_dir(run_dir: str | Path, kind: str = "train", fresh: bool = False) -> str:
+    """Give ``run_dir`` its identity, ``RUN/.softac-run`` with a new run id, where it holds none yet (or, with
+    ``fresh``, a new run replacing the old one there: always); returns the run's id (the one already there, if
+    any and not ``fresh``). Every run that trains in a directory calls this before it writes its other files.
+    Raises :class:`WriteError`."""
+    marker = run_marker(run_dir)
+    if marker is not None and not fresh:
+        return marker["id"]
+    run_id = uuid.uuid4().hex
+    atomic_write(Path(run_dir) / MARKER, f"# softac run directory: written by softac, read by --force before it "
+                                         f"clears anything\nid: {run_id}\nkind: {kind}\n")
+    return run_id
 
 
 class RunDirInUse(RuntimeError):

@@ -32,7 +32,7 @@ from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
 from softac.envs.make import EnvFactory, env_factory, env_spec
 from softac.log import Progress, RunLogger, term_columns
-from softac.store import LOCK, TMP, RunLock, WriteError, atomic_write, check_not_in_use
+from softac.store import LOCK, MARKER, TMP, RunLock, WriteError, atomic_write, check_not_in_use, mark_run_dir, run_marker
 from softac.schedules import progress as schedule_progress
 from softac.train.checkpoint import (BEST, BEST_EVAL, CHECKPOINT, POLICY_KEYS, RESUME_KEYS, CheckpointError,
                                      load_checkpoint, save_checkpoint)
@@ -48,9 +48,15 @@ RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "ru
 EVAL_SEED_OFFSET = SELECTION_SEED  # evaluation episodes never share seeds with training episodes, nor the test's
 
 
-# The files a run writes; a directory holding none of SIGNATURE is not a softac run, and --force refuses it.
+# The files a run writes (SIGNATURE: those of a run from its first step on).
 SIGNATURE = ("config.yaml", CHECKPOINT, "train.csv")
 RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt", BEST, BEST_EVAL)
+RUN_FOLDERS = ("tb", "videos")  # TensorBoard's event files; run.video_every's clips
+# All that --force may remove: what a run writes (its identity, files and folders, and their temporary siblings),
+# and what `softac video`, `export`, `inspect` and `plot --terms` write beside a run by default.
+BESIDE_RUN = ("video.mp4", "video-best.mp4", "actor.onnx", "actor-best.onnx", "terms.png")
+OWN_FILES = (MARKER, *RUN_FILES, *BESIDE_RUN)
+OWN_FOLDERS = (*RUN_FOLDERS, "inspect")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -136,6 +142,40 @@ def is_run_dir(run_dir: Path) -> bool:
     return any((run_dir / name).exists() or (run_dir / (name + TMP)).exists() for name in SIGNATURE)
 
 
+def foreign_entries(run_dir: Path) -> list[str]:
+    """What ``run_dir`` holds that softac did not write there (a file where softac writes a folder, or the other
+    way round, counts too): anything --force must not remove."""
+    files = set(OWN_FILES) | {n + TMP for n in OWN_FILES}
+    return sorted(p.name + ("/" if p.is_dir() else "") for p in _entries(run_dir)
+                  if not ((p.name in files and p.is_file()) or (p.name in OWN_FOLDERS and p.is_dir()
+                                                                  and not p.is_symlink())))
+
+
+def has_identity(run_dir: Path) -> bool:
+    """Whether softac wrote ``run_dir``: it holds ``.softac-run`` (:func:`softac.store.mark_run_dir`), or, for a
+    run from before that file was written, a checkpoint.pt that reads as a softac checkpoint."""
+    if run_marker(run_dir) is not None:
+        return True
+    try:
+        load_checkpoint(run_dir / CHECKPOINT, need=("config",))
+    except CheckpointError:
+        return False
+    return (run_dir / CHECKPOINT).is_file()
+
+
+def _check_kinds(run_dir: Path) -> None:
+    """A run file that is a folder, or a run folder that is a file, is refused before the run opens it."""
+    for name in RUN_FILES:
+        if (run_dir / name).is_dir():
+            raise ConfigError(f"{run_dir / name} is a directory where the run keeps its {name} file; move it away "
+                              f"or give another --run-dir")
+    for name in RUN_FOLDERS:
+        p = run_dir / name
+        if p.exists() and not p.is_dir():
+            raise ConfigError(f"{p} is a file where the run keeps its {name}/ folder; move it away or give "
+                              f"another --run-dir")
+
+
 def _check_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
     """Refuse ``run_dir`` for this run in one line, before anything in it is made, removed or written."""
     if run_dir.exists() and not run_dir.is_dir():
@@ -143,13 +183,21 @@ def _check_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
     if resume:
         if not (run_dir / CHECKPOINT).is_file():
             raise CheckpointError(f"cannot resume {run_dir}: it holds no {CHECKPOINT}")
+        _check_kinds(run_dir)
     elif _entries(run_dir):
         if not force:
             raise ConfigError(f"run directory {run_dir} already exists; pass --resume to continue it "
                               f"or --force to overwrite it")
-        if not is_run_dir(run_dir):
-            raise ConfigError(f"--force: {run_dir} is not a softac run (it holds none of {', '.join(SIGNATURE)}), "
-                              f"so nothing in it was deleted; give a run directory, or a new or empty one")
+        if not has_identity(run_dir):
+            raise ConfigError(f"--force: {run_dir} is not a softac run (it holds no {MARKER} naming a run and no "
+                              f"softac {CHECKPOINT}), so nothing in it was deleted; give a run directory, or a new "
+                              f"or empty one")
+        other = foreign_entries(run_dir)
+        if other:
+            shown = ", ".join(other[:5]) + (f" and {len(other) - 5} more" if len(other) > 5 else "")
+            raise ConfigError(f"--force: {run_dir} holds {shown}, which softac did not write there, so nothing in it "
+                              f"was deleted (--force removes only a run's own files); move them out or give another "
+                              f"--run-dir")
 
 
 def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> RunLock:
@@ -190,12 +238,15 @@ def _give_up(lock: RunLock, remove: bool) -> None:
 
 
 def _clear_run_dir(run_dir: Path) -> None:
-    """Remove the old run's files (--force), keeping the lock file, which other processes may hold open."""
-    for p in _entries(run_dir):
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
+    """Remove the old run's files (--force): only those softac writes (checked before, under the lock, by
+    :func:`_check_run_dir`), keeping the lock file, which other processes may hold open, and the identity file,
+    which the new run rewrites with its own id (a clear cut short leaves a directory --force still knows)."""
+    for name in OWN_FOLDERS:
+        if (run_dir / name).is_dir() and not (run_dir / name).is_symlink():
+            shutil.rmtree(run_dir / name)
+    for name in (*OWN_FILES, *(n + TMP for n in OWN_FILES)):
+        if name != MARKER and (run_dir / name).is_file():
+            (run_dir / name).unlink()
 
 
 def _remove_stale_tmp(run_dir: Path) -> None:
@@ -616,6 +667,7 @@ class TrainingSession:
             elif force:
                 _clear_run_dir(run_dir)
             _remove_stale_tmp(run_dir)
+            self.run_id = mark_run_dir(run_dir, fresh=force and state is None)
             save_yaml(cfg, run_dir / "config.yaml")
             write_env_spec(self.trainer.spec, run_dir)
             self.log = RunLogger(run_dir)
