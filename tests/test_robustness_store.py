@@ -397,3 +397,23 @@ def test_a_run_stopped_by_sigterm_between_checkpoints_resumes_as_if_never_stoppe
         rows = [[{k: v for k, v in r.items() if k not in clock} for r in csv.DictReader(open(d / name))]
                 for d in (tmp_path / "full", tmp_path / "cut")]
         assert rows[0] == rows[1], name
+
+
+def test_pretrain_force_keeps_the_users_own_config_in_out_dir(tmp_path, capsys):
+    """`softac pretrain dino D/config.yaml out_dir=D --force`: D holds the user's config (a pretraining's, by its
+    keys) and no pretraining: nothing in D is overwritten or removed."""
+    import yaml
+
+    from softac.pretrain.config import DinoConfig, to_dict
+
+    d = tmp_path / "d"
+    d.mkdir()
+    mine = yaml.safe_dump({**to_dict(DinoConfig()), "arch": "tiny", "out_dir": str(d)})
+    (d / "config.yaml").write_text(mine)
+    (d / "images").mkdir()
+    for extra in (["--force"], []):
+        assert cli.main(["pretrain", "dino", str(d / "config.yaml"), f"out_dir={d}", *extra]) == 2
+        one_line(capsys.readouterr().err.strip(), f"{d} exists and is not a `softac pretrain dino` run",
+                 "nothing in it was changed")
+        assert (d / "config.yaml").read_text() == mine and sorted(p.name for p in d.iterdir()) == ["config.yaml",
+                                                                                                     "images"]

@@ -31,7 +31,7 @@ from softac.log import CSVLog
 from softac.pretrain import dino
 from softac.pretrain.config import RESUMABLE, DinoConfig, from_dict, to_dict
 from softac.pretrain.frames import FrameSet, load_or_collect
-from softac.store import RunLock, atomic_write, check_not_in_use
+from softac.store import MARKER, TMP, RunLock, atomic_write, check_not_in_use, mark_run_dir, run_marker
 from softac.train.loop import Interrupted
 
 CHECKPOINT = "checkpoint.pt"
@@ -40,6 +40,7 @@ WEIGHTS = "vit"
 INITIAL_WEIGHTS = "vit_init"  # the backbone before any step: the random-init control of the same shape
 FORMAT = 1
 SIGNATURE = ("config.yaml", CHECKPOINT, LOG)
+KIND = "pretrain-dino"  # the kind of run its .softac-run names
 
 
 class NonFinitePretrainLoss(ValueError):
@@ -252,12 +253,25 @@ def _prepare(run_dir: Path, resume: bool, force: bool) -> None:
             raise ConfigError(f"--resume {run_dir}: no {CHECKPOINT} there to go on from")
         return
     if run_dir.exists() and any(p.name not in (".lock", "frames.npz") for p in run_dir.iterdir()):
-        if not has or not _is_pretraining(run_dir):
-            raise ConfigError(f"{run_dir} exists and is not a `softac pretrain dino` run; give another out_dir")
+        marker = run_marker(run_dir)
+        # A pretraining from before the identity file: its config and its checkpoint (a config.yaml alone may be
+        # the user's own, the file the command was given).
+        ours = (marker or {}).get("kind") == KIND if marker else (has and _is_pretraining(run_dir)
+                                                                  and (run_dir / CHECKPOINT).is_file())
+        if not ours:
+            raise ConfigError(f"{run_dir} exists and is not a `softac pretrain dino` run (it holds no {MARKER} of "
+                              f"one); nothing in it was changed: give another out_dir")
         if not force:
             raise ConfigError(f"{run_dir} holds a pretraining already: --resume to go on with it, --force to start "
                               f"it again, or another out_dir")
-        for name in (*SIGNATURE, WEIGHTS, INITIAL_WEIGHTS, "frames.npz"):
+        own = (*SIGNATURE, WEIGHTS, INITIAL_WEIGHTS, "frames.npz", MARKER)
+        other = sorted(p.name for p in run_dir.iterdir()
+                       if p.name != ".lock" and p.name not in own and p.name.removesuffix(TMP) not in own)
+        if other:
+            raise ConfigError(f"--force: {run_dir} holds {', '.join(other[:5])}, which softac did not write there, so "
+                              f"nothing in it was deleted (--force removes only a pretraining's own files); move "
+                              f"them out or give another out_dir")
+        for name in (*SIGNATURE, WEIGHTS, INITIAL_WEIGHTS, "frames.npz", *(n + TMP for n in SIGNATURE)):
             p = run_dir / name
             if p.is_dir():
                 shutil.rmtree(p)
@@ -283,6 +297,7 @@ def pretrain_dino(cfg: DinoConfig, resume: bool = False, force: bool = False, un
         run = DinoPretraining(cfg, run_dir, frames)
         # Only a pretraining that could be built is a run (config.yaml): a refused one leaves at most its frames
         # cache, which the next attempt in this out_dir reads instead of collecting again.
+        mark_run_dir(run_dir, KIND, fresh=force and not resume)
         atomic_write(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
         log = CSVLog(run_dir / LOG)
         if resume:
