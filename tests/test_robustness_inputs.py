@@ -263,3 +263,39 @@ def test_a_refused_new_run_leaves_not_even_the_parent_folders_it_made(tmp_path, 
     (tmp_path / "kept").mkdir()
     assert main(["train", "pendulum", "env.id=Nope-v0", "--run-dir", "kept/new/run"]) == 2
     assert [p.name for p in tmp_path.iterdir()] == ["kept"] and list((tmp_path / "kept").iterdir()) == []
+
+
+# --------------------------------------------------------------------------- agent.save
+def test_agent_save_writes_the_current_weights_and_never_over_a_runs_files(runs, tmp_path):
+    from softac.store import RunLock
+
+    agent = softac.load(runs / "good")
+    with torch.no_grad():
+        for p in agent.learner.actor.parameters():
+            p.add_(1.0)
+    saved = softac.load(agent.save(tmp_path / "changed.pt"))
+    for a, b in zip(agent.learner.actor.parameters(), saved.learner.actor.parameters()):
+        assert torch.equal(a, b)  # the weights as they are, not as they were loaded
+    # Another run's checkpoint (or any of its files) is never replaced, nor anything in a run in use.
+    other = tmp_path / "other"
+    shutil.copytree(runs / "good", other)
+    before = (other / "checkpoint.pt").read_bytes()
+    for name in ("checkpoint.pt", "best.pt"):
+        with pytest.raises(ConfigError, match=f"save: {other / name} is a run's own {name}; an agent is never"):
+            agent.save(other / name)
+    lock = RunLock(other)
+    try:
+        with pytest.raises(ConfigError, match=f"is in run directory {other}, which another process is training"):
+            agent.save(other / "agent.pt")
+    finally:
+        lock.release()
+    assert (other / "checkpoint.pt").read_bytes() == before and not (other / "agent.pt").exists()
+    # A path under a file, and NaN weights: one line, nothing written.
+    (tmp_path / "a_file").write_text("x")
+    with pytest.raises(ConfigError, match=f"save: cannot make the folder of .*: {tmp_path / 'a_file'} is a file"):
+        agent.save(tmp_path / "a_file" / "sub" / "agent.pt")
+    with torch.no_grad():
+        next(agent.learner.actor.parameters()).fill_(float("nan"))
+    with pytest.raises(ConfigError, match="the learner's state holds NaN or inf"):
+        agent.save(tmp_path / "nan.pt")
+    assert not (tmp_path / "nan.pt").exists()

@@ -248,21 +248,40 @@ class Agent:
     def save(self, path: str | Path) -> Path:
         """Write the agent to one file (config, env spec, learner, step count; no replay buffer), atomically.
 
-        A path without a suffix gets ``.pt``. An existing softac agent or checkpoint there is replaced; any
-        other file is refused. Returns the path written.
+        A path without a suffix gets ``.pt``. An existing softac agent file there is replaced; any other file,
+        and a run's own files (its checkpoint.pt, best.pt, ...: a run directory is written by its run alone), are
+        refused, as is any path in a run directory another process is training in. Returns the path written.
         """
+        from softac.store import RunDirInUse, check_not_in_use, run_marker
+        from softac.train.loop import OWN_FILES, is_run_dir
+
         path = Path(path)
         if not path.suffix:
             path = path.with_suffix(SUFFIX)
         if path.is_dir():
             raise ConfigError(f"save: {path} is a directory; give a file path, e.g. {path / ('agent' + SUFFIX)}")
+        folder = path.parent
+        own = self.run_dir is not None and folder.resolve() == Path(self.run_dir).resolve()
+        if folder.is_dir() and (run_marker(folder) is not None or is_run_dir(folder)):
+            if not own:
+                try:
+                    check_not_in_use(folder)
+                except RunDirInUse:
+                    raise ConfigError(f"save: {path} is in run directory {folder}, which another process is "
+                                      f"training in (it holds {folder / '.lock'}); nothing written: give a path "
+                                      f"outside it") from None
+            if path.name in OWN_FILES:
+                raise ConfigError(f"save: {path} is {'this agent' if own else 'a'} run's own {path.name}; an agent "
+                                  f"is never written over a run's files: give a path outside the run directory")
         if path.exists() and not is_softac_file(path):
             raise ConfigError(f"save: {path} exists and is not a softac agent or checkpoint; not overwritten "
                               f"(give another path, or remove that file)")
         if self._session is not None:
             state = {**self._session.trainer.state_dict(), "buffer": None}
         elif self._loaded is not None:
-            state = {**self._loaded[1], "buffer": None}
+            # The learner's weights as they are now (the user may have trained or changed them since the load).
+            algo, loaded, _ = self._loaded
+            state = {**loaded, "algo": algo.state_dict(), "buffer": None}
         else:
             state = {**self._open().trainer.state_dict(), "buffer": None}
         from softac.train.loop import first_non_finite
@@ -270,7 +289,12 @@ class Agent:
         bad = first_non_finite(state["algo"])
         if bad is not None:  # a NaN policy is never written as a usable one (as a run's checkpoint is not)
             raise ConfigError(f"save: the learner's state holds NaN or inf (first in {bad}); nothing written to {path}")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            above = next((p for p in path.parents if p.exists()), None)
+            why = f"{above} is a file, not a folder" if above is not None and not above.is_dir() else e.strerror or e
+            raise ConfigError(f"save: cannot make the folder of {path}: {why}; give a path in a folder") from None
         save_checkpoint({k: v for k, v in state.items() if k != "format"}, path)
         return path
 
