@@ -392,6 +392,22 @@ class SACConfig(OffPolicyConfig):
     evaluation and checkpoint, never after the last step. 0: never."""
     reset: tuple[Literal["actor", "critic"], ...] = ("actor", "critic")
     """The nets ``reset_every`` resets (a shared image encoder belongs to the critics: it is reset with them)."""
+    crossq: bool = False
+    """CrossQ (Bhatt, Palenicek et al. 2024): batch renormalisation in the critics (of their input and of each hidden
+    layer's activations, per critic) and no target critics. Q(s, a) and Q(s', a') are one pass over the stacked
+    batch, so the normalisation sees the mixture of both, and y reads that pass with the gradient stopped; ``tau``
+    is unused. The actor's loss reads the critics in eval mode (running statistics). With ``critic: quantile`` the
+    critics are TQC's. The critics take the autograd update (the fused kernels have no normalisation); the paper and
+    sb3-contrib pair it with ``policy_delay: 3`` and ``adam_beta1: 0.5``."""
+    batch_renorm_momentum: float = bounded(0.01, 0.0, 1.0, lo_open=True)
+    """CrossQ: how far each update moves the running mean and variance toward the batch's (sb3-contrib's 0.01)."""
+    batch_renorm_warmup: int = bounded(100_000, 0)
+    """CrossQ: critic updates of plain batch normalisation before batch renormalisation's corrections toward the
+    running statistics start (r clipped to [1/3, 3], d to [-5, 5]; sb3-contrib's 100k)."""
+    policy_delay: int = bounded(1, 1)
+    """The actor and alpha take a step once every this many critic steps (CrossQ's 3; SAC's 1)."""
+    adam_beta1: float = bounded(0.9, 0.0, 0.999)
+    """beta1 of every Adam of the learner (actor, critics, alpha): Adam's 0.9; CrossQ uses 0.5."""
     # Recurrent SAC (Ni, Eysenbach & Salakhutdinov 2022): the recurrence lives in the nets and the batch.
     memory: Literal["none", "lstm", "gru"] = "none"
     """A recurrent layer between each network's encoder and its head, so the policy and the critics read the history
@@ -746,6 +762,13 @@ RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
     (SACConfig, lambda c: c.top_quantiles_to_drop < c.n_quantiles,
      "{p}top_quantiles_to_drop={top_quantiles_to_drop} leaves no quantile of {p}n_quantiles={n_quantiles} in the "
      "target; valid: 0 <= top_quantiles_to_drop < n_quantiles"),
+    (SACConfig, lambda c: not c.crossq or (c.memory == "none" and not c.observation_critic
+                                           and not c.state_prediction and not c.critic_layer_norm),
+     "{p}crossq=true works on feed-forward critics without layer norm or auxiliary losses; set {p}memory=none, "
+     "{p}observation_critic=0, {p}state_prediction=0 and {p}critic_layer_norm=false, or {p}crossq=false"),
+    (SACConfig, lambda c: c.crossq or (c.batch_renorm_momentum, c.batch_renorm_warmup) == (0.01, 100_000),
+     "{p}batch_renorm_momentum / {p}batch_renorm_warmup apply to CrossQ's critics only; set {p}crossq=true or leave "
+     "them at 0.01 / 100000"),
     (SACConfig, lambda c: not c.reset_every or bool(c.reset),
      "{p}reset_every={reset_every} resets no net: {p}reset is empty; name actor, critic or both, or set "
      "{p}reset_every=0"),

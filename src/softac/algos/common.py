@@ -10,13 +10,13 @@ from softac.fast.adam import adam_hyper, fused_adam_, is_plain_fused_adam
 from softac.nets.encoders import frozen, is_image_leaf, resolve_keys  # (frozen re-exported: learners freeze critics)
 
 
-def adam(params, lr: float) -> torch.optim.Adam:
+def adam(params, lr: float, beta1: float = 0.9) -> torch.optim.Adam:
     """Adam with the fused kernel where torch has one (CPU and CUDA): one call instead of a per-tensor loop."""
-    params = list(params)
+    params, betas = list(params), (beta1, 0.999)
     try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return torch.optim.Adam(params, lr=lr, betas=betas, fused=True)
     except (RuntimeError, TypeError):
-        return torch.optim.Adam(params, lr=lr, foreach=True)
+        return torch.optim.Adam(params, lr=lr, betas=betas, foreach=True)
 
 
 def _fused_adam_state(opt: torch.optim.Optimizer):

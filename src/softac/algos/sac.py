@@ -13,6 +13,7 @@ from softac import fast
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
+from softac.losses.crossq import joint_q
 from softac.losses.sac import (actor_loss, aggregate, alpha_loss, critic_loss, masked_mean, polyak_, soft_target,
                                state_prediction_loss)
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
@@ -107,8 +108,11 @@ class SAC:
         self.actor = actor_type(actor_encoder, action_dim, cfg.hidden_sizes,
                                 cfg.activation, cfg.log_std_min, cfg.log_std_max).to(self.device)
         self.critic = QEnsemble(critic_encoder, action_dim, cfg.hidden_sizes, cfg.n_critics, cfg.activation,
-                                cfg.n_quantiles if cfg.critic == "quantile" else None,
-                                cfg.critic_layer_norm).to(self.device)
+                                cfg.n_quantiles if cfg.critic == "quantile" else None, cfg.critic_layer_norm,
+                                (cfg.batch_renorm_momentum, cfg.batch_renorm_warmup) if cfg.crossq else None
+                                ).to(self.device)
+        if cfg.crossq:
+            self.critic.eval()  # the running statistics, except in the critics' own joint pass (see update)
         self.observation_critic = None if observation_encoder is None else QEnsemble(
             observation_encoder, action_dim, cfg.hidden_sizes, cfg.n_critics, cfg.activation,
             cfg.n_quantiles if cfg.critic == "quantile" else None, cfg.critic_layer_norm).to(self.device)
@@ -122,8 +126,9 @@ class SAC:
             net.use_fused(dtype)
             set_compute_dtype(net, cnn_dtype)
         # One copy of the critics together: the observation critic's target reads the critics' target encoder.
-        targets = copy.deepcopy(critics).requires_grad_(False)
-        self.critic_target = targets[0]
+        # CrossQ has none: y reads the online critics.
+        targets = torch.nn.ModuleList() if cfg.crossq else copy.deepcopy(critics).requires_grad_(False)
+        self.critic_target = targets[0] if len(targets) else None
         self.observation_critic_target = targets[1] if self.observation_critic is not None else None
         self.log_alpha = torch.tensor(math.log(max(cfg.alpha, 1e-12)), device=self.device,
                                       requires_grad=cfg.learn_alpha)
@@ -131,9 +136,13 @@ class SAC:
         critic_params = {id(p) for p in self.critic.parameters()}
         # A detached shared encoder belongs to the critic's optimizer alone.
         self.actor_opt = adam([p for p in self.actor.parameters()
-                               if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor)
-        self.critic_opt = adam([*self.critic.parameters(), *self._auxiliary_parameters()], cfg.lr_critic)
-        self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha) if cfg.learn_alpha else None
+                               if cfg.actor_encoder_grad or id(p) not in critic_params], cfg.lr_actor, cfg.adam_beta1)
+        self.critic_opt = adam([*self.critic.parameters(), *self._auxiliary_parameters()], cfg.lr_critic,
+                               cfg.adam_beta1)
+        self.alpha_opt = adam([self.log_alpha], cfg.lr_alpha, cfg.adam_beta1) if cfg.learn_alpha else None
+        # policy_delay: critic steps taken, and the actor's figures of its last step (logged between its steps).
+        self.critic_steps = 0
+        self._actor_metrics: dict[str, torch.Tensor] = {}
         # What moves over the run (softac.schedules, set by the loop): the three learning rates, the target entropy.
         self.schedules = LearnerSchedules(
             cfg.lr_schedule, cfg.lr_floor, {"lr_actor": (self.actor_opt, cfg.lr_actor),
@@ -205,7 +214,9 @@ class SAC:
         # a~'s noise first, so that every path (the hand-written one included) draws the same numbers; under
         # after_critic a~ itself is drawn after the critics' step (a shared encoder the actor trains moves in it).
         noise = torch.randn(batch.action.shape, device=batch.action.device)
-        if simultaneous:
+        self.critic_steps += 1
+        actor_due = self.critic_steps % cfg.policy_delay == 0  # policy_delay: the actor and alpha step this time
+        if simultaneous and actor_due:
             action, log_prob = self.actor.sample(batch.obs, noise=noise)
         with torch.no_grad():
             next_action, next_log_prob = self.actor.sample(batch.next_obs)
@@ -216,15 +227,27 @@ class SAC:
         with torch.no_grad():
             next_shared = ({k: self.critic_target.encoder.leaf[k](batch.next_obs[k]) for k in keys}
                            if observation_critic is not None else None)
-            next_q = self.critic_target(batch.next_obs, next_action, features=next_shared)
-            y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+            if not cfg.crossq:
+                next_q = self.critic_target(batch.next_obs, next_action, features=next_shared)
+                y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
             if observation_critic is not None:
                 next_q_o = self.observation_critic_target(batch.next_obs, next_action, features=next_shared)
                 y_o = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q_o, next_log_prob, alpha)
         # state_prediction, observation_critic: the shared image features of s, encoded once for Q(s, a) and for
         # the decoder g or Q_o(o, a).
         shared = {k: self.critic.encoder.leaf[k](batch.obs[k]) for k in keys} if keys else None
-        if simultaneous:
+        if cfg.crossq:
+            # CrossQ: Q(s, a) and Q(s', a') in one pass in training mode (batch statistics of the mixture), y from
+            # that pass with the gradient stopped; the actor's Q(s, a~) reads the running statistics.
+            self.critic.train()
+            q, next_q = joint_q(self.critic, batch.obs, batch.action, batch.next_obs, next_action)
+            self.critic.eval()
+            y = self.soft_target(cfg.reward_scale * batch.reward, batch.discount, next_q, next_log_prob, alpha)
+            loss_q = self.critic_loss(q, y, mask)
+            if simultaneous and actor_due:
+                with frozen(self.critic):
+                    q_pi = self.critic(batch.obs, action)
+        elif simultaneous and actor_due:
             q, q_pi = self.critic.q_and_policy_q(batch.obs, batch.action, action, features=shared)
             loss_q = self.critic_loss(q, y, mask)
         else:
@@ -237,6 +260,18 @@ class SAC:
         if observation_critic is not None:  # J_Q + lambda_o J_Q_o: its loss reaches the shared encoder too
             loss_o = self.critic_loss(observation_critic(batch.obs, batch.action, features=shared), y_o)
             loss_critics = loss_critics + cfg.observation_critic * loss_o
+        metrics = {"loss_q": loss_q.detach(), "alpha": alpha,
+                   # over the steps that carry loss: a window batch's padding would pull both toward 0
+                   "q": masked_mean(q.detach().mean(-1) if q.dim() > 2 else q.detach(), mask).mean()}
+        if self.state_decoder is not None:
+            metrics["loss_state"] = loss_s.detach()
+        if observation_critic is not None:
+            metrics["loss_q_observation"] = loss_o.detach()
+        if not actor_due:  # policy_delay: the critics alone this time
+            simultaneous_gradient_steps([(self.critic_opt, loss_critics)])
+            if self._target:
+                polyak_(self._target, self._online, cfg.tau)
+            return {**metrics, **self._actor_metrics}
         if not simultaneous:  # the critics' step first; J_pi then reads the stepped critics
             gradient_step(self.critic_opt, loss_critics)
             # pi(.|s) and Q(s, a~) read the same features of s from a shared encoder the actor reads detached:
@@ -248,14 +283,7 @@ class SAC:
                 q_pi = self.critic(batch.obs, action, features=features)
         # Actor: minimise J_pi = E[alpha log pi(a~|s) - agg_i Q_i(s, a~)], gradients through a~ only.
         loss_pi = actor_loss(log_prob, self.policy_value(q_pi), alpha, mask)
-        metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha,
-                   # over the steps that carry loss: a window batch's padding would pull both toward 0
-                   "q": masked_mean(q.detach().mean(-1) if q.dim() > 2 else q.detach(), mask).mean(),
-                   "entropy": masked_mean(-log_prob.detach(), mask)}
-        if self.state_decoder is not None:
-            metrics["loss_state"] = loss_s.detach()
-        if observation_critic is not None:
-            metrics["loss_q_observation"] = loss_o.detach()
+        actor_metrics = {"loss_pi": loss_pi.detach(), "entropy": masked_mean(-log_prob.detach(), mask)}
         steps = [(self.critic_opt, loss_critics)] if simultaneous else []
         steps.append((self.actor_opt, loss_pi))
         if self.alpha_opt is not None:
@@ -263,10 +291,12 @@ class SAC:
             # J(alpha) reads log pi detached, so each loss reaches only its own parameters.
             loss_alpha = alpha_loss(self.log_alpha, log_prob, self.target_entropy, mask)
             steps.append((self.alpha_opt, loss_alpha))
-            metrics["loss_alpha"] = loss_alpha.detach()
+            actor_metrics["loss_alpha"] = loss_alpha.detach()
         simultaneous_gradient_steps(steps)
-        polyak_(self._target, self._online, cfg.tau)
-        return metrics
+        if self._target:
+            polyak_(self._target, self._online, cfg.tau)
+        self._actor_metrics = actor_metrics
+        return {**metrics, **actor_metrics}
 
     # -- the critic's kind: expected Q-values, or TQC's quantiles
     def soft_target(self, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
@@ -293,8 +323,9 @@ class SAC:
         critic_params = {id(p) for p in self.critic.parameters()}
         out = {}
         for name in dict.fromkeys(self.cfg.reset):
-            params = [*self.critic.parameters(), *self._auxiliary_parameters()] if name == "critic" else \
-                [p for p in self.actor.parameters() if id(p) not in critic_params]
+            # (the critics' buffers too: CrossQ's running statistics go back to their initial values with them)
+            params = [*self.critic.parameters(), *self.critic.buffers(), *self._auxiliary_parameters()] \
+                if name == "critic" else [p for p in self.actor.parameters() if id(p) not in critic_params]
             out[name] = (params, [p.detach().clone() for p in params])
         return out
 
@@ -309,15 +340,20 @@ class SAC:
                 for p in params:
                     opt.state.pop(p, None)
             torch.autograd.graph.increment_version(params)  # the fused kernels' weight copies refresh
-        if "critic" in self._initial:
+        if "critic" in self._initial and self._target:
             torch._foreach_copy_(self._target, self._online)
             torch.autograd.graph.increment_version(self._target)
 
     # -- checkpoints: state dicts of tensors only (loaded with weights_only=True)
     def state_dict(self) -> dict:
         state = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                 "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
+                 "log_alpha": self.log_alpha.detach().clone(),
                  "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict()}
+        if self.critic_target is not None:
+            state["critic_target"] = self.critic_target.state_dict()
+        if self.cfg.policy_delay > 1:  # where the actor's next step falls, and what the rows log until then
+            state["critic_steps"] = self.critic_steps
+            state["actor_metrics"] = {k: v.detach().clone() for k, v in self._actor_metrics.items()}
         if self.alpha_opt is not None:
             state["alpha_opt"] = self.alpha_opt.state_dict()
         if self.state_decoder is not None:
@@ -338,7 +374,10 @@ class SAC:
                               "algo.observation_critic=0; resume it with that setting")
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
+        if self.critic_target is not None:
+            self.critic_target.load_state_dict(state["critic_target"])
+        self.critic_steps = int(state.get("critic_steps", 0))
+        self._actor_metrics = dict(state.get("actor_metrics", {}))
         if self.state_decoder is not None:
             self.state_decoder.load_state_dict(state["state_decoder"])
         if self.observation_critic is not None:

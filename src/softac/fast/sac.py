@@ -193,8 +193,9 @@ class HandWrittenSACUpdate(HandWritten):
 
     @classmethod
     def fits(cls, sac) -> bool:
-        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart)."""
-        return fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
+        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart); an actor
+        step at every critic step (``algo.policy_delay`` 1)."""
+        return sac.cfg.policy_delay == 1 and fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
                               [sac.alpha_opt] if sac.alpha_opt is not None else [])
 
     def __init__(self, sac):

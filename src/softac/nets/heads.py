@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from softac.losses.crossq import batch_renorm, update_running_stats
 from softac.losses.sac import squashed_gaussian_log_prob
 from softac.nets.encoders import ACTIVATIONS, frozen, mlp
 from softac.fast.mlp import FusedMLP
@@ -124,25 +125,61 @@ class EnsembleLayerNorm(nn.Module):
         return F.layer_norm(x, x.shape[-1:]) * self.weight + self.bias
 
 
+class EnsembleBatchRenorm(nn.Module):
+    """Batch renormalisation of each of N members over its own rows, with its own gain, bias and running statistics
+    (``softac.losses.crossq.batch_renorm``): ``[N, B, F]``, or a shared ``[B, F]`` input seen by every member.
+    In training mode it normalises with the batch's statistics and moves the running ones (``momentum``); the
+    first ``warmup`` training passes are plain batch normalisation, then r and d correct toward the running
+    statistics (CrossQ's 100k). In eval mode it reads the running statistics alone."""
+
+    def __init__(self, n: int, features: int, momentum: float = 0.01, warmup: int = 100_000, eps: float = 1e-3):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(n, 1, features))
+        self.bias = nn.Parameter(torch.zeros(n, 1, features))
+        self.register_buffer("running_mean", torch.zeros(n, 1, features))
+        self.register_buffer("running_var", torch.ones(n, 1, features))
+        # Training passes so far: a buffer, so a checkpoint resumes the warm-up where it was.
+        self.register_buffer("steps", torch.zeros((), dtype=torch.int64))
+        self.momentum, self.warmup, self.eps = momentum, warmup, eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() == 2:
+            x = x.expand(self.weight.shape[0], *x.shape)
+        x_hat = batch_renorm(x, self.running_mean, self.running_var, self.training,
+                             renorm=self.training and int(self.steps) >= self.warmup, eps=self.eps)
+        if self.training:
+            update_running_stats(x.detach(), self.running_mean, self.running_var, self.momentum)
+            self.steps += 1
+        return x_hat * self.weight + self.bias
+
+
 class QEnsemble(nn.Module):
     """Q_i(s, a) for i = 1..N, all members in one batched MLP; returns ``q: [N, B]``, or with ``n_quantiles`` M
     the quantiles of each member's return distribution (TQC), ``[N, B, M]``. ``layer_norm``: LayerNorm after
-    each hidden linear layer, before its activation (DroQ's placement)."""
+    each hidden linear layer, before its activation (DroQ's placement). ``batch_renorm``: ``(momentum, warmup)`` of
+    CrossQ's batch renormalisation of the input and of each hidden layer's activations (the authors' and
+    sb3-contrib's placement); its train/eval mode is the module's."""
 
     def __init__(self, encoder: nn.Module, action_dim: int, hidden: tuple[int, ...], n_critics: int = 2,
-                 activation: str = "relu", n_quantiles: int | None = None, layer_norm: bool = False):
+                 activation: str = "relu", n_quantiles: int | None = None, layer_norm: bool = False,
+                 batch_renorm: tuple[float, int] | None = None):
         super().__init__()
         self.encoder = encoder
         sizes = [encoder.out_dim + action_dim, *hidden, n_quantiles or 1]
         layers: list[nn.Module] = []
+        if batch_renorm is not None:
+            layers.append(EnsembleBatchRenorm(n_critics, sizes[0], *batch_renorm))
         for j, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             layers.append(EnsembleLinear(n_critics, a, b))
             if j < len(sizes) - 2:
                 if layer_norm:
                     layers.append(EnsembleLayerNorm(n_critics, b))
                 layers.append(ACTIVATIONS[activation]())
+                if batch_renorm is not None:
+                    layers.append(EnsembleBatchRenorm(n_critics, b, *batch_renorm))
         self.net = nn.Sequential(*layers)
         self.n_critics, self.n_quantiles, self.layer_norm = n_critics, n_quantiles, layer_norm
+        self.batch_renorm = batch_renorm
         self.activation = activation
         self.fused: FusedMLP | None = None
 
@@ -152,9 +189,10 @@ class QEnsemble(nn.Module):
 
     def use_fused(self, dtype: torch.dtype | None) -> "QEnsemble":
         """Run the N member MLPs as one fused node with matmuls in ``dtype`` (None: the plain modules). The fused
-        kernels have no layer norm: critics with one keep the plain modules (and the autograd update)."""
+        kernels have no layer norm or batch renormalisation: critics with one keep the plain modules (and the
+        autograd update)."""
         linears = [m for m in self.net if isinstance(m, EnsembleLinear)]
-        self.fused = None if dtype is None or self.layer_norm else FusedMLP(
+        self.fused = None if dtype is None or self.layer_norm or self.batch_renorm else FusedMLP(
             [m.weight for m in linears], [m.bias for m in linears], self.activation, dtype)
         return self
 

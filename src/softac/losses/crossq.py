@@ -1,0 +1,57 @@
+"""CrossQ's pieces as pure functions (Bhatt, Palenicek et al., ICLR 2024, "CrossQ: Batch Normalization in Deep
+Reinforcement Learning for Greater Sample Efficiency and Simplicity").
+
+CrossQ is SAC with batch-(re)normalised critics and no target critics. (s, a) and (s', a') come from different
+distributions (a' is the current policy's action, a the replay's), so normalising each batch apart makes Q(s', a')
+an out-of-distribution query; CrossQ sends the two through the critics as one batch, so the normalisation's
+statistics are those of the mixture, and takes y from that same pass with the gradient stopped. The critic loss
+is then SAC's J_Q (``softac.losses.sac.critic_loss``) or TQC's (``softac.losses.tqc``) unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def joint_q(critic, obs: dict[str, torch.Tensor], action: torch.Tensor, next_obs: dict[str, torch.Tensor],
+            next_action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q(s, a) and Q(s', a') from one pass of ``critic`` over the stacked ``[(s, a); (s', a')]`` batch of 2B rows.
+
+    Returns ``q`` with gradients (what J_Q trains) and ``next_q`` detached (what y reads: no target network, the
+    online critic's own value at s' with the gradient stopped), each ``[N, B]`` (quantiles ``[N, B, M]``)."""
+    b = action.shape[0]
+    both = critic({k: torch.cat([obs[k], next_obs[k]]) for k in obs}, torch.cat([action, next_action]))
+    return both[:, :b], both[:, b:].detach()
+
+
+def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor, training: bool,
+                 renorm: bool, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3) -> torch.Tensor:
+    """Batch renormalisation (Ioffe 2017) over the rows of ``x: [..., B, F]`` (per leading index: a member of a
+    critic ensemble normalises over its own rows), before the learned gain and bias.
+
+    Training: x_hat = (x - mu_B) / sigma_B * r + d, with sigma_B = sqrt(var_B + eps) (biased variance) and, held
+    constant for the gradient, r = clip(sigma_B / sigma, 1/r_max, r_max), d = clip((mu_B - mu) / sigma, -d_max, d_max)
+    from the running mu and sigma = sqrt(var + eps); ``renorm`` False (the warm-up, while the running statistics
+    are not yet trusted) is plain batch normalisation (r = 1, d = 0). Evaluation: (x - mu) / sigma, so one row's
+    output does not depend on the others. ``running_*: [..., 1, F]``."""
+    if not training:
+        return (x - running_mean) * torch.rsqrt(running_var + eps)
+    mean = x.mean(-2, keepdim=True)
+    var = x.var(-2, unbiased=False, keepdim=True)
+    std = torch.sqrt(var + eps)
+    x_hat = (x - mean) / std
+    if renorm:
+        running_std = torch.sqrt(running_var + eps)
+        r = (std / running_std).detach().clamp(1.0 / r_max, r_max)
+        d = ((mean - running_mean) / running_std).detach().clamp(-d_max, d_max)
+        x_hat = x_hat * r + d
+    return x_hat
+
+
+@torch.no_grad()
+def update_running_stats(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor,
+                         momentum: float) -> None:
+    """mu <- mu + momentum (mu_B - mu), var <- var + momentum (var_B - var), in place, from a training batch
+    ``x: [..., B, F]`` (the biased batch variance that normalised it, as sb3-contrib's and the authors' layers keep)."""
+    running_mean.lerp_(x.mean(-2, keepdim=True), momentum)
+    running_var.lerp_(x.var(-2, unbiased=False, keepdim=True), momentum)
