@@ -129,9 +129,45 @@ def test_the_table_gives_success_episode_length_and_losses(tmp_path):
         assert float(r["recent_return_mean"]) == -32.5 and float(r["recent_return_std"]) == 2.5
     md = out["md"].read_text()
     assert "success (final eval)" in md and "episode length (final eval)" in md
-    assert "| -15.0 ± 5.0 | -32.5 ± 2.5 | 75 % | 25.0 | 650.0 |" in md and "loss_q 0.3" in md
+    # Beside mean ± std, the IQM and the mean with their intervals: 2 runs, so each interval is their range.
+    assert ("| -15.0 ± 5.0 | -15.0 [-20.0, -10.0] | -15.0 [-20.0, -10.0] | -32.5 ± 2.5 | 75 % | 25.0 | 650.0 |"
+            in md and "loss_q 0.3" in md)
     assert "CarRacing-v3 score (final eval" in md
     assert out["training_png"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_table_gives_intervals_over_seeds(tmp_path):
+    """IQM and mean with bootstrap intervals, P(one learner beats another) and the performance profile, from
+    hand-written logs of 5 seeds whose figures a person can recompute."""
+    exp = load_experiment(str(_experiment(tmp_path, seeds=[0, 1, 2, 3, 4])), ["run.total_steps=200"])
+    finals = {"sarsa": [1.0, 2.0, 3.0, 4.0, 100.0], "td3": [-1.0, -2.0, 0.0, 0.0, 2.5]}
+    for job in exp.jobs:
+        _write(job.run_dir / "eval.csv", [{"step": 100, "return_mean": -50.0, "time": 1.0},
+                                          {"step": 200, "return_mean": finals[job.learner][job.seed], "time": 2.0}])
+    out = write_report(exp)
+    rows = {r["learner"]: r for r in csv.DictReader(open(out["csv"]))}
+    # 5 runs: floor(5/4) = 1 dropped at each end, so the IQM is the mean of the middle three.
+    assert float(rows["sarsa"]["final_return_iqm"]) == 3.0 and float(rows["td3"]["final_return_iqm"]) == -1 / 3
+    assert float(rows["sarsa"]["final_return_mean"]) == 22.0
+    # The mean's interval lies within the runs' range and holds the mean; the outlier makes it wide above.
+    lo, hi = float(rows["sarsa"]["final_return_mean_ci_low"]), float(rows["sarsa"]["final_return_mean_ci_high"])
+    assert 1.0 <= lo < 22.0 < hi <= 100.0 and hi - 22.0 > 22.0 - lo
+    md = out["md"].read_text()
+    assert "## Over seeds: intervals and probability of improvement" in md
+    assert "| sarsa | 5 | 22.0 ± 39.0 | 3.0 [" in md and "1.0, 2.0, 3.0, 4.0, 100.0 |" in md
+    # sarsa's 25 pairs with td3: it loses only 2.5 > 1 and 2.5 > 2, so P = 23/25.
+    pairs = {(r["x"], r["y"]): r for r in csv.DictReader(open(out["pairs_csv"]))}
+    assert float(pairs[("sarsa", "td3")]["p_x_beats_y"]) == pytest.approx(23 / 25)
+    assert float(pairs[("td3", "sarsa")]["p_x_beats_y"]) == pytest.approx(2 / 25)
+    assert float(pairs[("sarsa", "td3")]["ci_low"]) <= 23 / 25 <= float(pairs[("sarsa", "td3")]["ci_high"])
+    assert "| sarsa | — | 0.92 [" in md and "| td3 | 0.08 [" in md
+    assert out["profile_png"].read_bytes()[:4] == b"\x89PNG" and out["profile_png"].stat().st_size > 10_000
+    # softac report shows the comparison's own intervals and profile once, with the profile's caption.
+    from softac.report import make_report
+
+    page = make_report(exp.out_dir)["md"].read_text()
+    assert page.count("Over seeds: intervals and probability of improvement") == 1
+    assert page.count("](comparison_profile.png)") == 1 and "*Performance profile: the fraction" in page
 
 
 def _processes_naming(text: str) -> list[int]:

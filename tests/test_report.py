@@ -75,10 +75,19 @@ def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, 
     # Every Markdown table of comparison.md and carracing.md is an HTML table, plus the runs' table: the comparison,
     # the scores' summary and one evaluation curve per run.
     tables = sum(_pipe_tables((racing / f).read_text()) for f in ("comparison.md", "carracing.md"))
-    assert tables == 2 + len(list(racing.glob("*/seed*/eval.csv"))) and _parse(page).tables == tables + 1
+    assert tables == 2 + len(list(racing.glob("*/seed*/eval.csv"))) and _parse(page).tables == tables + 3
     assert '<td class="num">268.2 ± 20.3</td>' in page and '<td class="num">874.8 ± 11.6</td>' in page
-    # Both figures, byte for byte.
-    assert _images(page) == [(racing / f).read_bytes() for f in ("comparison.png", "comparison_training.png")]
+    # The comparison's table predates the intervals over seeds: the report works them out from the runs (IQM and
+    # mean with intervals, and P(row beats column): two more tables), with the performance profile drawn now.
+    assert "Over seeds: intervals and probability of improvement</h3>" in page and "worked out by" in page.lower()
+    symmetric = re.search(r"<tr><td>symmetric</td><td class=\"num\">3</td>.*?</tr>", page).group(0)
+    finals = sorted(float(open(racing / "symmetric" / f"seed{k}" / "eval.csv").read().split()[-1].split(",")[1])
+                    for k in range(3))
+    assert ", ".join(f"{v:.1f}" for v in finals) in symmetric
+    # The figures, byte for byte, then the profile.
+    images = _images(page)
+    assert images[:2] == [(racing / f).read_bytes() for f in ("comparison.png", "comparison_training.png")]
+    assert len(images) == 3 and images[2][:4] == b"\x89PNG" and "Performance profile" in page
     # Per run: the final eval as written, and what differs from the first run (symmetric seed 0: the actor reads
     # the car state too).
     final = (racing / "asymmetric" / "seed2" / "final_eval.txt").read_text().strip()
@@ -101,7 +110,7 @@ def test_a_comparison_becomes_one_page_with_its_tables_figures_and_runs(racing, 
 
     # A report is a report of the results only: written again, it does not report itself.
     assert cli.main(["report", str(racing)]) == 0
-    assert _parse((racing / "report.html").read_text()).tables == tables + 1
+    assert _parse((racing / "report.html").read_text()).tables == tables + 3
 
 
 def test_the_page_is_self_contained(racing):

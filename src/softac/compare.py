@@ -9,7 +9,10 @@ gives per learner the final eval return mean ± std over seeds, the final episod
 metrics the runs' task declares (success rate, crash rate, ...: ``RUN/env_spec.yaml``), env steps to reach
 the threshold, wall time, steps/s and the last training losses; ``comparison.png`` has every eval curve
 against env steps and against wall time, ``comparison_training.png`` the training episodes' returns and
-lengths, each declared eval metric and each loss.
+lengths, each declared eval metric and each loss. Over seeds (:mod:`softac.intervals`): each learner's IQM and
+mean final return with 95 % stratified bootstrap intervals (table and CSV), the probability that a run of one
+learner beats a run of another with its interval (a table below the first, ``comparison_pairs.csv``), and the
+performance profile, ``comparison_profile.png``.
 
     description: ...
     compare:
@@ -51,6 +54,8 @@ import numpy as np
 from softac import config as C
 from softac.log import read_csv
 from softac.envs.tasks import declared_metrics
+from softac import stats as S
+from softac.intervals import row_fields
 
 COMPARE_KEYS = {"seeds", "threshold", "out_dir", "overrides", "learners", "settings", "tests"}
 LEARNER_KEYS = {"preset", "overrides"}
@@ -360,6 +365,8 @@ def summarize(exp: Experiment) -> list[dict]:
         row = {"learner": label, "algo": first.cfg.algo.name, "env": first.cfg.env.id, "seeds": len(seeds),
                "env_steps": min(steps), "env_steps_max": max(steps), "planned_steps": first.cfg.run.total_steps,
                "final_return_mean": float(np.mean(finals)), "final_return_std": float(np.std(finals))}
+        # The IQM and the mean with 95 % stratified bootstrap intervals over the runs (softac.stats: rliable's).
+        row.update(row_fields({k: S.interval(finals, k) for k in S.STATISTICS}))
         # One evaluation is a snapshot of a policy that can swing between evaluations; the last few are steadier.
         recent = [float(np.mean([e["return_mean"] for e in evals[-RECENT_EVALS:]])) for _, evals, _ in runs]
         row.update(recent_return_mean=float(np.mean(recent)), recent_return_std=float(np.std(recent)))
@@ -399,6 +406,7 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     has = lambda key: any(key in r for r in table)
     pct = lambda v: "—" if math.isnan(v) else f"{100 * v:.0f} %"
     head = ["learner", "algo", "seeds", "env steps", "final eval return (mean ± std over seeds)",
+            "final eval return: IQM [95 % CI]", "final eval return: mean [95 % CI]",
             f"mean of the last {RECENT_EVALS} evals (± std over seeds)"]
     # The rates the runs declare, the episode length, then their other figures (CarRacing-v3's score).
     metrics = declared_metrics(j.run_dir for j in exp.jobs if (j.run_dir / "eval.csv").exists())
@@ -435,6 +443,9 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
         span = f"{r['env_steps']}" + (f"-{r['env_steps_max']}" if r["env_steps_max"] > r["env_steps"] else "")
         cells = [r["learner"], r["algo"], str(r["seeds"]), f"{span}{partial}",
                  f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}",
+                 f"{r['final_return_iqm']:.1f} [{r['final_return_iqm_ci_low']:.1f}, {r['final_return_iqm_ci_high']:.1f}]",
+                 f"{r['final_return_mean']:.1f} [{r['final_return_mean_ci_low']:.1f}, "
+                 f"{r['final_return_mean_ci_high']:.1f}]",
                  f"{r['recent_return_mean']:.1f} ± {r['recent_return_std']:.1f}"]
         if best and "best_return_mean" in r:
             few = f" ({r['best_seeds']} seeds)" if r["best_seeds"] != r["seeds"] else ""
@@ -473,27 +484,36 @@ def _tests_note(exp: Experiment) -> str:
 
 def write_report(exp: Experiment) -> dict[str, Path]:
     """comparison.md, comparison.csv and comparison.png in ``out_dir``; returns their paths."""
+    from softac import intervals as over_seeds
     from softac.plot import plot_runs, plot_training
 
     table = summarize(exp)
     if not table:
         raise C.ConfigError(f"no run of {exp.path} has an evaluation yet (looked in {exp.out_dir})")
     out = {"md": exp.out_dir / "comparison.md", "csv": exp.out_dir / "comparison.csv",
-           "png": exp.out_dir / "comparison.png", "training_png": exp.out_dir / "comparison_training.png"}
-    out["md"].write_text(_markdown(exp, table))
-    with open(out["csv"], "w", newline="") as f:
-        w = csv.DictWriter(f, list(dict.fromkeys(k for r in table for k in r)))
-        w.writeheader()
-        w.writerows(table)
+           "png": exp.out_dir / "comparison.png", "training_png": exp.out_dir / "comparison_training.png",
+           "profile_png": exp.out_dir / "comparison_profile.png"}
     groups = {}
     for label in exp.labels:
         dirs = [j.run_dir for j in exp.jobs if j.label == label and (j.run_dir / "eval.csv").exists()
                 and read_csv(j.run_dir / "eval.csv")]
         if dirs:
             groups[label] = dirs
+    # Over seeds: IQM and mean with intervals, P(one learner's run beats another's), the performance profile.
+    scores = over_seeds.scores(groups)
+    pairs = over_seeds.pairs(scores)
+    out["md"].write_text(_markdown(exp, table) + "\n" + over_seeds.markdown(scores, pairs))
+    with open(out["csv"], "w", newline="") as f:
+        w = csv.DictWriter(f, list(dict.fromkeys(k for r in table for k in r)))
+        w.writeheader()
+        w.writerows(table)
+    if pairs:
+        out["pairs_csv"] = exp.out_dir / "comparison_pairs.csv"
+        out["pairs_csv"].write_text(over_seeds.pairs_csv(pairs))
     title = exp.description or exp.path.stem
     plot_runs([d for ds in groups.values() for d in ds], out["png"], title, groups=groups)
     plot_training(groups, out["training_png"], title)
+    over_seeds.plot_profile(scores, out["profile_png"], title)
     if exp.tests:  # report 003's figures: the training curve of the return as trained, and the test episodes
         from softac.final_tests import plot_tests, plot_training_returns
 

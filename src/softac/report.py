@@ -3,7 +3,10 @@
 The page is what a user sends someone: the title, the commands that made the result (and the experiment file
 they name), every Markdown table in the directory rendered as an HTML table, every PNG figure embedded as base64
 (so the one file is the whole report), each run's settings as its difference from the first run's config with its
-final evaluation, the machine the report was written on (CPU, softac version, git commit) and the date.
+final evaluation, the machine the report was written on (CPU, softac version, git commit) and the date. A
+comparison's intervals over seeds (IQM and mean with 95 % bootstrap intervals, P(one learner beats another), the
+performance profile: :mod:`softac.intervals`) are its table's where ``softac compare`` wrote them, and worked out
+from its runs' logs where the table predates them.
 ``report.md`` beside it says the same in Markdown, its figures linked by relative path (so a report.md kept under
 ``results/`` shows them where the repository is browsed).
 
@@ -44,6 +47,8 @@ MAIN_TABLE = {"compare": "comparison.md", "sweep": "sweep.md"}
 CAPTIONS = {  # what softac's own figures show; any other PNG is captioned by its file name
     "comparison.png": "Eval return against env steps and against training wall time, mean ± std over seeds.",
     "comparison_training.png": "Training episodes' returns and lengths, each eval metric and each training loss.",
+    "comparison_profile.png": "Performance profile: the fraction of each learner's runs whose final eval return "
+                              "exceeds τ, with a 95 % bootstrap band over runs.",
 }
 ATTACH_LIMIT = 2_000_000  # bytes: a bigger CSV (a long run's episodes.csv) is named, not carried in the page
 EVAL_ROWS = 30  # a single run's evaluation table keeps at most this many rows, evenly spaced, the last one included
@@ -621,6 +626,28 @@ def _run_figures(run: Path) -> list:
     return out
 
 
+def _over_seeds(src: Source, table: str) -> list:
+    """A comparison's intervals over seeds and its performance profile (softac.intervals), worked out here from
+    the runs where its table was written before ``softac compare`` gave them."""
+    from softac import intervals
+
+    if intervals.HEADING in table:
+        return []
+    groups: dict[str, list[Path]] = {}
+    for run in src.runs:
+        groups.setdefault(run.parent.relative_to(src.root).as_posix(), []).append(run)
+    scores = intervals.scores(groups)
+    if not scores:
+        return []
+    blocks = [Md(_demote(intervals.markdown(scores) + "\nWorked out by `softac report` from each run's eval.csv: "
+                         f"{MAIN_TABLE['compare']} was written without them.", drop_title=False))]
+    if not (src.root / "comparison_profile.png").exists():
+        with tempfile.TemporaryDirectory() as tmp:
+            png = intervals.plot_profile(scores, Path(tmp) / "comparison_profile.png")
+            blocks.append(Figure(png.read_bytes(), CAPTIONS["comparison_profile.png"]))
+    return blocks
+
+
 def _figures(src: Source, referenced: set[str]) -> list:
     caption = lambda p: CAPTIONS.get(p.name, p.stem.replace("_", " ").replace("-", " ").capitalize() + ".")
     return [Figure(p.read_bytes(), caption(p), p) for p in src.figures if p.name not in referenced]
@@ -653,7 +680,9 @@ def sections(src: Source, outputs=()) -> tuple[str, str, list[tuple[str, str]], 
         results += [Md(_eval_table(src.root)), Md(f"Final evaluation: {_final(src.root)[1]}"), *_run_figures(src.root)]
     if src.tables:  # the command's own table, then the figures, then every further table
         results.append(Md(_demote(texts[0], drop_title=True), src.root))
-    results += _figures(src, referenced)
+    over_seeds = _over_seeds(src, texts[0] if src.tables else "") if src.kind == "compare" else []
+    results += [b for b in over_seeds if isinstance(b, Md)] + _figures(src, referenced)
+    results += [b for b in over_seeds if isinstance(b, Figure)]
     out = [("How it was made", _commands(src)), ("Results", results)]
     for path, text in zip(src.tables[1:], texts[1:]):
         heading = text.lstrip().splitlines()[0][2:].strip() if text.lstrip().startswith("# ") else path.stem

@@ -80,9 +80,9 @@ def _mean(a: np.ndarray) -> np.ndarray:
 
 def _improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """P(X > Y) + P(X = Y) / 2 per task, averaged over tasks: x [..., m, tasks], y [..., n, tasks]."""
-    gt = (x[..., :, None, :] > y[..., None, :, :]).mean(axis=(-3, -2))
-    eq = (x[..., :, None, :] == y[..., None, :, :]).mean(axis=(-3, -2))
-    return (gt + 0.5 * eq).mean(axis=-1)
+    # (sign(x - y) + 1) / 2 is 1 for a win, 1/2 for a tie, 0 for a loss
+    wins = np.sign(x[..., :, None, :] - y[..., None, :, :]).mean(axis=(-3, -2))
+    return ((wins + 1) / 2).mean(axis=-1)
 
 
 def _above(a: np.ndarray, taus: np.ndarray) -> np.ndarray:
@@ -132,6 +132,13 @@ def _draws(a: np.ndarray, reps: int, rng: np.random.Generator, chunk: int) -> It
         yield a[rng.integers(0, runs, size=(k, runs, tasks)), cols]
 
 
+def _counts(rng: np.random.Generator, runs: int, reps: int, tasks: int) -> np.ndarray:
+    """How often each of ``runs`` runs is drawn in each of ``reps`` x ``tasks`` resamples: [reps, tasks, runs]."""
+    idx = rng.integers(0, runs, size=(reps * tasks, runs))
+    flat = (np.arange(reps * tasks)[:, None] * runs + idx).ravel()
+    return np.bincount(flat, minlength=reps * tasks * runs).reshape(reps, tasks, runs)
+
+
 def _percentiles(values: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
     tail = 100 * (1 - confidence) / 2
     return np.percentile(values, tail, axis=0), np.percentile(values, 100 - tail, axis=0)
@@ -164,12 +171,15 @@ def improvement_interval(scores_x, scores_y, reps: int = REPS, confidence: float
     _check(reps, confidence)
     x, y = _scores(scores_x, "scores_x"), _scores(scores_y, "scores_y")
     _same_tasks(x, y)
+    (m, tasks), n = x.shape, y.shape[0]
     rng = np.random.default_rng(seed)
-    chunk = max(1, 2_000_000 // (x.shape[0] * y.shape[0] * x.shape[1]))
-    values = np.concatenate([_improvement(dx, dy) for dx, dy in zip(_draws(x, reps, rng, chunk),
-                                                                     _draws(y, reps, rng, chunk))])
+    # A resample only changes how often each run is drawn, so P over a draw is cx' W cy / (m n), with W the
+    # wins (1, 1/2 for a tie, 0) of every pair of runs and cx, cy the draw's counts of each run: [reps, tasks, m|n].
+    wins = (np.sign(x.T[:, :, None] - y.T[:, None, :]) + 1) / 2  # [tasks, m, n]
+    cx, cy = _counts(rng, m, reps, tasks), _counts(rng, n, reps, tasks)
+    values = np.einsum("rtm,tmn,rtn->rt", cx, wins, cy, optimize=True).mean(axis=-1) / (m * n)
     low, high = _percentiles(values, confidence)
-    return Interval(float(_improvement(x, y)), float(low), float(high), min(x.shape[0], y.shape[0]), confidence)
+    return Interval(float(_improvement(x, y)), float(low), float(high), min(m, n), confidence)
 
 
 def profile(scores, taus, reps: int = PROFILE_REPS, confidence: float = CONFIDENCE,
