@@ -117,3 +117,74 @@ def test_a_checkpoint_from_before_a_new_setting_still_resumes(tmp_path, tiny_cfg
     assert load_learner(tmp_path / "old")[2]["step"] == 400
     with pytest.raises(CheckpointError, match="another config.*actor_update"):
         train(tiny_cfg("run.total_steps=500", "algo.actor_update=simultaneous"), resume=True, run_dir=tmp_path / "old")
+
+
+# --------------------------------------------------------------------------- the logs a resume goes on with
+def _steps(path):
+    return [r["step"] for r in csv.DictReader(open(path))]
+
+
+@pytest.fixture
+def stopped_run(tmp_path, tiny_cfg):
+    """A run checkpointed at step 300 (rows every 100 steps, an evaluation every 100), and its logs' bytes."""
+    run = tmp_path / "r"
+    train(tiny_cfg("run.total_steps=300", "run.eval_every=100"), run_dir=run)
+    return run, {n: (run / n).read_bytes() for n in ("train.csv", "eval.csv", "episodes.csv")}
+
+
+def test_a_row_cut_by_a_kill_is_dropped_before_the_resumed_run_appends(stopped_run, tiny_cfg, capsys):
+    run, logs = stopped_run
+    # A kill mid-append of the row at step 400 (past the checkpoint) left "4" and no newline.
+    with open(run / "train.csv", "ab") as f:
+        f.write(b"4")
+    train(tiny_cfg("run.total_steps=600", "run.eval_every=100"), resume=True, run_dir=run)
+    assert _steps(run / "train.csv") == [str(s) for s in range(100, 700, 100)]  # not 100, 200, 300, 4400, ...
+    assert _steps(run / "eval.csv") == [str(s) for s in range(100, 700, 100)]
+    assert f"{run / 'train.csv'}: dropped a row cut short at line 5" in capsys.readouterr().out
+
+
+def test_a_row_written_twice_is_repaired_and_a_missing_one_refused(stopped_run, tiny_cfg, capsys):
+    run, logs = stopped_run
+    lines = logs["train.csv"].decode().splitlines(keepends=True)
+    (run / "train.csv").write_text("".join(lines[:3] + lines[2:]))  # the row at 200 twice
+    train(tiny_cfg("run.total_steps=400", "run.eval_every=100"), resume=True, run_dir=run)
+    assert _steps(run / "train.csv") == ["100", "200", "300", "400"]
+    assert "dropped 1 row written twice" in capsys.readouterr().out
+    cfg = tiny_cfg("run.total_steps=500", "run.eval_every=100")
+    for name, cut in (("train.csv", 2), ("eval.csv", 1), ("episodes.csv", 1)):
+        before = {n: (run / n).read_bytes() for n in logs}
+        rows = before[name].decode().splitlines(keepends=True)
+        (run / name).write_text("".join(rows[:cut] + rows[cut + 1:]))  # a row lost
+        damaged = (run / name).read_bytes()
+        with pytest.raises(ValueError, match=f"{run / name} disagrees with the checkpoint of step 400: it holds "
+                                             f"{len(rows) - 2} rows up to that step where the run had written "
+                                             f"{len(rows) - 1} \\(missing rows\\); nothing was changed") as e:
+            train(cfg, resume=True, run_dir=run)
+        assert "\n" not in str(e.value)
+        assert (run / name).read_bytes() == damaged  # refused: left as found
+        (run / name).write_bytes(before[name])
+    train(cfg, resume=True, run_dir=run)
+    assert _steps(run / "train.csv") == ["100", "200", "300", "400", "500"]
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda b: b[:60] + b"\xff\xfe" + b[60:], "train.csv, line 1: not UTF-8 text"),
+    (lambda b: b.replace(b"\n200,", b"\ntwo hundred,", 1), "train.csv, line 3: the step 'two hundred' is not a number"),
+    (lambda b: b.replace(b"\n200,", b"\n200,1,", 1), "train.csv, line 3: "),
+    (lambda b: b"st", "train.csv disagrees with the checkpoint of step 300: it holds 0 rows"),
+], ids=["not-utf8", "bad-step", "extra-field", "header-cut"])
+def test_a_log_that_does_not_read_is_refused_naming_its_file_and_line(damage, message, stopped_run, tiny_cfg):
+    run, logs = stopped_run
+    (run / "train.csv").write_bytes(damage(logs["train.csv"]))
+    damaged = (run / "train.csv").read_bytes()
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        train(tiny_cfg("run.total_steps=400", "run.eval_every=100"), resume=True, run_dir=run)
+    assert (run / "train.csv").read_bytes() == damaged and load_learner(run)[2]["step"] == 300
+
+
+def test_a_cut_header_of_an_empty_log_starts_it_again(tmp_path):
+    from softac.log import repaired_log
+
+    (tmp_path / "eval.csv").write_text("step,ret")
+    assert repaired_log(tmp_path / "eval.csv", 100) == ("", f"{tmp_path / 'eval.csv'}: held only a header cut short; "
+                                                            f"it starts again")

@@ -56,6 +56,83 @@ class CSVLog:
     def sync(self) -> None:
         fsync_file(self.path)
 
+    def count(self) -> int:
+        """The rows the file holds."""
+        return len(self._rows()) if self.fields is not None else 0
+
+
+class DamagedLog(ValueError):
+    """A run's CSV log that a resume can neither trust nor repair (it disagrees with the checkpoint), in one line."""
+
+
+def repaired_log(path: Path, step: int, rows: int | None = None, steps: list | None = None,
+                 unique: bool = True) -> tuple[str | None, str | None]:
+    """What a resume from the checkpoint of ``step`` keeps of the CSV log at ``path``: ``(text, note)``, where
+    ``text`` is the log cut back to its last complete row at or before ``step`` (None: keep the file as it is;
+    ``""``: remove it, it held no row) and ``note`` says what was repaired besides rows past ``step``.
+
+    Repaired: a row cut short (a kill mid-append: no newline at its end), a header cut short with no row after it,
+    a row written twice in a row (``unique``: a step a log holds once). Refused as :class:`DamagedLog`, naming the
+    file and line: text that is not UTF-8, a row whose fields or step do not read, steps out of order, and a log
+    that does not hold the ``rows`` rows (up to ``step``; with ``steps``, at exactly those steps) that the run had
+    written when its checkpoint was taken."""
+    if not path.is_file() or not path.stat().st_size:
+        return None, None
+    raw = path.read_bytes()
+    aside = f"nothing was changed: restore it, or move it aside to resume with a new {path.name}"
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise DamagedLog(f"{path}, line {line}: not UTF-8 text (byte {e.start}); {aside}") from None
+    complete, _, partial = text.rpartition("\n")
+    lines = complete.split("\n") if complete or text.endswith("\n") else []
+    notes = []
+    if partial:
+        notes.append(f"dropped a row cut short at line {len(lines) + 1}")
+    header = next(csv.reader(lines[:1]), [])
+    if not header or header[0] != "step":
+        if len(lines) <= 1 and not rows:  # a header alone (or less), cut short: the log held nothing yet
+            return "", f"{path}: held only a header cut short; it starts again"
+        if len(lines) <= 1:
+            raise DamagedLog(f"{path} disagrees with the checkpoint of step {step}: it holds 0 rows (a header cut "
+                             f"short) where the run had written {rows}; {aside}")
+        raise DamagedLog(f"{path}, line 1: the header {','.join(header)[:80]!r} does not begin with the step "
+                         f"column; {aside}")
+    kept, last, twice = [lines[0]], None, 0
+    for i, line in enumerate(lines[1:], start=2):
+        fields = next(csv.reader([line]), [])
+        try:
+            at = float(fields[0]) if fields else float("nan")
+        except ValueError:
+            at = float("nan")
+        if at > step:
+            break  # the rows of steps after the checkpoint, which the resumed run writes again
+        if at != at:
+            raise DamagedLog(f"{path}, line {i}: the step {(fields or [''])[0][:40]!r} is not a number; {aside}")
+        if len(fields) != len(header):
+            raise DamagedLog(f"{path}, line {i}: {len(fields)} fields where the header names {len(header)}; "
+                             f"{aside}")
+        if last is not None and (at < last or (unique and at == last)):
+            if at == last and line == kept[-1]:
+                twice += 1
+                continue
+            raise DamagedLog(f"{path}, line {i}: step {at:g} comes after step {last:g}; {aside}")
+        kept.append(line)
+        last = at
+    if twice:
+        notes.append(f"dropped {twice} row{'s' * (twice > 1)} written twice")
+    held = len(kept) - 1
+    if rows is not None and held != rows:
+        raise DamagedLog(f"{path} disagrees with the checkpoint of step {step}: it holds {held} rows up to that step "
+                         f"where the run had written {rows} ({'missing' if held < rows else 'extra'} rows); {aside}")
+    if steps is not None and [float(next(csv.reader([r]))[0]) for r in kept[1:]] != [float(x) for x in steps]:
+        raise DamagedLog(f"{path} disagrees with the checkpoint of step {step}: its rows are not at the steps of the "
+                         f"run's evaluations; {aside}")
+    out = "\n".join(kept) + "\n"
+    note = f"{path}: {' and '.join(notes)} (the log goes on from step {last:g})" if notes else None
+    return (None if out == text else out), note
+
 
 def _step(row: dict) -> float:
     """A row's step; a row cut short by a crash (no step) counts as past any checkpoint, so it is dropped."""
@@ -87,6 +164,9 @@ def term_columns(episodes, prefix: str = "") -> dict[str, float]:
             for k in names for v in [[e.reward_terms[k] for e in episodes if k in e.reward_terms]]}
 
 
+LOGS = ("train", "eval", "episodes")
+
+
 class RunLogger:
     """Writes scalars to ``train.csv`` / ``eval.csv`` and TensorBoard in the run directory."""
 
@@ -94,6 +174,7 @@ class RunLogger:
         self.train = CSVLog(run_dir / "train.csv")
         self.eval = CSVLog(run_dir / "eval.csv")
         self.episodes = CSVLog(run_dir / "episodes.csv")
+        self._rows = {kind: getattr(self, kind).count() for kind in LOGS}
         self.tb = None
         if tensorboard:
             try:
@@ -107,6 +188,28 @@ class RunLogger:
         for f in (self.train, self.eval, self.episodes):
             f.truncate_after(step)
 
+    @staticmethod
+    def repair(run_dir: Path, step: int, written: dict | None = None, eval_steps: list | None = None) -> list[str]:
+        """Cut each log of ``run_dir`` back to its last complete row at or before ``step`` (a resume's), repairing
+        what a kill leaves; ``written``: the rows each log held when the checkpoint was taken (``rows``), checked
+        against the file. All three are checked before any is rewritten; returns the notes of what was repaired.
+        Raises :class:`DamagedLog`."""
+        written = written or {}
+        plans = [(run_dir / f"{kind}.csv", *repaired_log(run_dir / f"{kind}.csv", step, written.get(kind),
+                                                         eval_steps if kind == "eval" and written else None,
+                                                         unique=kind != "episodes"))
+                 for kind in LOGS]
+        for path, text, _ in plans:
+            if text == "":
+                path.unlink()
+            elif text is not None:
+                atomic_write(path, text)
+        return [note for _, _, note in plans if note]
+
+    def rows(self) -> dict:
+        """The rows each log holds (counted at open, then as written), as a checkpoint keeps them."""
+        return dict(self._rows)
+
     def sync(self) -> None:
         """fsync the CSVs: a checkpoint written after this finds every row up to its step on disk."""
         for f in (self.train, self.eval, self.episodes):
@@ -114,6 +217,7 @@ class RunLogger:
 
     def log(self, kind: str, step: int, values: dict) -> None:
         getattr(self, kind).write({"step": step, **values})
+        self._rows[kind] += 1
         if self.tb is not None:
             try:
                 for k, v in values.items():

@@ -465,6 +465,66 @@ def requeue_interrupted(study) -> int:
     return n
 
 
+def process_owner() -> dict:
+    """This process as a trial's owner: the machine, the pid and when the process started (a pid the system has
+    given to a new process since is another process)."""
+    import socket
+
+    return {"host": socket.gethostname(), "pid": os.getpid(), "started": _started(os.getpid())}
+
+
+def _started(pid: int) -> str | None:
+    """The start time of process ``pid`` in clock ticks since boot (Linux), None where it cannot be read."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[19]  # field 22, counted after the command name's closing parenthesis
+
+
+def owner_alive(owner) -> bool | None:
+    """Whether the process ``owner`` names (:func:`process_owner`) still runs; None where this process cannot tell
+    (another machine, or an owner recorded without a pid)."""
+    import socket
+
+    if not isinstance(owner, dict) or owner.get("host") != socket.gethostname() or not owner.get("pid"):
+        return None
+    pid = int(owner["pid"])
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # it runs, as another user
+    started = _started(pid)
+    return started is None or owner.get("started") is None or started == owner["started"]
+
+
+def requeue_dead(study) -> int:
+    """Queue again every running trial whose process on this machine has died without a word (SIGKILL, the OOM
+    killer, a power cut): its trial stays RUNNING in the storage, and a journal storage has no heartbeat that would
+    ever fail it. Called under the turn lock (:func:`ask_turn`); returns how many."""
+    from optuna.trial import TrialState
+
+    n = 0
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if owner_alive(t.user_attrs.get("owner")) is not False:
+            continue
+        storage = study._storage
+        sampled = bool(t.params)  # killed before it drew its settings: it made no run to go on with
+        try:
+            storage.set_trial_user_attr(t._trial_id, "interrupted", sampled)
+            storage.set_trial_user_attr(t._trial_id, "killed", True)
+            if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                continue
+        except Exception:  # finished by another process meanwhile (its heartbeat check, say): nothing to queue
+            continue
+        if sampled:
+            requeue(study, t)
+            n += 1
+    return n
+
+
 def counted(study) -> int:
     """Trials that count toward max_total_trials: finished (complete, pruned) and running ones (the RL Zoo's count,
     so N processes do not overshoot by N)."""
@@ -629,12 +689,18 @@ def run_worker(sweep: Sweep, until: int, worker: int = 0, threads: int | None = 
         numbers = []
 
         def objective(trial):
+            trial.set_user_attr("owner", process_owner())  # so that its death is seen (requeue_dead)
             turn.release()  # the trial is this process's now: the next process may ask for its own
             numbers.append(trial.number)
             return run_trial(sweep, trial, threads, worker)
 
         turn.acquire()
         try:
+            again = requeue_dead(study)
+            if again:
+                log(f"{again} trial{'s' * (again > 1)} of a process that died queued again")
+            if not (counted(study) < until or waiting(study)):
+                break
             study.optimize(objective, n_trials=1, catch=(NonFiniteLoss, C.ConfigError, ValueError))
         finally:
             turn.release()
@@ -730,7 +796,12 @@ def sweep(name_or_path: str, overrides=(), jobs: int = 1, n_trials: int | None =
     study = open_study(sw)
     command = command or f"softac sweep {name_or_path}"
     write_sweep_file(sw, command)
-    again = requeue_interrupted(study)
+    turn = ask_turn(sw)
+    turn.acquire()
+    try:  # trials that a kill left running, whose processes are gone, and those a signal stopped
+        again = requeue_dead(study) + requeue_interrupted(study)
+    finally:
+        turn.release()
     start = counted(study)
     until = min(sw.max_total_trials, start + sw.n_trials)
     where = "Ray" + ("" if ray in (None, "local") else f" at {ray}") if ray is not None else f"{jobs} at a time"
@@ -750,7 +821,7 @@ def sweep(name_or_path: str, overrides=(), jobs: int = 1, n_trials: int | None =
     finally:
         out = write_report(sw, command)
     if failed:
-        # A worker that died left its trial running; it is queued again after GRACE_S, by a worker or the next start.
+        # A worker that died left its trial running; another worker or the next start queues it again.
         raise WorkersFailed("; ".join(f"worker {k} exited with {rc} ({path}: {_last_line(path)})"
                                       for k, rc, path in failed)
                             + f"; the table in {out['md']} has the trials that finished, and the same command goes on")

@@ -255,6 +255,15 @@ def _remove_stale_tmp(run_dir: Path) -> None:
         (run_dir / (name + TMP)).unlink(missing_ok=True)
 
 
+def repair_logs(run_dir: Path, state: dict, run_id: str | None) -> list[str]:
+    """Cut ``run_dir``'s logs back to the checkpoint ``state``'s step (:meth:`RunLogger.repair`); the rows the
+    checkpoint says each held are checked where it was taken in this same run directory (the same run id)."""
+    saved = state.get("log") or {}
+    same = run_id is not None and saved.get("run") == run_id and saved.get("rows") is not None
+    return RunLogger.repair(run_dir, state["step"], saved["rows"] if same else None,
+                            [e[0] for e in state["evals"]] if same else None)
+
+
 def _floats(state, prefix: str = ""):
     """(dotted name, value) of every floating-point tensor and float in a nested state dict."""
     if isinstance(state, torch.Tensor):
@@ -324,6 +333,8 @@ class Trainer:
         # learner metrics. The checkpoint keeps them, so a run resumed between two rows logs the same row.
         self._recent: list[Episode] = []
         self._row_metrics: dict = {}
+        self.run_id: str | None = None  # the run directory's id (.softac-run), set as the run opens
+        self._logger: RunLogger | None = None  # the logs being written, whose row counts a checkpoint keeps
 
     def _build_learner(self, cfg: Config) -> None:
         self.action_dim = self.spec.action_dim
@@ -345,7 +356,8 @@ class Trainer:
                 "buffer": self.buffer.state_dict() if self.cfg.buffer.save_with_checkpoint and self.buffer else None,
                 "videos": self.videos.state_dict() if self.videos else None,
                 "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state},
-                "log": {"episodes": [[e.ret, e.length, e.reward_terms] for e in self._recent],
+                "log": {"run": self.run_id, "rows": self._logger.rows() if self._logger is not None else None,
+                        "episodes": [[e.ret, e.length, e.reward_terms] for e in self._recent],
                         "metrics": {k: float(v) for k, v in self._row_metrics.items()}}}
 
     def load_state_dict(self, state: dict) -> None:
@@ -436,6 +448,7 @@ class Trainer:
         """Train to ``total_steps`` env steps (default ``run.total_steps``), or until a callback says stop."""
         cfg, algo = self.cfg, self.algo
         total_steps = cfg.run.total_steps if total_steps is None else total_steps
+        self._logger = log
         cb = as_callback(callbacks)
         go_on = True
         n = self.collector.n
@@ -670,9 +683,13 @@ class TrainingSession:
             self.run_id = mark_run_dir(run_dir, fresh=force and state is None)
             save_yaml(cfg, run_dir / "config.yaml")
             write_env_spec(self.trainer.spec, run_dir)
-            self.log = RunLogger(run_dir)
             if state is not None:
-                self.log.truncate_after(state["step"])  # rows past the checkpoint are rewritten by the resumed run
+                # Rows past the checkpoint are rewritten by the resumed run; what a kill left is repaired, and a
+                # log that disagrees with the checkpoint refused, before anything is appended.
+                for note in repair_logs(run_dir, state, self.run_id):
+                    print(note, flush=True)
+            self.log = RunLogger(run_dir)
+            self.trainer.run_id = self.run_id
         except BaseException:
             self.trainer.close()
             raise
