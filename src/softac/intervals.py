@@ -111,9 +111,10 @@ def markdown(by_label: dict[str, np.ndarray], pair_rows: list[dict] | None = Non
     return "\n".join(lines) + "\n"
 
 
-def plot_profile(by_label: dict[str, np.ndarray], out: Path, title: str | None = None) -> Path:
-    """The performance profile: for each learner the fraction of its runs whose final eval return exceeds tau,
-    against tau, with a 95 % pointwise bootstrap band."""
+def plot_profile(by_label: dict[str, np.ndarray], out: Path, title: str | None = None,
+                 score: str = "final eval return") -> Path:
+    """The performance profile: for each learner the fraction of its runs whose ``score`` exceeds tau, against
+    tau, with a 95 % pointwise bootstrap band."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,14 +123,17 @@ def plot_profile(by_label: dict[str, np.ndarray], out: Path, title: str | None =
     from softac.plot import save_figure
 
     taus = S.thresholds(by_label.values())
-    fig, ax = plt.subplots(figsize=(7.5, 4.6), layout="constrained")
+    ncols = 2 if len(by_label) > 3 else 1
+    fig, ax = plt.subplots(figsize=(8, 4.2 + 0.17 * (-(-len(by_label) // ncols) + 1)), layout="constrained")
     for label, v in by_label.items():
         frac, low, high = S.profile(v, taus)
         line, = ax.step(taus, frac, where="post", label=f"{label} ({len(v)} run{'s' * (len(v) != 1)})")
         ax.fill_between(taus, low, high, step="post", color=line.get_color(), alpha=0.15)
-    ax.set_xlabel("final eval return τ")
-    ax.set_ylabel("fraction of runs with return > τ")
+    ax.set_xlabel(f"{score} τ")
+    ax.set_ylabel("fraction of runs scoring above τ")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, title="shaded: 95 % bootstrap band over runs", title_fontsize=8, loc="best")
+    # Below the axes, not over the steps.
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=ncols, fontsize=8, frameon=False,
+               title="line: fraction of the runs; shaded: its 95 % bootstrap band over runs", title_fontsize=8)
     return save_figure(fig, out, title)
