@@ -417,3 +417,49 @@ def test_pretrain_force_keeps_the_users_own_config_in_out_dir(tmp_path, capsys):
                  "nothing in it was changed")
         assert (d / "config.yaml").read_text() == mine and sorted(p.name for p in d.iterdir()) == ["config.yaml",
                                                                                                      "images"]
+
+
+def test_a_sweep_whose_worker_was_killed_queues_its_trial_again_and_finishes(tmp_path, capsys):
+    """A worker killed by SIGKILL leaves its trial RUNNING in the storage for ever (a journal storage has no
+    heartbeat): the same command queues it again, goes on from its checkpoint, and finishes with each row once.
+    (The kill itself, of real workers, is bench/kill_resume_soak.py's: here the trial's owner is a process that
+    has ended.)"""
+    optuna = pytest.importorskip("optuna")
+    import socket
+
+    import yaml
+
+    from softac import sweep as S
+    from softac.train.loop import train as train_cfg
+
+    out = tmp_path / "sweep"
+    spec = {"space": {"algo.lr_actor": {"loguniform": [1e-4, 1e-2]}}, "seeds": [0], "n_trials": 1,
+            "sampler": "random", "pruner": "none", "out_dir": str(out), "storage": "journal"}
+    run = {"total_steps": 200, "eval_every": 100, "eval_episodes": 1, "checkpoint_every": 100, "log_every": 100,
+           "threads": 1, "progress": False}
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump({"extends": "pendulum", "run": run, "buffer": {"capacity": 2000}, "sweep": spec,
+                                    "algo": {"hidden_sizes": [16, 16], "batch_size": 16, "learning_starts": 100,
+                                             "compile": "off"}}))
+    sw = S.load_sweep(str(path))
+    study = S.open_study(sw)
+    trial = study.ask()  # what a worker does before its kill: take the trial, draw it, train to a checkpoint
+    settings = sw.space.sample(trial)
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # ended and reaped: its pid names no process
+    trial.set_user_attr("owner", {"host": socket.gethostname(), "pid": dead.pid, "started": None})
+    cfg = S.trial_config(sw, settings, 0)
+    from softac.config import apply_overrides, from_dict, to_dict
+
+    train_cfg(from_dict(apply_overrides(to_dict(cfg), [("run.total_steps", 100)])),
+              run_dir=S.trial_dir(sw, 0) / "seed0")
+    assert [t.state.name for t in study.get_trials()] == ["RUNNING"]
+    assert S.counted(study) == 1 and not S.waiting(study)  # before: "1 running", and nothing more to do
+    assert cli.main(["sweep", str(path)]) == 0  # the same command
+    assert "1 interrupted queued again" in capsys.readouterr().out
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(out / "sweep.journal")))
+    trials = optuna.load_study(study_name="tiny", storage=storage).get_trials()
+    assert [t.state.name for t in trials] == ["FAIL", "COMPLETE"] and trials[1].params == trial.params
+    run_dir = out / "trials" / "000" / "seed0"  # went on from its checkpoint: one row per evaluation and log step
+    for log_name in ("eval.csv", "train.csv"):
+        assert [r["step"] for r in csv.DictReader(open(run_dir / log_name))] == ["100", "200"]
