@@ -463,3 +463,37 @@ def test_a_sweep_whose_worker_was_killed_queues_its_trial_again_and_finishes(tmp
     run_dir = out / "trials" / "000" / "seed0"  # went on from its checkpoint: one row per evaluation and log step
     for log_name in ("eval.csv", "train.csv"):
         assert [r["step"] for r in csv.DictReader(open(run_dir / log_name))] == ["100", "200"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_runs_of_a_comparison_killed_by_sigkill_die_with_it(tmp_path):
+    """Orphaned runs would hold their run directories' locks, and the next `softac compare` would report them
+    FAILED: each run `softac compare` starts dies with it."""
+    parent = child("""
+        import sys
+        from softac.compare import _popen
+        proc = _popen(None, ["sleep", "60"], None, {})
+        print(proc.pid, flush=True)
+        import time
+        time.sleep(60)
+    """)
+    try:
+        run_pid = int(parent.stdout.readline())
+        os.kill(run_pid, 0)  # running
+        parent.kill()
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                os.kill(run_pid, 0)
+            except ProcessLookupError:
+                break
+            if Path(f"/proc/{run_pid}/stat").read_text().split(") ")[1].startswith("Z"):
+                break  # dead, waiting for init to reap it
+            time.sleep(0.05)
+        else:
+            os.kill(run_pid, signal.SIGKILL)
+            raise AssertionError("the run outlived the comparison that started it")
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -214,8 +214,26 @@ def _progress(job: Job) -> str:
     return f"{job.label}__seed{job.seed}: {step:,} / {job.cfg.run.total_steps:,} steps{last}"
 
 
+def _die_with_parent(parent: int):
+    """A ``preexec_fn``: the kernel kills the child when the process that started it dies (Linux's
+    PR_SET_PDEATHSIG), so that a comparison killed by SIGKILL leaves no run training on, orphaned, holding the
+    lock of a run directory that the next `softac compare` must resume. Elsewhere: nothing."""
+    def arm() -> None:
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            return
+        if os.getppid() != parent:  # the parent died before the signal was armed
+            os._exit(1)
+    return arm
+
+
 def _popen(job: Job, cmd: list[str], out, env: dict) -> subprocess.Popen:
-    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+    arm = _die_with_parent(os.getpid()) if sys.platform.startswith("linux") else None
+    return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env, preexec_fn=arm)
 
 
 def run_jobs(exp: Experiment, jobs: int, log=print, learners=None, status_every: float = 600.0,
