@@ -15,7 +15,7 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Optional
+from typing import Any, Callable, Literal, Optional, Union
 
 import yaml
 
@@ -473,8 +473,12 @@ class RunConfig:
     """Run directory name under out_dir; null makes <env>__<algo>__<seed>__<time>."""
     device: str = "cpu"
     """Torch device of the networks and the replay buffer."""
-    threads: int = bounded(0, 0)
-    """Torch intra-op threads; 0 keeps torch's default."""
+    threads: Union[int, Literal["auto"]] = bounded("auto", 0)
+    """Torch intra-op threads. ``auto``: chosen when the run starts from the cores this process may use, how busy
+    other processes keep them at that moment and the size of the update (softac.threads: a small MLP update gets
+    one thread, one over images or 1024 wide the idle cores); the run's header prints the choice and its
+    config.yaml records the number, which a resumed run keeps. N: N threads. 0: torch's default, one per core
+    (what configs written before ``auto`` say)."""
     flush_denormal: bool = True
     """Flush denormal floats (below ~1.2e-38) to zero on the CPU, for the whole process: Adam's second
     moments of tiny gradients turn denormal and every op touching them gets slow (an update ~14 % slower
@@ -623,7 +627,7 @@ def _describe(tp) -> str:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
     if origin is typing.Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return " or ".join(_describe(a) for a in args) + " or null"
+        return " or ".join(_describe(a) for a in args) + (" or null" if type(None) in typing.get_args(tp) else "")
     if origin is tuple:
         return f"a list of {_describe(typing.get_args(tp)[0])}"
     return getattr(tp, "__name__", str(tp))

@@ -158,7 +158,8 @@ class RayLauncher:
         # Absolute paths: a Ray worker runs in a directory of its own, maybe on another machine.
         config_path = Path(cmd[cmd.index("train") + 1]).resolve()
         args = ["-m", "softac.cli", "train", str(config_path), "--run-dir", str(job.run_dir.resolve())]
-        ref = self._task.options(num_cpus=max(1, job.cfg.run.threads)).remote(
+        threads = job.cfg.run.threads
+        ref = self._task.options(num_cpus=threads if threads != "auto" and threads else 1).remote(
             args, str(config_path), config_path.read_text(), str(Path(out.name).resolve()))
         return _RayProcess(ref)
 

@@ -713,17 +713,22 @@ def run_worker(sweep: Sweep, until: int, worker: int = 0, threads: int | None = 
 
 
 def trial_threads(sweep: Sweep, jobs: int) -> int | None:
-    """Torch threads per trial: the config's, else the cores shared among the processes (None: torch's default)."""
-    if sweep.base_cfg.run.threads or jobs <= 1:
-        return sweep.base_cfg.run.threads or None
-    return max(1, (os.cpu_count() or 1) // jobs)
+    """Torch threads per trial: the config's number, else with several processes the cores shared among them
+    (they start together, so ``auto`` would find each other's cores idle), else None: the config's ``auto`` or 0."""
+    from softac.threads import usable_cores
+
+    threads = sweep.base_cfg.run.threads
+    if threads != "auto" and threads > 0:
+        return threads
+    return max(1, usable_cores() // jobs) if jobs > 1 else None
 
 
 def run_workers(sweep: Sweep, until: int, jobs: int, log=print, poll_s: float = 1.0) -> list[int]:
     """``jobs`` worker processes on the shared storage, each a ``softac sweep --worker``; this process prints a
     line per finished trial. Returns (index, exit code, log) of each worker that failed."""
     threads = trial_threads(sweep, jobs)
-    env = {**os.environ, **{k: str(threads) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}}
+    env = {**os.environ, **({k: str(threads) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+                            if threads else {})}
     logs = sweep.out_dir / "workers"
     logs.mkdir(parents=True, exist_ok=True)
     study = open_study(sweep, heartbeat=False)

@@ -15,7 +15,7 @@ import shutil
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 
@@ -36,6 +36,7 @@ from softac.store import LOCK, MARKER, TMP, RunLock, WriteError, atomic_write, c
 from softac.schedules import progress as schedule_progress
 from softac.train.checkpoint import (BEST, BEST_EVAL, CHECKPOINT, POLICY_KEYS, RESUME_KEYS, CheckpointError,
                                      load_checkpoint, save_checkpoint)
+from softac.threads import resolve_threads, update_macs
 from softac.train.collector import Collector, Episode
 from softac.train.evaluate import evaluate, format_eval, selection_seeds
 from softac.video import TrainingVideos
@@ -304,8 +305,6 @@ class Trainer:
 
     def __init__(self, cfg: Config, run_dir: Path, factory: EnvFactory | None = None):
         self.cfg, self.run_dir, self.factory = cfg, run_dir, factory
-        if cfg.run.threads:
-            torch.set_num_threads(cfg.run.threads)
         torch.set_flush_denormal(cfg.run.flush_denormal)
         self.device = torch.device(cfg.run.device)
         self.rng = seed_everything(cfg.run.seed)
@@ -340,6 +339,7 @@ class Trainer:
         self.action_dim = self.spec.action_dim
         self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
+        self._set_threads(cfg)  # before the update is compiled: Inductor's kernels take the thread count then
         if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
             self.algo.compile_update(planned_updates(cfg))
         b = cfg.buffer
@@ -347,6 +347,21 @@ class Trainer:
                                   cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
                                   read_keys(self.algo), getattr(self.algo, "replay_sequences", None)
                                   ) if self.off_policy else None
+
+    def _set_threads(self, cfg: Config) -> None:
+        """``run.threads`` for torch; ``auto`` resolved now (softac.threads), printed, and recorded as the number
+        in ``self.cfg``, the config that the run's config.yaml and checkpoints hold."""
+        auto = cfg.run.threads == "auto"
+        macs = update_macs(self.algo, cfg.algo, self.spec.observation_space) if auto else 0.0
+        # Env worker processes that step while the update runs take cores of their own.
+        workers = cfg.env.n_envs if cfg.env.n_envs > 1 and cfg.env.step_beside_update else 0
+        choice = resolve_threads(cfg.run.threads, macs, workers)
+        if choice is None:
+            return
+        torch.set_num_threads(choice.threads)
+        if auto:
+            print(f"torch threads: {choice.threads} ({choice.reason})", flush=True)
+            self.cfg = replace(cfg, run=replace(cfg.run, threads=choice.threads))
 
     # -- state
     def state_dict(self) -> dict:
@@ -664,9 +679,14 @@ class TrainingSession:
             if cfg.run.total_steps < state["step"]:
                 raise ConfigError(f"run.total_steps={cfg.run.total_steps} is below the step of the checkpoint in "
                                   f"{run_dir} ({state['step']}); give run.total_steps >= {state['step']} to go on")
+            recorded = saved.get("run", {}).get("threads") if isinstance(saved, dict) else None
+            if cfg.run.threads == "auto" and type(recorded) is int:
+                # run.threads: auto resumes on the threads the run started with (0 in runs from before auto).
+                cfg = self.cfg = replace(cfg, run=replace(cfg.run, threads=recorded))
         # Everything is built, and the checkpoint loaded, before anything in the directory is written or removed:
         # a config or env that fails to build (or --force on a typo) costs the old run nothing.
         self.trainer = Trainer(cfg, run_dir, factory)
+        cfg = self.cfg = self.trainer.cfg  # run.threads: auto resolved to a number
         try:
             if state is not None:
                 try:

@@ -1,0 +1,172 @@
+"""Threads: the same short run with ``run.threads`` auto, 1 and 2, on an idle machine and beside busy processes.
+
+    .venv/bin/python bench/threads.py                         # Pendulum SAC, beside 0, 1 and 2 busy processes
+    .venv/bin/python bench/threads.py --busy 2 --spin         # also 2 threads with libgomp's default wait (spinning)
+    .venv/bin/python bench/threads.py --set algo.hidden_sizes=[1024,1024] --steps 600
+    .venv/bin/python bench/threads.py --demo --busy 0,2       # `make demo`'s training command, whole, timed
+
+Each run is a fresh ``softac train PRESET`` process (``--warmup`` random steps, then ``--steps`` steps with updates,
+no evaluation until the end); its env steps/s are read from train.csv over the steps with updates, less the first
+200 (the first updates' one-off costs). The busy processes are this script's own: single-threaded numpy matmul
+loops (OPENBLAS_NUM_THREADS=1) at nice 0, started a second before the runs of their condition and stopped after
+them. What else runs on the machine is not this script's to stop: each condition prints the cores /proc/stat found
+busy just before its runs (its own busy processes included), so read the ratios beside that figure.
+
+``--spin`` adds a run on 2 threads whose OpenMP threads wait as libgomp does by default (``GOMP_SPINCOUNT=300000``
+in its environment, which softac leaves alone): what ``OMP_WAIT_POLICY=PASSIVE`` (softac.threads) saves beside
+busy processes. ``--demo`` times the whole of ``softac train pendulum --run-dir DIR`` (the preset as `make demo`
+trains it, with its default threads, evaluations and checkpoints) in each condition instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SETTLE = 200  # steps with updates not timed: the first updates' allocations (and a compile, if any)
+BUSY = ("import numpy as np\n"
+        "a = np.random.default_rng(0).random((256, 256))\n"
+        "while True:\n"
+        "    b = a @ a\n")
+SPIN = {"GOMP_SPINCOUNT": "300000"}  # libgomp's spin count when OMP_WAIT_POLICY is not set
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        import platform
+
+        return platform.processor() or "unknown CPU"
+
+
+def commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent).stdout.strip() or "?"
+    except OSError:
+        return "?"
+
+
+def start_busy(n: int) -> list[subprocess.Popen]:
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([sys.executable, "-c", BUSY], env=env) for _ in range(n)]
+    time.sleep(1.0 if n else 0.0)  # running, and seen as running, before the run samples the load
+    return procs
+
+
+def stop_busy(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def softac_cmd(args, run_dir: Path, threads: str | None) -> list[str]:
+    cmd = [sys.executable, "-m", "softac.cli", "train", args.preset, "--run-dir", str(run_dir)]
+    if args.demo:
+        return cmd + ([f"run.threads={threads}"] if threads else [])
+    return cmd + [f"algo.learning_starts={args.warmup}", f"run.total_steps={args.warmup + args.steps}",
+                  f"run.threads={threads}", "run.eval_every=1000000000", "run.eval_episodes=1",
+                  "run.checkpoint_every=1000000000", f"run.log_every={SETTLE}", "run.progress=false",
+                  f"run.seed={args.seed}", *args.set]
+
+
+def one_run(args, tmp: Path, label: str, threads: str | None, env_extra: dict) -> tuple[float, str]:
+    """(env steps/s, or the whole command's seconds with --demo; the threads the run used as config.yaml says)."""
+    import yaml
+
+    from softac.log import read_csv
+
+    run_dir = tmp / f"run-{label}-{time.monotonic_ns()}"
+    t = time.perf_counter()
+    out = subprocess.run(softac_cmd(args, run_dir, threads), env={**os.environ, **env_extra},
+                         capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if out.returncode:
+        raise SystemExit(f"the {label} run failed:\n{out.stderr[-2000:]}")
+    used = str(yaml.safe_load((run_dir / "config.yaml").read_text())["run"]["threads"])
+    if args.demo:
+        return wall, used
+    at = {int(r["step"]): r["time"] for r in read_csv(run_dir / "train.csv")}
+    start, end = args.warmup + SETTLE, args.warmup + args.steps
+    return (end - start) / (at[end] - at[start]), used
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--preset", default="pendulum")
+    p.add_argument("--steps", type=int, default=2000, help="env steps with updates per run (after the warm-up)")
+    p.add_argument("--warmup", type=int, default=1000, help="random-action steps before updates start")
+    p.add_argument("--busy", default="0,1,2", help="the conditions: how many busy processes run beside, comma-separated")
+    p.add_argument("--threads", default="auto,1,2", help="the run.threads settings compared, comma-separated")
+    p.add_argument("--spin", action="store_true", help="also 2 threads with libgomp's default (spinning) wait")
+    p.add_argument("--repeats", type=int, default=1, help="runs per setting and condition (the median is shown)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--demo", action="store_true", help="time the preset's whole training command (as `make demo`) "
+                   "with its default threads instead")
+    p.add_argument("--set", action="append", default=[], help="an override for every run, e.g. algo.hidden_sizes=[1024,1024]")
+    args = p.parse_args(argv)
+    from softac.threads import busy_cores, usable_cores
+
+    settings = [(None, "default", {})] if args.demo else [(t, t, {}) for t in args.threads.split(",")]
+    if args.spin and not args.demo:
+        settings.append(("2", "2 spin", SPIN))
+    conditions = [int(b) for b in args.busy.split(",")]
+    unit = "s for the whole command" if args.demo else "env steps/s"
+    print(f"{cpu_model()}, {usable_cores()} cores, commit {commit()}, {args.preset}"
+          + ("" if args.demo else f" ({args.warmup} warm-up + {args.steps} steps with updates"
+             + (f"; {' '.join(args.set)}" if args.set else "") + ")") + f", {unit}", flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n_busy in conditions:
+            procs = start_busy(n_busy)
+            try:
+                busy, _ = busy_cores(window_s=0.5)
+                results = {label: [] for _, label, _ in settings}
+                used = {}
+                for r in range(args.repeats):
+                    order = settings[r % len(settings):] + settings[:r % len(settings)]
+                    for threads, label, extra in order:
+                        figure, used[label] = one_run(args, Path(tmp), label, threads, extra)
+                        results[label].append(figure)
+                        print(f"  beside {n_busy}: {label:>7} ({used[label]} threads): {figure:.1f}", flush=True)
+            finally:
+                stop_busy(procs)
+            rows.append((n_busy, busy, {k: sorted(v)[len(v) // 2] for k, v in results.items()}, used))
+    labels = [label for _, label, _ in settings]
+    head = "| busy processes beside | cores busy at start |" + "".join(
+        f" {'run.threads=' + k if k != 'default' else 'default threads'} |" for k in labels)
+    ratio = "auto" in labels and any(k not in ("auto", "2 spin") for k in labels)
+    print("\n" + head + (" auto / best fixed |" if ratio else ""))
+    print("|---|---|" + "---|" * (len(labels) + ratio))
+    worst = None
+    for n_busy, busy, med, used in rows:
+        cells = "".join(f" {med[k]:.1f}" + (f" ({used[k]})" if k in ("auto", "default") else "") + " |"
+                        for k in labels)
+        line = f"| {n_busy} | {busy:.1f} |{cells}"
+        if ratio:
+            best = max(med[k] for k in labels if k not in ("auto", "2 spin"))
+            worst = min(worst if worst is not None else 9.9, med["auto"] / best)
+            line += f" {med['auto'] / best:.2f} |"
+        print(line)
+    if args.demo and len(rows) > 1 and rows[0][0] == 0:
+        for n_busy, _, med, _ in rows[1:]:
+            print(f"beside {n_busy}: {med['default'] / rows[0][2]['default']:.2f}x the idle time")
+    if worst is not None:
+        print(f"auto is at least {worst:.2f} of the best fixed choice in every condition")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
