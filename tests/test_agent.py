@@ -82,7 +82,7 @@ def test_settings_are_the_configs_keys(tmp_path):
 
 
 @pytest.mark.parametrize("make, words", [
-    (lambda: softac.SAC("MlpPolicy", "Pendulum-v1"), "softac.SAC(env, **settings)"),
+    (lambda: softac.SAC("CnnPolicy", "Pendulum-v1"), "give 'MlpPolicy' or no policy name"),
     (lambda: softac.SAC("Pendulum-v1", batch_sise=64), "did you mean 'batch_size'"),
     (lambda: softac.SAC("Pendulum-v1", eval_every=500), "run={'eval_every': ...}"),
     (lambda: softac.SAC("Pendulum-v1", tau=3), "algo.tau: 3.0 is out of range"),

@@ -5,10 +5,12 @@ A thin face over the same config and loop as ``softac train``: the settings beco
 kept open across calls (one run directory, ``runs/<env>__<algo>__<seed>__<time>`` by default), ``save`` writes the
 trainer's checkpoint without its replay buffer, and ``load`` reads any softac checkpoint or run directory.
 
-Unlike SB3 there is no policy name (``SAC("MlpPolicy", env)``): the networks follow the env's observation leaves
-(vectors go through an MLP, uint8 frame stacks through a CNN; ``algo.actor_keys`` / ``critic_keys`` choose the
-leaves), so a policy string could only repeat or contradict what the env already says, and is refused with a
-line saying what to pass instead.
+SB3's policy name (``SAC("MlpPolicy", env)``) may stand before the env, but the networks follow the env's
+observation leaves (vectors go through an MLP, uint8 frame stacks through a CNN; ``algo.actor_keys`` /
+``critic_keys`` choose the leaves): the name is checked against them (``MlpPolicy`` for one vector leaf,
+``CnnPolicy`` for one image leaf, ``MultiInputPolicy`` for several) and a contradiction is refused in one line.
+SB3's keyword names (``learning_rate``, ``buffer_size``, ``ent_coef``, ``policy_kwargs``, ...) become softac's
+keys (:mod:`softac.sb3`).
 """
 
 from __future__ import annotations
@@ -26,12 +28,12 @@ from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, fl
 from softac.envs.make import env_factory, env_spec, import_env_modules
 from softac.envs.spec import EnvSpec
 from softac.policy import actor_encoder, load_learner, run_spec
+from softac.sb3 import SB3_POLICIES, constructor_settings, learn_settings
 from softac.train.checkpoint import FORMAT, find_checkpoint, save_checkpoint
 from softac.train.evaluate import evaluate
-from softac.train.loop import EVAL_SEED_OFFSET, Results, TrainingSession, run_dir_for
+from softac.train.loop import EVAL_SEED_OFFSET, Results, TrainingSession, run_dir_for, with_env_id
 
 SECTIONS = ("env", "algo", "buffer", "run")
-SB3_POLICIES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
 SUFFIX = ".pt"
 """Added to a saved agent's path that has no suffix (as SB3 adds .zip), and tried by ``load``."""
 
@@ -61,9 +63,16 @@ class Agent:
         name = type(self).__name__
         if not self.algo_name:
             raise TypeError("softac.Agent is the base of the agents: make softac.SAC, TD3, DDPG, PPO or SARSA")
-        if isinstance(env, str) and env in SB3_POLICIES:
-            raise ConfigError(f"softac.{name}({env!r}, env): softac takes no policy name, its networks follow the "
-                              f"env's observation leaves; pass the env first: softac.{name}(env, **settings)")
+        policy = None
+        if isinstance(env, str) and env in SB3_POLICIES:  # SB3's SAC("MlpPolicy", env): checked below
+            policy, env = env, (args[0] if args else settings.pop("env", None))
+            args = args[1:]
+            if env is None and preset is None:
+                raise ConfigError(f"softac.{name}({policy!r}): no env after the policy name; pass one: "
+                                  f"softac.{name}({policy!r}, 'Pendulum-v1')")
+        elif isinstance(env, type) and env.__name__.endswith("Policy") and not hasattr(env, "step"):
+            raise ConfigError(f"softac.{name}: an SB3 policy class ({env.__name__}) has no softac equivalent; "
+                              f"the networks follow the env's leaves: softac.{name}(env, **settings)")
         if args:
             raise ConfigError(f"softac.{name}: one positional argument, the env; give settings by name "
                               f"(e.g. batch_size=256, run={{'eval_every': 5000}})")
@@ -76,13 +85,19 @@ class Agent:
         if seed is not None:
             overrides.append(("run.seed", seed))
         if device is not None:
-            overrides.append(("run.device", device))
+            from softac.sb3 import device as sb3_device
+
+            overrides.append(("run.device", sb3_device(device)))
         if isinstance(env, str):
             overrides.append(("env.id", env))
-        cfg = from_dict(apply_overrides(self._start(preset), overrides + settings_overrides(settings, self.algo_name)))
+        sb3, settings = constructor_settings(self.algo_name, settings)
+        cfg = from_dict(apply_overrides(self._start(preset),
+                                        overrides + sb3 + settings_overrides(settings, self.algo_name)))
         self._setup(cfg, env if not isinstance(env, str) else None, run_dir)
         if self._factory is None:
             check_env_id(cfg)
+        if policy is not None:
+            check_policy_name(policy, env_spec(self._config.env, self._factory), name)
 
     def _start(self, preset: str | None) -> dict:
         """The raw config this learner starts from: the preset's (switched to this learner if it names another,
@@ -97,9 +112,13 @@ class Agent:
         self._config = cfg
         self._env = env
         self._factory = env_factory(env, cfg.env)  # a wrong kind of env fails here, not at the first learn
+        if self._factory is not None:
+            # The env's own id and module, as the run's config.yaml and directory name will have them.
+            cfg = self._config = with_env_id(cfg, self._factory)
         self._run_dir = Path(run_dir) if run_dir is not None else None
         self._session: TrainingSession | None = None
         self._loaded = loaded  # (algo, state, spec) of a loaded agent until it trains
+        self._user_env = None  # what `env` / `get_env()` return, made at the first use
         self.results: Results | None = None
         """What the last ``learn`` returned (final evaluation, evaluations, ``stopped_by_callback``)."""
 
@@ -139,17 +158,68 @@ class Agent:
     def device(self) -> torch.device:
         return torch.device(self.config.run.device)
 
+    @property
+    def env(self):
+        """The env the agent trains on, as SB3's ``model.env``: the ``gymnasium.Env`` given (or the one a given
+        function makes), else ``gymnasium.make(env.id)`` without softac's wrappers, so its observations are what
+        :meth:`predict` takes. Made once, at the first use (unlike SB3's, a Gymnasium env, not a VecEnv)."""
+        if getattr(self, "_user_env", None) is None:
+            import gymnasium as gym
+
+            from softac.envs.make import import_env_modules
+
+            if isinstance(self._env, gym.Env):
+                self._user_env = self._env
+            elif self._factory is not None:
+                self._user_env = self._factory()
+            else:
+                import_env_modules(self.config.env.imports)
+                self._user_env = gym.make(self.config.env.id, **dict(self.config.env.kwargs),
+                                          **({"max_episode_steps": self.config.env.max_episode_steps}
+                                             if self.config.env.max_episode_steps else {}))
+        return self._user_env
+
+    def get_env(self):
+        """SB3's ``get_env()``: :attr:`env`."""
+        return self.env
+
+    @property
+    def policy(self) -> torch.nn.Module:
+        """The deployable actor with its encoder (SB3's ``model.policy``; here without the critics, which are
+        ``learner.critic``)."""
+        return self.learner.actor
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config.env.id!r}, steps={self.num_timesteps}, run_dir={self.run_dir})"
 
     # -- training
     def learn(self, total_steps: int | None = None, callbacks=None, *, total_timesteps: int | None = None,
-              callback=None) -> "Agent":
+              callback=None, run_dir: str | Path | None = None, progress_bar: bool | None = None,
+              log_interval: int | None = None, tb_log_name: str | None = None,
+              reset_num_timesteps: bool | None = None) -> "Agent":
         """Train ``total_steps`` more env steps (SB3's ``total_timesteps`` too; default ``run.total_steps``).
 
         ``callbacks``: a :class:`softac.callbacks.Callback` or a list of them (SB3's ``callback`` too). A second
         call goes on in the same run directory where the first stopped; ``results`` holds what the call returned.
+        ``run_dir``: where the run goes (the constructor's ``run_dir`` too; default
+        ``<run.out_dir>/<env>__<algo>__<seed>__<time>``), for the first call, or the run's own directory later.
+        ``progress_bar``: ``run.progress`` for this call. SB3's ``log_interval`` (at its default),
+        ``tb_log_name`` and ``reset_num_timesteps`` are checked by :func:`softac.sb3.learn_settings`: softac logs
+        every episode, each run has its own TensorBoard log, and a later call always goes on with the run.
         """
+        learn_settings(self.algo_name, log_interval, tb_log_name, reset_num_timesteps, self.num_timesteps)
+        if run_dir is not None:
+            current = self.run_dir
+            if self._session is not None and Path(run_dir).resolve() != Path(current).resolve():
+                raise ConfigError(f"learn: this agent trains in {current}; a later learn goes on there (run_dir="
+                                  f"{run_dir} would split its run), so leave run_dir out or make a new agent")
+            self._run_dir = Path(run_dir)
+        if progress_bar is not None and bool(progress_bar) != self.config.run.progress:
+            changed = from_dict(apply_overrides(to_dict(self.config), [("run.progress", bool(progress_bar))]))
+            if self._session is not None:
+                self._session.cfg = self._session.trainer.cfg = changed
+            else:
+                self._config = changed
         if total_timesteps is not None:
             if total_steps is not None:
                 raise ConfigError("learn: give total_steps or total_timesteps, not both")
@@ -371,8 +441,14 @@ def load(path: str | Path, env=None, device: str = "cpu", run_dir: str | Path | 
 
 
 def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic: bool = True,
-                    return_episode_rewards: bool = False, env_overrides: dict | None = None):
+                    return_episode_rewards: bool = False, env_overrides: dict | None = None, *,
+                    n_eval_episodes: int | None = None, render: bool = False, callback=None,
+                    reward_threshold: float | None = None, warn: bool = True):
     """SB3's ``evaluate_policy``: ``(mean, std)`` of the episode returns, or ``(returns, lengths)`` per episode.
+
+    SB3's names: ``n_eval_episodes`` is ``n_episodes``; ``reward_threshold`` fails (AssertionError, as SB3's) when
+    the mean return is below it; ``warn`` changes nothing (the returns are counted here, with no Monitor wrapper to
+    miss); ``render`` and ``callback`` are refused with what to use (``softac video``, a training callback).
 
     ``env``: a registered id, an instance, a function making one, or None for the agent's own env. Episodes are
     seeded as the run's evaluations are, so on the agent's own env this gives its run's evaluation figures.
@@ -384,6 +460,14 @@ def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic:
     if not isinstance(agent, Agent):
         raise ConfigError(f"evaluate_policy: expected a softac agent (softac.SAC(...), softac.load(...)), "
                           f"got {type(agent).__name__}")
+    if n_eval_episodes is not None:
+        n_episodes = n_eval_episodes
+    if render:
+        raise ConfigError("evaluate_policy: render=True: softac writes videos of a policy with `softac video RUN` "
+                          "(or softac.video.record); evaluation renders nothing")
+    if callback is not None:
+        raise ConfigError("evaluate_policy: callback: softac's evaluation takes no per-step callback; "
+                          "return_episode_rewards=True gives each episode's return and length")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ConfigError(f"evaluate_policy: n_episodes must be a whole number >= 1, got {n_episodes!r}")
     cfg = agent.config
@@ -408,6 +492,9 @@ def evaluate_policy(agent: Agent, env=None, n_episodes: int = 10, deterministic:
         env_cfg = env_under_test(cfg, agent.spec, list(env_overrides.items()))
     res = evaluate(agent.learner.actor, env_cfg, int(n_episodes), cfg.run.seed + EVAL_SEED_OFFSET, agent.device,
                    deterministic, factory=factory)
+    if reward_threshold is not None and not res["return_mean"] >= reward_threshold:
+        raise AssertionError(f"evaluate_policy: mean return {res['return_mean']:.2f} < reward_threshold "
+                             f"{reward_threshold:.2f}")
     if return_episode_rewards:
         return list(res["returns"]), list(res["lengths"])
     return res["return_mean"], res["return_std"]
@@ -446,6 +533,18 @@ def _other_section(key: str, learner: str) -> str:
             raise ConfigError(f"{key!r} is a {section} setting, not {learner}'s: pass {section}={{{key!r}: ...}} "
                               f"or **{{'{section}.{key}': ...}}")
     return f"algo.{key}"  # the config's own error then says which of the learner's keys is closest
+
+
+def check_policy_name(policy: str, spec: EnvSpec, name: str) -> None:
+    """SB3's policy name must say what the env's observations are, since the networks follow those:
+    ``MlpPolicy`` one vector leaf, ``CnnPolicy`` one image leaf (uint8, 3-D or more), ``MultiInputPolicy`` several."""
+    leaves = spec.observation_space.spaces
+    images = [k for k, s in leaves.items() if np.dtype(s.dtype) == np.uint8 and len(s.shape) >= 3]
+    fits = "MultiInputPolicy" if len(leaves) > 1 else "CnnPolicy" if images else "MlpPolicy"
+    if policy != fits:
+        shapes = ", ".join(f"{k}: {tuple(s.shape)} {np.dtype(s.dtype).name}" for k, s in leaves.items())
+        raise ConfigError(f"softac.{name}({policy!r}, ...): {spec.id} has observations {shapes}, which is SB3's "
+                          f"{fits}; softac's networks follow the env's leaves, so give {fits!r} or no policy name")
 
 
 def check_env_id(cfg: Config) -> None:

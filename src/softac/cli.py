@@ -68,16 +68,27 @@ def _import_env_modules(args) -> None:
     import_env_modules(args.imports)
 
 
+def _run_settings(args):
+    """The command's run settings (``run.threads=1``, ``run.device=...``), applied; its ``overrides`` keep the
+    rest (env.* settings to test on)."""
+    from softac.policy import split_run_settings, use_run_settings
+
+    run, args.overrides = split_run_settings(getattr(args, "overrides", []))
+    use_run_settings(run)
+    return run
+
+
 def cmd_eval(args) -> None:
     _import_env_modules(args)
     from softac.policy import load_learner
     from softac.train.evaluate import evaluate, format_eval
 
-    cfg, algo, state = load_learner(args.run, best=args.best)
+    run = _run_settings(args)
+    cfg, algo, state = load_learner(args.run, run.device, best=args.best)
     if args.best:
         _check_not_picked_on(state, args)
     env = _tested_env(cfg, state, args.overrides)
-    res = evaluate(algo.actor, env, args.episodes, args.seed, deterministic=not args.stochastic)
+    res = evaluate(algo.actor, env, args.episodes, args.seed, run.device, deterministic=not args.stochastic)
     which = "best policy (best.pt)" if args.best else "policy"
     on = (f" on {env.id}" if env.id != cfg.env.id else "") + (f" with {' '.join(args.overrides)}"
                                                                if args.overrides else "")
@@ -134,9 +145,13 @@ def cmd_video(args) -> None:
     from softac.policy import load_learner
     from softac.video import record
 
+    run = _run_settings(args)
     out = check_out(_beside_run(args, "video-best.mp4" if args.best else "video.mp4"), suffixes=(".mp4", ".gif"))
-    cfg, algo, state = load_learner(args.run, best=args.best)
-    info = record(algo.actor, _tested_env(cfg, state, args.overrides), out, args.episodes, args.seed, args.fps)
+    cfg, algo, state = load_learner(args.run, run.device, best=args.best)
+    info = record(algo.actor, _tested_env(cfg, state, args.overrides), out, args.episodes, args.seed, args.fps,
+                  device=run.device)
+    if info["note"]:
+        print(info["note"], file=sys.stderr)
     print(f"wrote {info['path']} ({info['frames']} frames, returns {', '.join(f'{r:.1f}' for r in info['returns'])})")
 
 
@@ -192,6 +207,12 @@ def cmd_keys(args) -> None:
 def cmd_export(args) -> None:
     _import_env_modules(args)
     from softac.export import export_onnx
+    from softac.policy import RUN_SETTINGS
+
+    _run_settings(args)  # threads; the ONNX graph is traced and checked on the CPU whatever run.device says
+    if args.overrides:
+        raise C.ConfigError(f"export: {' '.join(args.overrides)}: export takes run settings only "
+                            f"({', '.join(RUN_SETTINGS)}); the actor is exported as the run trained it")
 
     info = export_onnx(args.run, check_out(_beside_run(args, "actor-best.onnx" if args.best else "actor.onnx")),
                        best=args.best)
@@ -402,11 +423,13 @@ def _best_option(p: argparse.ArgumentParser, default_out: str | None = None) -> 
 
 
 ENV_OVERRIDES_HELP = ("env.* key=value: test on other env settings than the run trained on, e.g. "
-                      "env.bipedal.terrain=random (only settings that keep the run's observation and action spaces)")
+                      "env.bipedal.terrain=random (only settings that keep the run's observation and action spaces); "
+                      "also run.threads, run.device, run.progress, run.flush_denormal")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="softac", description="Soft Actor-Critic and its baselines for continuous control.")
+    p.add_argument("--version", action="version", version=f"softac {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     t = sub.add_parser("train", help="train a preset or YAML file, with key=value overrides")
@@ -472,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("export", help="write the actor alone with its encoder as ONNX, checked with onnxruntime")
     ex.add_argument("run", help="run directory or checkpoint file")
+    ex.add_argument("overrides", nargs="*", help="run settings that change neither the policy nor the env, e.g. "
+                    "run.threads=1")
     ex.add_argument("--out", help="output .onnx file (default RUN/actor.onnx)")
     _best_option(ex, "RUN/actor-best.onnx")
     _imports_option(ex)
@@ -571,7 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # the subcommands with a key=value `overrides` positional (eval and video: env.* settings to test on)
-_OVERRIDE_COMMANDS = ("train", "compare", "sweep", "pretrain", "eval", "video")
+_OVERRIDE_COMMANDS = ("train", "compare", "sweep", "pretrain", "eval", "video", "export")
 _OVERRIDE = re.compile(r"[A-Za-z_][\w-]*(\.[\w-]+)*=")
 
 
@@ -603,12 +628,37 @@ def parse_args(argv=None) -> argparse.Namespace:
         (overrides if takes_overrides and i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
     args = p.parse_args(rest)
     if getattr(args, "imports", None):
-        if hasattr(args, "overrides") and args.command not in ("eval", "video"):
+        if hasattr(args, "overrides") and args.command not in ("eval", "video", "export"):
             # train, compare: into the config, so resumes and subprocesses see them (eval imports them itself)
             overrides.append(f"env.imports=[{', '.join(args.imports)}]")
     if overrides:
         args.overrides = [*args.overrides, *overrides]
     return args
+
+
+def _version() -> str:
+    """The installed distribution's version (the package's own where it is run from a checkout)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("softac")
+    except PackageNotFoundError:
+        from softac import __version__
+
+        return __version__
+
+
+# The optional extras (pyproject's [project.optional-dependencies]) by the top-level module they provide.
+EXTRAS = {"onnxruntime": "export", "onnx": "export", "transformers": "vision", "safetensors": "vision",
+          "optuna": "sweep", "ray": "ray", "stable_baselines3": "bench", "sb3_contrib": "bench"}
+
+
+def missing_extra(e: ImportError) -> str | None:
+    """The line for an optional dependency that is not installed: what is missing and the install that fixes it."""
+    name = (getattr(e, "name", None) or "").split(".")[0]
+    if name not in EXTRAS:
+        return None
+    return f"{name} is not installed (an optional dependency): pip install 'softac[{EXTRAS[name]}]'"
 
 
 def _stdout_closed() -> bool:
@@ -636,6 +686,12 @@ def main(argv=None) -> int:
         return 141
     except (C.ConfigError, CheckpointError, ValueError, WriteError, RunDirInUse) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        line = missing_extra(e)
+        if line is None:
+            raise
+        print(f"error: softac {args.command}: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         if getattr(e, "signum", None):  # softac.train.loop.Interrupted: stopped at a whole step, checkpointed

@@ -54,6 +54,9 @@ class PolicyTest:
     """None: each run's ``run.eval_episodes``."""
     seed: int = C.TEST_SEED
     stochastic: bool = False
+    run: tuple[tuple[str, object], ...] = ()
+    """Run settings the test runs with (``run.threads``, ``run.device``: :data:`softac.policy.RUN_SETTINGS`); they
+    change neither the policy nor the env, so they are no part of the test's definition."""
 
     def definition(self, cfg: C.Config) -> dict:
         """What the test is for one run: its results are reused while this stays the same."""
@@ -94,15 +97,25 @@ def parse_tests(spec, where: str) -> list[PolicyTest]:
             raise C.ConfigError(f"{at}.seed: the first episode's seed, a whole number >= 0, got {seed!r}")
         if not isinstance(stochastic, bool):
             raise C.ConfigError(f"{at}.stochastic: true or false, got {stochastic!r}")
-        overrides = []
+        from softac.policy import RUN_SETTINGS, split_run_settings
+
+        overrides, run = [], []
         for key, value in body.items():
             if key in TEST_OPTIONS:
                 continue
+            if key in RUN_SETTINGS:
+                run.append((key, value))
+                continue
             if not isinstance(key, str) or not key.startswith("env."):
-                raise C.ConfigError(f"{at}: {key!r} is neither an option ({', '.join(TEST_OPTIONS)}) nor an env.* "
-                                    f"setting (dotted, e.g. env.bipedal.terrain: random)")
+                raise C.ConfigError(f"{at}: {key!r} is neither an option ({', '.join(TEST_OPTIONS)}), a run setting "
+                                    f"({', '.join(RUN_SETTINGS)}) nor an env.* setting (dotted, e.g. "
+                                    f"env.bipedal.terrain: random)")
             overrides.append((key, value))
-        tests.append(PolicyTest(name, tuple(overrides), episodes, seed, stochastic))
+        try:
+            split_run_settings(run)  # checked here, before any run starts
+        except C.ConfigError as e:
+            raise C.ConfigError(f"{at}: {e}") from None
+        tests.append(PolicyTest(name, tuple(overrides), episodes, seed, stochastic, tuple(run)))
     return tests
 
 
@@ -161,16 +174,18 @@ def checkpoint_step(run_dir: Path) -> int | None:
 def run_test(run_dir: Path, test: PolicyTest) -> dict:
     """Test the run's final policy (``RUN/checkpoint.pt``) and write ``RUN/tests/<name>.csv`` and ``.yaml``;
     returns the record."""
-    from softac.policy import env_under_test, load_learner, run_spec
+    from softac.policy import env_under_test, load_learner, run_spec, split_run_settings, use_run_settings
     from softac.store import atomic_write
     from softac.train.evaluate import evaluate
 
-    cfg, algo, state = load_learner(run_dir)
+    run, _ = split_run_settings(test.run)
+    use_run_settings(run)
+    cfg, algo, state = load_learner(run_dir, run.device)
     spec = run_spec(state, cfg)
     env = env_under_test(cfg, spec, test.overrides)
     definition = test.definition(cfg)
     n = definition["episodes"]
-    res = evaluate(algo.actor, env, n, test.seed, deterministic=not test.stochastic, metrics=spec.metrics)
+    res = evaluate(algo.actor, env, n, test.seed, run.device, deterministic=not test.stochastic, metrics=spec.metrics)
     names = {m.name: m.info_key for m in spec.metrics}
     columns = list(dict.fromkeys(names[k] for ends in res["episode_metrics"] for k in ends))
     table, record = result_paths(run_dir, test.name)

@@ -93,6 +93,41 @@ TEST_KEYS = {"bipedal": ("env.bipedal.terrain", "env.bipedal.terrain_seed", "env
 TEST_KEYS_ANY = ("env.max_episode_steps", "env.kwargs", "env.pomdp.flicker_p", "env.pomdp.noise_std")
 
 
+RUN_SETTINGS = ("run.threads", "run.device", "run.progress", "run.flush_denormal")
+"""Run settings a test of a policy (``softac eval``, ``video``, ``export``, a comparison's tests) may give: they
+change how it runs, not the policy or the env."""
+
+
+def _override_key(item) -> str:
+    return (item.split("=", 1)[0] if isinstance(item, str) else item[0]).strip()
+
+
+def split_run_settings(overrides) -> tuple:
+    """``(run, other overrides)``: the :data:`RUN_SETTINGS` among ``overrides`` applied to the default run
+    settings and checked (a bad value or an unusable device is a one-line error), and the overrides left."""
+    from softac.config import apply_overrides
+    from softac.device import check_device
+
+    given = [item for item in overrides if _override_key(item) in RUN_SETTINGS]
+    rest = [item for item in overrides if _override_key(item) not in RUN_SETTINGS]
+    run = from_dict(apply_overrides({}, given)).run
+    if any(_override_key(item) == "run.device" for item in given):
+        check_device(run.device)
+    return run, rest
+
+
+def use_run_settings(run) -> None:
+    """Apply what of ``run`` holds for the whole process: torch's threads and denormal flushing. ``auto`` gives
+    a test the cores idle now (softac.threads; what a test's actor forwards can use depends on the policy, which
+    is not read yet)."""
+    from softac.threads import resolve_threads
+
+    choice = resolve_threads(run.threads, float("inf"))
+    if choice is not None:
+        torch.set_num_threads(choice.threads)
+    torch.set_flush_denormal(run.flush_denormal)
+
+
 def _override_text(item) -> str:
     return item if isinstance(item, str) else f"{item[0]}={item[1]}"
 
@@ -126,8 +161,9 @@ def env_under_test(cfg: Config, spec: EnvSpec, overrides=()):
         text = _override_text(item)
         key = (item.split("=", 1)[0] if isinstance(item, str) else item[0]).strip()
         if "=" not in text or not key.startswith("env."):
-            raise ConfigError(f"{text}: a test changes the env only; give env.* settings that keep the policy's "
-                              f"observation and action spaces: {hint}")
+            raise ConfigError(f"{text}: a test changes the env only (and run settings that change neither the "
+                              f"policy nor the env: {', '.join(RUN_SETTINGS)}); give env.* settings that keep the "
+                              f"policy's observation and action spaces: {hint}")
     env = from_dict(apply_overrides(to_dict(cfg), overrides)).env
     got = env_spec(env)
 

@@ -17,36 +17,73 @@ from softac.envs.tasks import scored_env
 # Frames are rendered off-screen (rgb_array): no window, so SDL needs no display.
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
+MUJOCO_GL_NOTE = ("no display: MuJoCo renders off-screen with MUJOCO_GL=egl (set MUJOCO_GL=osmesa or glfw to choose "
+                  "another OpenGL platform)")
+
+
+def offscreen_gl() -> bool:
+    """Where there is no display and MUJOCO_GL is unset, choose EGL, which renders without one (MuJoCo's default,
+    GLFW, needs a window); returns whether it did. Read by Gymnasium when a MuJoCo env first renders."""
+    if os.environ.get("MUJOCO_GL") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return False
+    os.environ["MUJOCO_GL"] = "egl"
+    return True
+
+
+def is_mujoco(env) -> bool:
+    return hasattr(env.unwrapped, "mujoco_renderer")
+
 
 def record(actor, env_cfg: EnvConfig, path: Path, episodes: int = 1, seed: int = 0, fps: int = 50,
-           max_frames: int = 3000) -> dict:
-    """Render ``episodes`` deterministic episodes into ``path``; returns frames and returns written."""
+           max_frames: int = 3000, device="cpu", factory=None) -> dict:
+    """Render ``episodes`` deterministic episodes into ``path``; returns frames and returns written, and ``note``:
+    a line to show where softac chose the OpenGL platform (MUJOCO_GL=egl without a display), else None.
+    ``factory``: the user's env (``train(env=...)``) instead of ``env.id``."""
     path = Path(path)
     if path.suffix not in (".mp4", ".gif"):
         raise ValueError(f"video file must end in .mp4 or .gif, got {path.name}")
-    env = make_env(scored_env(env_cfg), render_mode="rgb_array")  # the task's own score, as evaluations give it
+    chose_gl = offscreen_gl()
+    # The task's own score, as evaluations give it.
+    env = make_env(scored_env(env_cfg), render_mode="rgb_array", factory=factory)
     frames, returns = [], []
     try:
         for ep in range(episodes):
-            total = episode_frames(actor, env, seed + ep, frames, max_frames)
+            total = episode_frames(actor, env, seed + ep, frames, max_frames, device)
             returns.append(total)
     finally:
         env.close()
     write(path, frames, fps)
-    return {"frames": len(frames), "returns": returns, "path": str(path)}
+    note = MUJOCO_GL_NOTE if chose_gl and is_mujoco(env) else None
+    return {"frames": len(frames), "returns": returns, "path": str(path), "note": note}
 
 
-def episode_frames(actor, env, seed: int, frames: list, max_frames: int) -> float:
+def render(env):
+    """``env.render()``; a MuJoCo env that finds no OpenGL platform is a one-line error naming MUJOCO_GL."""
+    try:
+        return env.render()
+    except Exception as e:  # noqa: BLE001 - mujoco.FatalError, or an AttributeError of a half-made renderer
+        if not is_mujoco(env):
+            raise
+        from softac.config import ConfigError
+
+        gl = os.environ.get("MUJOCO_GL", "glfw (unset)")
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:120]
+        raise ConfigError(f"video: MuJoCo found no OpenGL platform with MUJOCO_GL={gl} ({first}); without a display "
+                          f"set MUJOCO_GL=egl (libEGL, apt-get install libegl1) or MUJOCO_GL=osmesa (apt-get install "
+                          f"libosmesa6)") from None
+
+
+def episode_frames(actor, env, seed: int, frames: list, max_frames: int, device="cpu") -> float:
     """Play one deterministic episode on a render env, appending its frames; returns the episode's return."""
     obs, _ = env.reset(seed=seed)
     recurrent = getattr(actor, "recurrent", False)  # a recurrent actor's memory starts afresh with each episode
     if recurrent:
         actor.reset_memory()
-    frames.append(env.render())
+    frames.append(render(env))
     done, total = False, 0.0
     while not done and len(frames) < max_frames:
         with torch.inference_mode():
-            a = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, "cpu"), True)
+            a = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, device), True)
         if not torch.isfinite(a).all():
             from softac.policy import nonfinite_action
 
@@ -62,7 +99,10 @@ def episode_frames(actor, env, seed: int, frames: list, max_frames: int) -> floa
 
 def write(path: Path, frames: list, fps: int) -> None:
     if path.suffix == ".gif":
-        imageio.mimsave(path, frames[::2], duration=2 / fps, loop=0)
+        # Every other frame, each shown for two frame times. imageio's `duration` is in milliseconds (since 2.28);
+        # a GIF keeps delays in hundredths of a second. Pillow merges a frame equal to the one before into it,
+        # adding up their delays, so the playing time stays the episode's.
+        imageio.mimsave(path, frames[::2], duration=1000 * 2 / fps, loop=0)
     else:
         imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
 

@@ -19,7 +19,7 @@ from softac.config import ConfigError, EnvConfig
 from softac.envs import pomdp
 from softac.envs.spec import EnvSpec, RewardTermSums, probe
 from softac.envs.tasks import task_family
-from softac.envs.wrappers import DictObs, Replayable
+from softac.envs.wrappers import DictObs, Replayable, UnendingEpisode, has_time_limit
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -99,11 +99,28 @@ def env_factory(env, cfg: EnvConfig) -> EnvFactory | None:
 
 def factory_env_id(factory: EnvFactory) -> str:
     """The id a user's env is known by: its registered id, else its class name."""
+    return factory_env(factory)[0]
+
+
+def factory_env(factory: EnvFactory) -> tuple[str, str | None]:
+    """The id a user's env is known by (its registered id, else its class name) and the module that registers or
+    defines it (:func:`env_module`)."""
     env = _call_factory(factory, None)
     try:
-        return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+        return (env.spec.id if env.spec is not None else type(env.unwrapped).__name__), env_module(env)
     finally:
         env.close()
+
+
+def env_module(env: gym.Env) -> str | None:
+    """The module a new process imports to make ``env`` again: its registration's entry point's module (importing
+    it imports the package above it, where a package registers its envs), else the module of its class. None for
+    Gymnasium's and softac's own envs (registered on import) and for a class defined in a script (``__main__``)."""
+    entry = getattr(env.spec, "entry_point", None) if env.spec is not None else None
+    module = entry.split(":", 1)[0] if isinstance(entry, str) and ":" in entry else type(env.unwrapped).__module__
+    if not module or module == "__main__" or module.split(".")[0] in ("gymnasium", "softac", "builtins"):
+        return None
+    return module
 
 
 def make_env(cfg: EnvConfig, render_mode: str | None = None, factory: EnvFactory | None = None) -> gym.Env:
@@ -180,6 +197,8 @@ def _wrap(cfg: EnvConfig, env: gym.Env) -> gym.Env:
         env = gym.wrappers.RescaleAction(env, np.full(space.shape, -1, np.float32), np.full(space.shape, 1, np.float32))
     if not isinstance(env.observation_space, gym.spaces.Dict):
         env = DictObs(env)
+    if not has_time_limit(env):
+        env = UnendingEpisode(env, env.spec.id if env.spec is not None else type(env.unwrapped).__name__)
     return Replayable(env)
 
 

@@ -83,7 +83,9 @@ def task_family(cfg: EnvConfig, env_id: str | None = None) -> TaskFamily | None:
     for other in FAMILIES:
         options = getattr(cfg, other.section)
         if other is not family and options != type(options)():
-            raise ConfigError(f"env.{other.section} applies to {other.envs} only, not {env_id}")
+            neutral = " or start from the preset her (SAC + HER for any goal env)" if other.section == "parking" else ""
+            raise ConfigError(f"env.{other.section} applies to {other.envs} only, not {env_id}; drop the section with "
+                              f"env.{other.section}=null (its defaults){neutral}")
     return family
 
 

@@ -9,6 +9,47 @@ import torch
 from softac.envs.spec import SUCCESS
 
 
+UNENDING_STEPS = 100_000
+"""Steps after which an episode of an env with no time limit (no ``TimeLimit``, no ``max_episode_steps`` in its
+spec, no ``env.max_episode_steps``) is taken never to end: training, evaluation, videos and tests would wait for it
+for ever, so :class:`UnendingEpisode` stops them with a line naming ``env.max_episode_steps``."""
+
+
+def has_time_limit(env: gym.Env) -> bool:
+    """Whether ``env`` truncates its episodes by itself: a ``TimeLimit`` among its wrappers, or a spec's limit."""
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            return True
+        e = e.env
+    return env.spec is not None and env.spec.max_episode_steps is not None
+
+
+class UnendingEpisode(gym.Wrapper):
+    """Around an env with no time limit: an episode still running after ``limit`` steps is a one-line error naming
+    the fix (``env.max_episode_steps``) instead of a run, evaluation or video that waits for ever. An env that ends
+    its episodes itself (terminated or truncated) never meets it."""
+
+    def __init__(self, env: gym.Env, name: str, limit: int | None = None):
+        super().__init__(env)
+        self.name, self.limit, self.t = name, UNENDING_STEPS if limit is None else limit, 0
+
+    def reset(self, **kwargs):
+        self.t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.t += 1
+        if self.t >= self.limit and not (out[2] or out[3]):
+            from softac.config import ConfigError
+
+            raise ConfigError(f"env: an episode of {self.name} has run {self.t:,} steps without ending, and the env "
+                              f"has no time limit; set env.max_episode_steps=N (in Python: env={{'max_episode_steps': "
+                              f"N}}, or wrap it in gymnasium.wrappers.TimeLimit)")
+        return out
+
+
 class DictObs(gym.ObservationWrapper):
     """A plain (non-dict) observation becomes the single leaf ``{"obs": x}``; dict observations pass through."""
 

@@ -127,8 +127,10 @@ def config_diff(a: dict, b: dict) -> list[str]:
 
 
 def run_dir_for(cfg: Config) -> Path:
-    # One folder per run: an env id's namespace slash (softac/Racing-v0) would nest it in a folder of its own.
-    name = cfg.run.name or (f"{cfg.env.id.replace('/', '-')}__{cfg.algo.name}__{cfg.run.seed}__"
+    # One folder per run: an env id's namespace slash (softac/Racing-v0) would nest it in a folder of its own, and
+    # the module of a `module:Env-vN` id is no part of the env's name (a ':' is no part of a portable file name).
+    env_name = cfg.env.id.rsplit(":", 1)[-1].replace("/", "-")
+    name = cfg.run.name or (f"{env_name}__{cfg.algo.name}__{cfg.run.seed}__"
                             f"{datetime.now().strftime('%Y%m%d-%H%M%S')}")
     return Path(cfg.run.out_dir) / name
 
@@ -760,13 +762,15 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
 
 
 def with_env_id(cfg: Config, factory: EnvFactory) -> Config:
-    """``cfg`` naming the user's env: its registered id where it has one, else its class name."""
-    from softac.envs.make import factory_env_id
+    """``cfg`` naming the user's env: its registered id where it has one, else its class name; and with the module
+    that registers or defines it in ``env.imports``, so that ``softac eval RUN`` in a new process can make it."""
+    from softac.envs.make import factory_env
 
-    env_id = factory_env_id(factory)
-    if env_id == cfg.env.id:
-        return cfg
-    return from_dict(apply_overrides(to_dict(cfg), [("env.id", env_id)]))
+    env_id, module = factory_env(factory)
+    changes = [("env.id", env_id)] if env_id != cfg.env.id else []
+    if module is not None and module not in cfg.env.imports:
+        changes.append(("env.imports", [*cfg.env.imports, module]))
+    return from_dict(apply_overrides(to_dict(cfg), changes)) if changes else cfg
 
 
 def write_best_eval(figures: dict, run_dir: Path) -> None:
