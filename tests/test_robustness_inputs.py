@@ -4,6 +4,8 @@ Each case runs the command as a user would (``softac.cli.main``): exit status 2 
 directory or output file left behind. Options refused by argparse print its usage first, then the one error line.
 """
 
+import contextlib
+import ctypes
 import os
 import shutil
 
@@ -164,6 +166,83 @@ def test_bad_argument_is_one_line_before_any_work(argv, message, runs, tmp_path,
     fill = lambda s: s.format(run=runs / "good", tmp=tmp_path)
     assert fill(message) in refused(capsys, *map(fill, argv))
     assert (sorted(tmp_path.rglob("*")), sorted((runs / "good").rglob("*"))) == before  # nothing written anywhere
+
+
+@contextlib.contextmanager
+def as_a_user():
+    """Files as a non-root user sees them: where this process is root, this thread runs without the capabilities
+    that let root read and write past permissions (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH) until the block ends.
+    The interpreter and the repository stay readable (root owns them); a chmod 000 or 555 folder is closed."""
+    if os.geteuid() != 0:
+        yield
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    class Header(ctypes.Structure):
+        _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+
+    class Data(ctypes.Structure):
+        _fields_ = [("effective", ctypes.c_uint32), ("permitted", ctypes.c_uint32), ("inheritable", ctypes.c_uint32)]
+
+    header, data = Header(0x20080522, 0), (Data * 2)()  # _LINUX_CAPABILITY_VERSION_3; pid 0: this thread
+    if not hasattr(libc, "capget") or libc.capget(ctypes.byref(header), data) != 0:
+        pytest.skip("running as root, and capabilities cannot be dropped here (no capget): root writes anywhere")
+    saved = data[0].effective
+    data[0].effective &= ~(1 << 1 | 1 << 2)
+    if libc.capset(ctypes.byref(header), data) != 0:
+        pytest.skip("running as root, and capabilities cannot be dropped here (capset refused): root writes anywhere")
+    try:
+        yield
+    finally:
+        data[0].effective = saved
+        assert libc.capset(ctypes.byref(header), data) == 0
+
+
+LONG = "x" * 300  # over any file system's 255-byte name limit
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["video", "{run}", "--out", "{ro}/v.gif"], "--out {ro}/v.gif: not writable (permission denied)"),
+    (["export", "{run}", "--out", "{ro}/a.onnx"], "--out {ro}/a.onnx: not writable"),
+    (["plot", "{run}", "--out", "{ro}/c.png"], "--out {ro}/c.png: not writable"),
+    (["report", "{run}", "--out", "{ro}/r"], "cannot write the report to {ro}/r/report.html: Permission denied"),
+    (["inspect", "{run}", "--out", "{ro}/i"], "not writable"),
+    (["train", "pendulum", *TINY, "--run-dir", "{ro}/run"], "cannot make run directory {ro}/run: Permission denied"),
+    (["train", "pendulum", *TINY, "run.out_dir={ro}"], "cannot make run directory {ro}/Pendulum-v1__sac__0__"),
+    (["compare", "{tmp}/x.yaml", "--out-dir", "{ro}/cmp"], "--out-dir {ro}/cmp: not writable"),
+    (["pretrain", "dino", "arch=tiny", "out_dir={ro}/d"], "cannot make out_dir {ro}/d: Permission denied"),
+    (["video", "{run}", "--out", "/proc/v.gif"], "/proc/v.gif"),
+    (["train", "pendulum", *TINY, "run.out_dir=/proc/x"], "cannot make run directory /proc/x/"),
+], ids=lambda v: "-".join(v[:1] + v[-2:-1]) if isinstance(v, list) else None)
+def test_a_location_a_user_cannot_write_is_one_line_for_every_command(argv, message, runs, tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o555)
+    (tmp_path / "x.yaml").write_text("compare:\n  seeds: [0]\n  learners:\n    a: {preset: pendulum}\n")
+    fill = lambda s: s.format(run=runs / "good", ro=ro, tmp=tmp_path)
+    before = sorted((runs / "good").rglob("*"))
+    with as_a_user():
+        err = refused(capsys, *map(fill, argv))
+    assert fill(message) in err
+    assert list(ro.iterdir()) == [] and sorted((runs / "good").rglob("*")) == before
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["video", "{run}", "--out", "{tmp}/{long}.gif"], "--out {tmp}/{long}.gif: the name xxxxxxxxxxxxxxxxxxxxxxxx..."
+                                                      " is 304 bytes long, over the 255 the file system allows"),
+    (["export", "{run}", "--out", "{tmp}/{long}.onnx"], "is 305 bytes long, over the 255"),
+    (["plot", "{run}", "--out", "{tmp}/{long}.png"], "is 304 bytes long"),
+    (["compare", "{tmp}/x.yaml", "--out-dir", "{tmp}/{long}"], "--out-dir {tmp}/{long}: the name"),
+    (["train", "pendulum", *TINY, "--run-dir", "{tmp}/{long}"], "run directory {tmp}/{long}: the name"),
+    (["train", "pendulum", *TINY, "run.name={long}", "run.out_dir={tmp}"], "run directory {tmp}/{long}: the name"),
+    (["pretrain", "dino", "arch=tiny", "out_dir={tmp}/{long}"], "out_dir {tmp}/{long}: the name"),
+    (["report", "{run}", "--out", "{tmp}/{long}"], "File name too long"),
+], ids=lambda v: "-".join(v[:1] + v[-2:-1])[:40] if isinstance(v, list) else None)
+def test_a_name_longer_than_the_file_system_allows_is_one_line(argv, message, runs, tmp_path, capsys):
+    (tmp_path / "x.yaml").write_text("compare:\n  seeds: [0]\n  learners:\n    a: {preset: pendulum}\n")
+    before = sorted(tmp_path.iterdir())
+    fill = lambda s: s.format(run=runs / "good", tmp=tmp_path, long=LONG)
+    assert fill(message) in refused(capsys, *map(fill, argv))
+    assert sorted(tmp_path.iterdir()) == before
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")

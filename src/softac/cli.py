@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import errno
 import os
 import re
 import select
@@ -13,7 +14,7 @@ import typing
 from pathlib import Path
 
 from softac import config as C
-from softac.store import RunDirInUse, WriteError
+from softac.store import RunDirInUse, WriteError, name_problem
 from softac.train.checkpoint import CheckpointError, find_checkpoint
 
 
@@ -21,7 +22,26 @@ def cmd_train(args) -> None:
     from softac.train.loop import NonFiniteLoss, resume_config, sigterm_as_sigint, train
 
     target = Path(args.target)
-    if args.resume and target.is_dir():
+    snapshot = None
+    if args.resume and target.is_file() and target.suffix != ".yaml" and target.suffix != ".yml":
+        # `softac train --resume SNAPSHOT --run-dir NEW [overrides]`: a portable snapshot, in a new directory.
+        from softac.train.snapshot import load_snapshot
+
+        if not args.run_dir:
+            raise C.ConfigError(f"--resume {target} is a file: a snapshot goes on in a new run directory, so add "
+                                f"--run-dir NEW (to continue a run directory, give the directory)")
+        snapshot = load_snapshot(target)
+        try:
+            saved = C.from_dict(snapshot["config"])
+        except C.ConfigError as e:
+            raise CheckpointError(f"the config in {target} does not build ({e})") from None
+        cfg = C.from_dict(C.apply_overrides(C.to_dict(saved), args.overrides))
+        run_dir = Path(args.run_dir)
+        if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+            raise C.ConfigError(f"--run-dir {run_dir} exists and is not empty: a snapshot goes on in a new run "
+                                f"directory; give one that does not exist yet")
+        print(f"resuming {snapshot['snapshot']['run']} from its snapshot at step {snapshot['step']:,} in {run_dir}")
+    elif args.resume and target.is_dir():
         # `softac train --resume RUN_DIR [overrides]`: the run's own config, overrides for its length.
         run_dir = target
         if args.run_dir and Path(args.run_dir).resolve() != target.resolve():
@@ -48,7 +68,8 @@ def cmd_train(args) -> None:
             run_dir = Path(cfg.run.out_dir) / cfg.run.name
     old_term = sigterm_as_sigint()  # a scheduler's or `kill`'s stop is handled as Ctrl-C: message, checkpoint
     try:
-        res = train(cfg, resume=args.resume, force=args.force, run_dir=run_dir)
+        res = train(cfg, resume=args.resume and snapshot is None, force=args.force, run_dir=run_dir,
+                    snapshot=snapshot)
     except NonFiniteLoss as e:
         raise SystemExit(f"error: {e}")
     finally:
@@ -59,6 +80,13 @@ def cmd_train(args) -> None:
     print(f"run: {res.run_dir}")
     print(f"{res.steps} env steps in {res.wall_time:.0f}s ({res.steps_per_second:.0f} steps/s)")
     print(f"final eval: {format_eval(res.final_eval)}")
+
+
+def cmd_snapshot(args) -> None:
+    from softac.train.snapshot import describe, write_snapshot
+
+    out, meta = write_snapshot(args.run, args.out, force=args.force)
+    print(describe(meta, out))
 
 
 def _import_env_modules(args) -> None:
@@ -128,6 +156,9 @@ def check_out(path: Path, what: str = "--out", folder: bool = False, suffixes: t
     goes into an existing folder (a typo in it makes no new folders); a folder may be new, in an existing one."""
     if suffixes and path.suffix.lower() not in suffixes:
         raise C.ConfigError(f"{what} {path}: expected a file ending in {', '.join(suffixes)}")
+    too_long = name_problem(path)
+    if too_long:
+        raise C.ConfigError(f"{what} {path}: {too_long}; give a shorter one")
     if path.is_dir() != folder and path.exists():
         raise C.ConfigError(f"{what} {path}: is a {'file' if folder else 'directory'}; give a "
                             f"{'folder' if folder else 'file path'}")
@@ -135,7 +166,10 @@ def check_out(path: Path, what: str = "--out", folder: bool = False, suffixes: t
     if not parent.is_dir():
         why = f"{parent} is a file, not a folder" if parent.exists() else f"there is no folder {parent}"
         raise C.ConfigError(f"{what} {path}: {why}; give a path in an existing folder")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.is_file() and not os.access(path, os.W_OK)):
+    # As this process may write (its effective ids and capabilities), not as its real user could.
+    eff = os.access in os.supports_effective_ids
+    if (not os.access(parent, os.W_OK | os.X_OK, effective_ids=eff)
+            or (path.is_file() and not os.access(path, os.W_OK, effective_ids=eff))):
         raise C.ConfigError(f"{what} {path}: not writable (permission denied); give a path you can write")
     return path
 
@@ -172,7 +206,7 @@ def cmd_plot(args) -> None:
         if args.terms:
             out = plot_terms(args.runs[0], out_path, args.seed, args.title)
         else:
-            out = plot_runs(args.runs, out_path, args.title, labels=args.labels)
+            out = plot_runs(args.runs, out_path, args.title, labels=args.labels, metrics=args.metric)
     except FileNotFoundError as e:
         raise C.ConfigError(str(e)) from None
     print(f"wrote {out}")
@@ -435,11 +469,19 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train a preset or YAML file, with key=value overrides")
     t.add_argument("target", help="preset name (softac presets), YAML file, or with --resume a run directory")
     t.add_argument("overrides", nargs="*", help="key=value, e.g. algo.batch_size=512 run.seed=3")
-    t.add_argument("--resume", action="store_true", help="continue the run from its last checkpoint")
+    t.add_argument("--resume", action="store_true", help="continue the run from its last checkpoint (TARGET: its run "
+                   "directory), or from a portable snapshot (TARGET: the file, with --run-dir NEW)")
     t.add_argument("--force", action="store_true", help="overwrite an existing run directory")
     t.add_argument("--run-dir", help="run directory (default runs/<env>__<algo>__<seed>__<time>)")
     _imports_option(t)
     t.set_defaults(fn=cmd_train)
+
+    sn = sub.add_parser("snapshot", help="write a run's portable snapshot (its checkpoint without the replay, and its "
+                        "logs: a few MB) that `softac train --resume FILE --run-dir NEW` continues on any machine")
+    sn.add_argument("run", help="run directory")
+    sn.add_argument("--out", required=True, help="the snapshot file to write (e.g. results/NAME.pt)")
+    sn.add_argument("--force", action="store_true", help="replace --out if it exists")
+    sn.set_defaults(fn=cmd_snapshot)
 
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
     e.add_argument("run", help="run directory or checkpoint file")
@@ -469,6 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--title")
     pl.add_argument("--labels", nargs="+", help="one legend label per curve, in the order of the runs' groups "
                     "(the seeds of one setting are one curve); default: the config keys that differ")
+    pl.add_argument("--metric", nargs="+", metavar="COLUMN", help="one row of curves per column of the runs' "
+                    "eval.csv, e.g. success_rate, crash_rate, carracing_score (default: return_mean, and success_rate "
+                    "for a goal task)")
     pl.add_argument("--terms", action="store_true", help="instead: every reward term of one run's task over one "
                     "evaluation episode of its policy (report 001's fig. 4a)")
     pl.add_argument("--seed", type=SEED, default=0, help="with --terms: the episode's seed")
@@ -672,6 +717,10 @@ def _stdout_closed() -> bool:
         return False
 
 
+PATH_ERRORS = {getattr(errno, name) for name in ("EACCES", "EPERM", "EROFS", "ENAMETOOLONG", "ENOTDIR", "EISDIR",
+                                                  "ENOENT", "ENOSPC", "EDQUOT", "EFBIG") if hasattr(errno, name)}
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -686,6 +735,14 @@ def main(argv=None) -> int:
         return 141
     except (C.ConfigError, CheckpointError, ValueError, WriteError, RunDirInUse) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        # A location the command cannot write (read-only, permission denied, /proc, a name too long) that no check
+        # before the work could see: one line naming it, as the checks' own.
+        if e.errno not in PATH_ERRORS or not e.filename:
+            raise
+        print(f"error: cannot write {e.filename}: {e.strerror} (errno {e.errno}); give a location you can write",
+              file=sys.stderr)
         return 2
     except ImportError as e:
         line = missing_extra(e)

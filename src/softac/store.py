@@ -126,6 +126,25 @@ def fsync_file(path: str | Path) -> None:
         os.close(fd)
 
 
+def name_problem(path: str | Path) -> str | None:
+    """Why the file system cannot hold a file named ``path`` (a part of it, or the whole, longer than it allows),
+    in words; None where it can."""
+    path = Path(path)
+    above = next((p for p in path.absolute().parents if p.is_dir()), Path("/"))
+    try:
+        name_max, path_max = os.pathconf(above, "PC_NAME_MAX"), os.pathconf(above, "PC_PATH_MAX")
+    except (OSError, ValueError, AttributeError):
+        name_max, path_max = 255, 4096
+    for part in path.parts:
+        if len(os.fsencode(part)) > name_max:
+            return f"the name {part[:24]}... is {len(os.fsencode(part))} bytes long, over the {name_max} the file " \
+                   f"system allows"
+    if len(os.fsencode(str(path.absolute()))) >= path_max:
+        return f"the path is {len(os.fsencode(str(path.absolute())))} bytes long, over the {path_max - 1} the " \
+               f"file system allows"
+    return None
+
+
 def run_marker(run_dir: str | Path) -> dict | None:
     """The fields of ``RUN/.softac-run`` (``id``, ``kind``), None where the directory holds no such file (or one
     that does not read as softac's)."""

@@ -31,7 +31,8 @@ from softac.log import CSVLog
 from softac.pretrain import dino
 from softac.pretrain.config import RESUMABLE, DinoConfig, from_dict, to_dict
 from softac.pretrain.frames import FrameSet, load_or_collect
-from softac.store import MARKER, TMP, RunLock, atomic_write, check_not_in_use, mark_run_dir, run_marker
+from softac.store import (MARKER, TMP, RunLock, atomic_write, check_not_in_use, mark_run_dir, name_problem,
+                          run_marker)
 from softac.train.loop import Interrupted
 
 CHECKPOINT = "checkpoint.pt"
@@ -243,6 +244,9 @@ def _is_pretraining(run_dir: Path) -> bool:
 
 
 def _prepare(run_dir: Path, resume: bool, force: bool) -> None:
+    too_long = name_problem(run_dir)
+    if too_long:
+        raise ConfigError(f"out_dir {run_dir}: {too_long}; give a shorter out_dir")
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"out_dir {run_dir} is a file, not a directory; give another out_dir")
     # Before anything is read or removed: --force on a run another process is training would clear it under it.
@@ -288,7 +292,10 @@ def pretrain_dino(cfg: DinoConfig, resume: bool = False, force: bool = False, un
     run_dir = Path(run_dir or cfg.out_dir)
     _device(cfg)  # before any directory is made
     _prepare(run_dir, resume, force)
-    lock = RunLock(run_dir)
+    try:
+        lock = RunLock(run_dir)
+    except OSError as e:
+        raise ConfigError(f"cannot make out_dir {run_dir}: {e.strerror or e}; give an out_dir you can write") from None
     try:
         if cfg.threads:
             torch.set_num_threads(cfg.threads)

@@ -32,7 +32,8 @@ from softac.device import check_device
 from softac.envs import make_vector_env, seed_everything
 from softac.envs.make import EnvFactory, env_factory, env_spec
 from softac.log import Progress, RunLogger, term_columns
-from softac.store import LOCK, MARKER, TMP, RunLock, WriteError, atomic_write, check_not_in_use, mark_run_dir, run_marker
+from softac.store import (LOCK, MARKER, TMP, RunLock, WriteError, atomic_write, check_not_in_use, mark_run_dir,
+                          name_problem, run_marker)
 from softac.schedules import progress as schedule_progress
 from softac.train.checkpoint import (BEST, BEST_EVAL, CHECKPOINT, POLICY_KEYS, RESUME_KEYS, CheckpointError,
                                      load_checkpoint, save_checkpoint)
@@ -45,7 +46,7 @@ from softac.video import TrainingVideos
 # compiled or on more threads (the same step, up to the order of float sums), not what it learns.
 RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "run.checkpoint_every",
                      "run.log_every", "run.flush_denormal", "description", "buffer.save_with_checkpoint",
-                     "algo.compile", "run.threads", "env.imports"}
+                     "algo.compile", "run.threads", "env.imports", "run.resumed_from_snapshot"}
 EVAL_SEED_OFFSET = SELECTION_SEED  # evaluation episodes never share seeds with training episodes, nor the test's
 
 
@@ -209,6 +210,9 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> RunLock:
     Nothing is removed here: with ``force`` the old run is cleared only once the new run's config, env and
     learner have been built (:class:`TrainingSession`)."""
     run_dir = Path(run_dir)
+    too_long = name_problem(run_dir)
+    if too_long:
+        raise ConfigError(f"run directory {run_dir}: {too_long}; give a shorter --run-dir or run.name")
     try:
         _check_run_dir(run_dir, resume, force)
     except (ConfigError, CheckpointError):
@@ -387,8 +391,9 @@ class Trainer:
             # No replay in the checkpoint (buffer.save_with_checkpoint: false): updating at once would sample
             # the same few new transitions over and over, so the policy first refills learning_starts of them.
             self.updates_from = self.step + self.cfg.algo.learning_starts
-            print(f"resumed without the replay buffer (buffer.save_with_checkpoint is false): refilling it with "
-                  f"{self.cfg.algo.learning_starts} steps of the current policy before the updates go on", flush=True)
+            print(f"resumed without the replay buffer ({'a portable snapshot' if 'snapshot' in state else 'buffer.save_with_checkpoint is false'}): "
+                  f"refilling it with {self.cfg.algo.learning_starts} steps of the current policy before the updates "
+                  f"go on", flush=True)
         self.collector.load_state_dict(state["collector"])
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
@@ -542,6 +547,8 @@ class Trainer:
                         row.update(term_columns(recent, "episode_"))
                     row.update(time=self.elapsed, steps_per_s=(self.step - step_start)
                                / max(self.elapsed - elapsed_start, 1e-9))
+                    if cfg.run.resumed_from_snapshot:  # rows from here on are not the uninterrupted run's
+                        row["resumed_from_snapshot"] = float(cfg.run.resumed_from_snapshot[-1])
                     log.log("train", self.step, row)
                     recent.clear()
                 if self.step // cfg.run.eval_every > prev // cfg.run.eval_every or self.step >= total_steps:
@@ -647,8 +654,15 @@ class TrainingSession:
     """
 
     def __init__(self, cfg: Config, env=None, resume: bool = False, force: bool = False,
-                 run_dir: str | Path | None = None):
+                 run_dir: str | Path | None = None, snapshot: dict | None = None):
+        """``snapshot``: a portable snapshot's state (``softac.train.snapshot.load_snapshot``) that this new run
+        directory continues."""
         check_device(cfg.run.device)  # before any run directory is made
+        if snapshot is not None and resume:
+            raise ConfigError("a snapshot goes on in a new run directory: give it without resume")
+        if snapshot is None and not resume and cfg.run.resumed_from_snapshot:
+            # A new run from a resumed run's config.yaml starts afresh: none of it came from a snapshot.
+            cfg = replace(cfg, run=replace(cfg.run, resumed_from_snapshot=()))
         factory = env_factory(env, cfg.env)
         if factory is not None:
             cfg = with_env_id(cfg, factory)
@@ -656,6 +670,7 @@ class TrainingSession:
         # This process owns the directory from here until close(), before anything in it is written.
         self.lock = prepare_run_dir(run_dir, resume, force)
         self.cfg, self.run_dir = cfg, run_dir
+        self.snapshot = snapshot
         try:
             self._open(factory, resume, force)
         except BaseException:
@@ -666,9 +681,11 @@ class TrainingSession:
 
     def _open(self, factory: EnvFactory | None, resume: bool, force: bool) -> None:
         cfg, run_dir = self.cfg, self.run_dir
-        state = None
-        if resume:
-            state = load_checkpoint(run_dir, cfg.run.device, need=RESUME_KEYS)
+        state, snapshot = None, self.snapshot
+        if resume or snapshot is not None:
+            state = snapshot if snapshot is not None else load_checkpoint(run_dir, cfg.run.device, need=RESUME_KEYS)
+            source = f"the snapshot of {snapshot['snapshot']['run']}" if snapshot is not None else \
+                f"checkpoint in {run_dir}"
             # Through from_dict first: a setting added since the checkpoint was written takes its default
             # (every new setting's default keeps the earlier behaviour), so older runs still resume.
             try:
@@ -677,10 +694,13 @@ class TrainingSession:
                 saved = state["config"]
             diff = config_diff(saved, to_dict(cfg))
             if diff:
-                raise CheckpointError(f"checkpoint in {run_dir} is from another config ({'; '.join(diff[:3])})")
+                raise CheckpointError(f"{source} is from another config ({'; '.join(diff[:3])})")
             if cfg.run.total_steps < state["step"]:
-                raise ConfigError(f"run.total_steps={cfg.run.total_steps} is below the step of the checkpoint in "
-                                  f"{run_dir} ({state['step']}); give run.total_steps >= {state['step']} to go on")
+                raise ConfigError(f"run.total_steps={cfg.run.total_steps} is below the step of the {source} "
+                                  f"({state['step']}); give run.total_steps >= {state['step']} to go on")
+            if snapshot is not None:  # recorded: from this step on it is not the uninterrupted run
+                resumed = (*(saved.get("run", {}).get("resumed_from_snapshot") or ()), state["step"])
+                cfg = self.cfg = replace(cfg, run=replace(cfg.run, resumed_from_snapshot=tuple(resumed)))
             recorded = saved.get("run", {}).get("threads") if isinstance(saved, dict) else None
             if cfg.run.threads == "auto" and type(recorded) is int:
                 # run.threads: auto resumes on the threads the run started with (0 in runs from before auto).
@@ -697,7 +717,12 @@ class TrainingSession:
                     first = (str(e).strip().splitlines() or [type(e).__name__])[0][:120]
                     raise CheckpointError(f"{run_dir / CHECKPOINT} does not load into its run "
                                           f"({type(e).__name__}: {first})") from None
-                self.trainer.last_checkpoint = state["step"]
+                if snapshot is None:
+                    self.trainer.last_checkpoint = state["step"]
+                else:
+                    from softac.train.snapshot import restore_logs
+
+                    restore_logs(snapshot, run_dir)  # its logs and best policy, before anything is appended
                 self.trainer.best = read_best(run_dir)  # a better best than the resumed run's evaluations stays
             elif force:
                 _clear_run_dir(run_dir)
@@ -749,7 +774,7 @@ class TrainingSession:
 
 
 def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str | Path | None = None,
-          env=None, callbacks=None) -> Results:
+          env=None, callbacks=None, snapshot: dict | None = None) -> Results:
     """Train ``cfg`` in ``run_dir`` (default ``runs/<env>__<algo>__<seed>__<time>``); returns the results.
 
     ``resume`` continues from the run's checkpoint exactly as the uninterrupted run would have gone
@@ -757,7 +782,7 @@ def train(cfg: Config, resume: bool = False, force: bool = False, run_dir: str |
     ``env``: the user's own env, a function that makes one or a ``gymnasium.Env`` instance, instead of
     ``env.id``; ``callbacks``: a :class:`softac.callbacks.Callback` or a list of them.
     """
-    with TrainingSession(cfg, env, resume, force, run_dir) as session:
+    with TrainingSession(cfg, env, resume, force, run_dir, snapshot) as session:
         return session.learn(callbacks=callbacks)
 
 
