@@ -488,6 +488,10 @@ class RunConfig:
     video_every: int = bounded(0, 0)
     """Record one episode of the current policy every N training episodes (report 002 VII), and at the end one
     compilation of those clips labelled with the episode number (RUN/videos/); 0 records none."""
+    resumed_from_snapshot: tuple[int, ...] = bounded((), 0)
+    """The env steps at which this run was resumed from a portable snapshot (``softac train --resume FILE``): from
+    each on it is not the uninterrupted run (its replay was refilled by the policy of then). Written by softac; a new
+    run starts with none."""
 
 
 @dataclass(frozen=True)

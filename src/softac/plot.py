@@ -101,6 +101,28 @@ def curves(dirs: list[Path], x: str, y: str = "return_mean", file: str = "eval.c
     return grid, ys.mean(0), ys.std(0)
 
 
+def snapshot_resumes(dirs) -> list[int]:
+    """The env steps at which any of ``dirs`` was resumed from a portable snapshot (its config's
+    ``run.resumed_from_snapshot``): the curves are not the uninterrupted runs' from there on."""
+    import yaml
+
+    steps = set()
+    for d in dirs:
+        try:
+            run = (yaml.safe_load((Path(d) / "config.yaml").read_text()) or {}).get("run") or {}
+            steps.update(int(s) for s in run.get("resumed_from_snapshot") or ())
+        except (OSError, ValueError, TypeError, AttributeError, yaml.YAMLError):
+            continue  # a run without a readable config has no such mark; its table line says what is wrong
+    return sorted(steps)
+
+
+def mark_resumes(ax, dirs) -> None:
+    """A dotted vertical line at each step where a run of ``dirs`` was resumed from a snapshot (env-step axes)."""
+    for i, step in enumerate(snapshot_resumes(dirs)):
+        ax.axvline(step, color="0.4", linestyle=":", linewidth=1,
+                   label="resumed from a snapshot (replay refilled)" if i == 0 else None)
+
+
 def save_figure(fig, out, title: str | None) -> Path:
     import matplotlib.pyplot as plt
 
@@ -184,6 +206,10 @@ def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, l
             ax.set_ylabel("eval return (deterministic policy)")
             ax.grid(alpha=0.3)
         handles.append((band, line))  # the legend's key shows the band behind the line
+    resumed = [d for ds in groups.values() for d in ds]
+    mark_resumes(axes[0], resumed)
+    if snapshot_resumes(resumed):
+        axes[0].legend(loc="lower right", fontsize=8)
     _legend_below(fig, handles, list(text.values()), ncols, _band(groups))
     return save_figure(fig, out, title)
 
@@ -231,6 +257,7 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
             ax.plot(gx, mean, label=label, color=colors[label])
             ax.fill_between(gx, mean - std, mean + std, color=colors[label], alpha=0.2)
             lows.append(float((mean - std).min()))
+        mark_resumes(ax, [d for ds in groups.values() for d in ds])
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
