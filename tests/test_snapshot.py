@@ -78,7 +78,16 @@ def test_damaged_foreign_and_misused_snapshots_are_one_line(tmp_path, capsys):
     assert main(["train", "pendulum", "--run-dir", str(run), "run.total_steps=200", *TINY]) == 0
     snap = tmp_path / "snap.pt"
     assert main(["snapshot", str(run), "--out", str(snap)]) == 0
+    # The final policy alone (the actor: what `softac eval` and `video` need) evaluates as its run does.
+    policy = tmp_path / "policy.pt"
+    assert main(["snapshot", str(run), "--policy", "--out", str(policy)]) == 0
+    state = torch.load(policy, weights_only=True)
+    assert state["policy_only"] and set(state["algo"]) == {"actor"} and policy.stat().st_size < snap.stat().st_size
     capsys.readouterr()
+    assert main(["eval", str(policy), "--episodes", "1"]) == 0
+    from_policy = capsys.readouterr().out.split(": return")[1]
+    assert main(["eval", str(run), "--episodes", "1"]) == 0
+    assert capsys.readouterr().out.split(": return")[1] == from_policy
     cut = tmp_path / "cut.pt"
     cut.write_bytes(snap.read_bytes()[: snap.stat().st_size // 2])
     foreign = tmp_path / "foreign.pt"
@@ -97,6 +106,7 @@ def test_damaged_foreign_and_misused_snapshots_are_one_line(tmp_path, capsys):
          "from another config"),
         (["snapshot", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.pt")], "takes a run directory"),
         (["snapshot", str(run), "--out", str(tmp_path / "no" / "x.pt")], "does not exist"),
+        (["snapshot", str(run), "--policy", "--out", str(policy)], "exists; pass --force"),
     ]
     for argv, message in cases:
         assert main(argv) == 2, argv

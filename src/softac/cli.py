@@ -83,8 +83,13 @@ def cmd_train(args) -> None:
 
 
 def cmd_snapshot(args) -> None:
-    from softac.train.snapshot import describe, write_snapshot
+    from softac.train.snapshot import describe, write_policy, write_snapshot
 
+    if args.policy or args.best:
+        out, meta = write_policy(args.run, args.out, force=args.force, best=args.best)
+        print(f"{'best' if args.best else 'final'} policy of {meta['run']} at step {meta['step']:,} written to {out} "
+              f"({out.stat().st_size / 2**10:.0f} KB, the actor alone): `softac eval {out}`, `softac video {out}`")
+        return
     out, meta = write_snapshot(args.run, args.out, force=args.force)
     print(describe(meta, out))
 
@@ -481,6 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     sn.add_argument("run", help="run directory")
     sn.add_argument("--out", required=True, help="the snapshot file to write (e.g. results/NAME.pt)")
     sn.add_argument("--force", action="store_true", help="replace --out if it exists")
+    sn.add_argument("--policy", action="store_true", help="write the final policy alone (the actor, no critic, "
+                    "optimiser or replay) for `softac eval`/`video`/`export` FILE, instead of a snapshot to resume")
+    sn.add_argument("--best", action="store_true", help="with --policy: best.pt's policy instead of the final one")
     sn.set_defaults(fn=cmd_snapshot)
 
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")

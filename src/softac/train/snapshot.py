@@ -85,17 +85,42 @@ def write_snapshot(run_dir: str | Path, out: str | Path, force: bool = False) ->
     """Write ``run_dir``'s snapshot to ``out`` (atomically; an existing file only with ``force``); returns the path
     and the snapshot's ``snapshot`` entry."""
     out = Path(out)
-    if out.is_dir():
-        raise CheckpointError(f"--out {out} is a directory; give the snapshot's file name (e.g. {out}/run.pt)")
+    _check_out(out)
     if out.exists() and not force:
         raise CheckpointError(f"{out} exists; pass --force to replace it, or give another --out")
-    if not out.parent.is_dir():
-        raise CheckpointError(f"--out {out}: its folder {out.parent} does not exist")
     state = snapshot_state(run_dir)
     if out.exists() and out.resolve() in {(Path(run_dir) / n).resolve() for n in (CHECKPOINT, BEST)}:
         raise CheckpointError(f"--out {out} is the run's own {out.name}; write the snapshot elsewhere")
     save_checkpoint(state, out)
     return out, state["snapshot"]
+
+
+def write_policy(run_dir: str | Path, out: str | Path, force: bool = False, best: bool = False) -> tuple[Path, dict]:
+    """Write the run's final policy (``best``: best.pt's) alone to ``out``: the actor with its encoder, the config and
+    env spec it is built from, no critic, optimiser or replay (hundreds of KB for an MLP). ``softac eval``,
+    ``video`` and ``export`` read it as they read a run."""
+    run_dir, out = Path(run_dir), Path(out)
+    _check_out(out)
+    if out.exists() and not force:
+        raise CheckpointError(f"{out} exists; pass --force to replace it, or give another --out")
+    if not run_dir.is_dir():
+        raise CheckpointError(f"softac snapshot takes a run directory, and {run_dir} is "
+                              f"{'a file' if run_dir.exists() else 'not there'}")
+    state = load_checkpoint(run_dir / (BEST if best else CHECKPOINT), need=POLICY_KEYS)
+    policy = {"config": state["config"], "env_spec": state.get("env_spec"), "step": state["step"],
+              "algo": {"actor": state["algo"]["actor"]}, "policy_only": True,
+              "source": {"run": run_dir.resolve().name, "which": "best" if best else "final"}}
+    if "eval" in state:
+        policy["eval"] = state["eval"]
+    save_checkpoint(policy, out)
+    return out, {"run": run_dir.resolve().name, "step": state["step"]}
+
+
+def _check_out(out: Path) -> None:
+    if out.is_dir():
+        raise CheckpointError(f"--out {out} is a directory; give the file's name (e.g. {out}/run.pt)")
+    if not out.parent.is_dir():
+        raise CheckpointError(f"--out {out}: its folder {out.parent} does not exist")
 
 
 def load_snapshot(path: str | Path, device: str = "cpu") -> dict:
