@@ -399,3 +399,111 @@ def test_sb3s_own_evaluate_policy_takes_the_agent_and_its_env(tmp_path):
     mean, _ = evaluate_policy(agent, agent.get_env(), n_eval_episodes=1)
     assert np.isfinite(mean)
     agent.close()
+
+
+# --------------------------------------------------------------------------- what people look at
+def _eval_run(path, cfg: dict, rows: list[dict], metrics=()) -> None:
+    path.mkdir(parents=True)
+    (path / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    cols = list(rows[0])
+    (path / "eval.csv").write_text(",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n"
+                                                                   for r in rows))
+    (path / "env_spec.yaml").write_text(yaml.safe_dump({"metrics": [
+        {"info_key": k, "name": n, "label": n, "percent": True} for k, n in metrics]}))
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    from softac import plot
+
+    figs, save = [], plot.save_figure
+    monkeypatch.setattr(plot, "save_figure", lambda fig, out, title: (figs.append(fig), save(fig, out, title))[1])
+    return figs
+
+
+def test_plot_shows_a_goal_tasks_success_beside_the_return_and_any_column_asked_for(tmp_path, drawn, capsys):
+    from softac.config import to_dict
+
+    cfg = to_dict(load_config("her"))
+    rows = [{"step": 1000 * (i + 1), "return_mean": r, "success_rate": s, "crash_rate": c, "time": i + 1}
+            for i, (r, s, c) in enumerate([(-30, 0.0, 0.5), (-10, 0.5, 0.25), (-5, 1.0, 0.0)])]
+    _eval_run(tmp_path / "goal", cfg, rows, [("is_success", "success_rate"), ("crashed", "crash_rate")])
+    assert main(["plot", str(tmp_path / "goal"), "--out", str(tmp_path / "c.png")]) == 0
+    fig = drawn[-1]
+    panels = [ax for ax in fig.axes if ax.lines]
+    assert [ax.get_ylabel() for ax in panels] == ["eval return (deterministic policy)"] * 2 + ["eval success rate (%)"] * 2
+    assert np.allclose(panels[2].lines[0].get_ydata(), [0, 50, 100])
+    assert main(["plot", str(tmp_path / "goal"), "--metric", "crash_rate", "--out", str(tmp_path / "d.png")]) == 0
+    panels = [ax for ax in drawn[-1].axes if ax.lines]
+    assert [ax.get_ylabel() for ax in panels] == ["eval crash rate (%)"] * 2
+    assert np.allclose(panels[0].lines[0].get_ydata(), [50, 25, 0])
+    capsys.readouterr()
+    assert main(["plot", str(tmp_path / "goal"), "--metric", "succes_rate", "--out", str(tmp_path / "e.png")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("error: --metric succes_rate: the runs' evaluations (eval.csv) have no such column; valid: "
+                   "crash_rate, return_mean, success_rate")
+
+
+def _tick_labels(ax) -> list[str]:
+    ax.figure.canvas.draw()
+    lo, hi = sorted(ax.get_ylim())
+    return [t.label1.get_text() for t in (*ax.yaxis.get_major_ticks(), *ax.yaxis.get_minor_ticks())
+            if t.label1.get_visible() and t.label1.get_text() and lo <= t.get_loc() <= hi]
+
+
+@pytest.mark.parametrize("values", [
+    [-30.0, -12.0, -2.0],          # negative only, within two decades (an actor loss)
+    [1.2, 1.5, 1.8],               # positive, within one decade
+    [-0.5, 0.1, 0.3],              # either side of zero, small (a temperature loss)
+    [0.02, 3.0, 40.0],             # positive, three decades
+    [-400.0, -1.0, 2.0],           # either side of zero, large
+])
+def test_every_training_panel_has_readable_y_ticks(tmp_path, drawn, values):
+    from softac.config import to_dict
+    from softac.plot import plot_training
+
+    run = tmp_path / "run"
+    _eval_run(run, to_dict(load_config("pendulum")), [{"step": 1000, "return_mean": -1.0, "time": 1}])
+    (run / "train.csv").write_text("step,episode_return,episode_length,loss_actor\n" + "".join(
+        f"{1000 * (i + 1)},-100,200,{v}\n" for i, v in enumerate(values)))
+    plot_training({"sac": [run]}, tmp_path / "t.png")
+    (ax,) = [a for a in drawn[-1].axes if a.get_title() == "loss_actor"]
+    labels = _tick_labels(ax)
+    assert len(labels) >= 2 and all(len(t) <= 8 and "times" not in t for t in labels), labels
+
+
+def test_the_report_lists_only_the_settings_a_runs_learner_has(tmp_path):
+    from softac.config import save_yaml
+    from softac.report import make_report
+
+    sweep = tmp_path / "sweep"
+    for trial, algo in (("0000", "sac"), ("0001", "td3")):
+        run = sweep / "trials" / trial / "seed0"
+        run.mkdir(parents=True)
+        save_yaml(load_config("pendulum", [f"algo={algo}"]), run / "config.yaml")
+        (run / "eval.csv").write_text("step,return_mean,return_std,length_mean,time\n200,-500.0,1.0,200,1\n")
+    (sweep / "sweep.md").write_text("# Sweep\n\n`softac sweep x.yaml --jobs 2`\n\n| trial |\n|---|\n| 0000 |\n")
+    (sweep / "sweep.csv").write_text("trial\n0000\n")
+    page = make_report(sweep)["md"].read_text()
+    td3 = next(line for line in page.splitlines() if line.startswith("| trials/0001"))
+    assert "`algo.name=td3`" in td3 and "`algo.policy_delay=2`" in td3
+    assert "unset" not in td3 and "lr_alpha" not in td3  # SAC's keys are no TD3 setting
+
+
+def test_compare_quotes_the_command_as_typed(tmp_path, monkeypatch):
+    import softac.compare as compare_module
+
+    seen = {}
+
+    def fake_compare(*args, command=None, **kwargs):
+        seen["command"] = command
+        md = tmp_path / "comparison.md"
+        md.write_text("table\n")
+        return {"md": md}, []
+
+    monkeypatch.setattr(compare_module, "compare", fake_compare)
+    assert main(["compare", "report001-bipedal", "--jobs", "2", "run.total_steps=5000", "--seeds", "0", "1"]) == 0
+    assert seen["command"] == "softac compare report001-bipedal --jobs 2 run.total_steps=5000 --seeds 0 1"
+    exp = compare_module.load_experiment("report001-bipedal", ["run.total_steps=5000"], str(tmp_path), [0])
+    exp.command = seen["command"]
+    assert f"`{seen['command']}` (ran seeds [0]" in compare_module._markdown(exp, [])

@@ -8,6 +8,7 @@ import errno
 import os
 import re
 import select
+import shlex
 import signal
 import sys
 import typing
@@ -364,7 +365,7 @@ def cmd_compare(args) -> None:
         check_out(Path(args.out_dir), "--out-dir", folder=True)
     try:
         out, failed = compare(args.experiment, args.overrides, args.jobs, args.out_dir, args.seeds,
-                              learners=args.learners, ray=args.ray)
+                              learners=args.learners, ray=args.ray, command=args.typed)
     except KeyboardInterrupt:
         raise SystemExit("interrupted; every run keeps its last checkpoint and the same `softac compare` "
                          "command resumes them (finished runs are skipped)") from None
@@ -519,9 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--title")
     pl.add_argument("--labels", nargs="+", help="one legend label per curve, in the order of the runs' groups "
                     "(the seeds of one setting are one curve); default: the config keys that differ")
-    pl.add_argument("--metric", nargs="+", metavar="COLUMN", help="one row of curves per column of the runs' "
-                    "eval.csv, e.g. success_rate, crash_rate, carracing_score (default: return_mean, and success_rate "
-                    "for a goal task)")
+    pl.add_argument("--metric", action="append", metavar="COLUMN", help="a row of curves of this column of the runs' "
+                    "eval.csv, e.g. success_rate, crash_rate, carracing_score; repeatable (default: return_mean, and "
+                    "success_rate for a goal task)")
     pl.add_argument("--terms", action="store_true", help="instead: every reward term of one run's task over one "
                     "evaluation episode of its policy (report 001's fig. 4a)")
     pl.add_argument("--seed", type=SEED, default=0, help="with --terms: the episode's seed")
@@ -680,6 +681,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         follows_option = i > 0 and argv[i - 1] in takes_value
         (overrides if takes_overrides and i > 0 and not follows_option and _OVERRIDE.match(tok) else rest).append(tok)
     args = p.parse_args(rest)
+    args.typed = "softac " + shlex.join(argv)  # the command as typed, which tables and reports quote
     if getattr(args, "imports", None):
         if hasattr(args, "overrides") and args.command not in ("eval", "video", "export"):
             # train, compare: into the config, so resumes and subprocesses see them (eval imports them itself)

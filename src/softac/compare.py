@@ -85,6 +85,7 @@ class Experiment:
     jobs: list[Job] = field(default_factory=list)
     overrides: list = field(default_factory=list)  # the command line's, recorded in the table's header
     tests: list = field(default_factory=list)  # compare.tests: softac.final_tests.PolicyTest each
+    command: str | None = None  # the command line as typed (`softac compare ...`), quoted in the table's header
 
     @property
     def labels(self) -> list[str]:
@@ -442,8 +443,8 @@ def _markdown(exp: Experiment, table: list[dict]) -> str:
     head += ["wall time per run", "steps/s", "last training losses"]
     # A packaged preset is named as the user typed it, not by where this installation keeps it.
     packaged = exp.path.resolve().parent == C.EXPERIMENTS_DIR
-    command = " ".join(["softac compare", exp.path.stem if packaged else str(exp.path),
-                        *(o if isinstance(o, str) else f"{o[0]}={o[1]}" for o in exp.overrides)])
+    command = exp.command or " ".join(["softac compare", exp.path.stem if packaged else str(exp.path),
+                                       *(o if isinstance(o, str) else f"{o[0]}={o[1]}" for o in exp.overrides)])
     lines = [f"# {exp.description or exp.path.stem}", "",
              f"`{command}` (ran seeds {exp.seeds}; the table has every seed with an evaluation), table written "
              f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
@@ -545,15 +546,18 @@ def write_report(exp: Experiment) -> dict[str, Path]:
 
 def compare(name_or_path: str, overrides=(), jobs: int | None = None, out_dir: str | None = None, seeds=None,
             log=print, learners=None, status_every: float = 600.0,
-            ray: str | None = None) -> tuple[dict[str, Path], list[Job]]:
+            ray: str | None = None, command: str | None = None) -> tuple[dict[str, Path], list[Job]]:
     """Run (or resume) an experiment and write its table and plot; returns (outputs, failed jobs).
 
     ``learners`` restricts which runs start; the table and plot still cover every run of the experiment
     that has an evaluation, so a grid can be run a few learners at a time. ``ray``: run them as Ray tasks on the
-    cluster at that address (``"local"``: a Ray started here), as many at a time as it has CPUs by default."""
+    cluster at that address (``"local"``: a Ray started here), as many at a time as it has CPUs by default.
+    ``command``: the command line as typed, which the table (and so ``softac report``) quotes; default: one made
+    from the file and the overrides."""
     if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise C.ConfigError(f"--jobs: runs at a time, an integer >= 1 (or leave it out for one per core), got {jobs!r}")
     exp = load_experiment(name_or_path, overrides, out_dir, seeds)
+    exp.command = command
     chosen = select_learners(exp, learners)
     launcher = None
     if ray is not None:

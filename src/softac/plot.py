@@ -177,9 +177,38 @@ def _title(groups: dict[str, list]) -> str | None:
     return " ".join(str(v) for v in shared if v is not None) or None
 
 
+def eval_panels(dirs, metrics=None) -> list[tuple[str, str, float]]:
+    """``(eval.csv column, axis label, scale)`` of each row of a ``softac plot`` figure: the ``metrics`` asked for
+    (any column the runs' evaluations have), else the return and, where the runs' task declares it, the success
+    rate. A column no run has is a one-line error listing those they have."""
+    from softac.envs.tasks import declared_metrics, metric_text
+
+    columns = _columns(dirs, "eval.csv") - {"step", "time"}
+    declared = {m.name: m for m in declared_metrics(dirs)}
+    if metrics:
+        missing = [m for m in metrics if m not in columns]
+        if missing:
+            raise ConfigError(f"--metric {missing[0]}: the runs' evaluations (eval.csv) have no such column; valid: "
+                              f"{', '.join(sorted(columns)) or 'none (no eval.csv)'}")
+        names = list(dict.fromkeys(metrics))
+    else:
+        names = ["return_mean"] + [m for m in ("success_rate",) if m in declared and m in columns]
+    panels = []
+    for name in names:
+        m = declared.get(name)
+        if name == "return_mean":
+            panels.append((name, "eval return (deterministic policy)", 1.0))
+        elif m is not None:
+            panels.append((name, f"eval {metric_text(m)}" + (" (%)" if m.percent else ""), 100.0 if m.percent else 1.0))
+        else:
+            panels.append((name, f"eval {name.replace('_', ' ')}", 1.0))
+    return panels
+
+
 def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, list] | None = None,
-              labels=None) -> Path:
-    """One curve per group of seeds, eval return against env steps (left) and wall-clock time (right).
+              labels=None, metrics=None) -> Path:
+    """One curve per group of seeds, eval return against env steps (left) and wall-clock time (right); below it,
+    a goal task's success rate (or, with ``metrics``, a row per eval.csv column asked for instead).
 
     ``groups`` (label -> run dirs) overrides the grouping by config (group_runs); ``labels`` renames the
     groups, one per group in order. Without a ``title`` the figure is titled with the env and learner every
@@ -190,24 +219,32 @@ def plot_runs(run_dirs, out: Path, title: str | None = None, groups: dict[str, l
     import matplotlib.pyplot as plt
 
     groups = {k: [Path(d) for d in v] for k, v in groups.items()} if groups else group_runs(run_dirs)
+    panels = eval_panels([d for ds in groups.values() for d in ds], metrics)
     if title is None:
         title = _title(groups)
     if labels is not None:
         groups = relabel(groups, labels)
     text, ncols, legend_lines = _legend_rows(groups, 12)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2 + 0.17 * legend_lines), layout="constrained")
+    fig, grid = plt.subplots(len(panels), 2, figsize=(12, 4.2 * len(panels) + 0.17 * legend_lines),
+                             layout="constrained", squeeze=False)
+    axes = grid[0]
     handles = []
     for label, dirs in groups.items():
-        for ax, x, xlabel in ((axes[0], "step", "env steps"), (axes[1], "time", "wall-clock time (s)")):
-            gx, mean, std = curves(dirs, x)
-            line, = ax.plot(gx, mean)
-            band = ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("eval return (deterministic policy)")
-            ax.grid(alpha=0.3)
-        handles.append((band, line))  # the legend's key shows the band behind the line
+        keys = []
+        for row, (y, ylabel, scale) in zip(grid, panels):
+            for ax, x, xlabel in ((row[0], "step", "env steps"), (row[1], "time", "wall-clock time (s)")):
+                gx, mean, std = curves(dirs, x, y)
+                mean, std = mean * scale, std * scale
+                line, = ax.plot(gx, mean, color=f"C{len(handles)}")
+                band = ax.fill_between(gx, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+                ax.set_xlabel(xlabel)
+                ax.set_ylabel(ylabel)
+                ax.grid(alpha=0.3)
+                keys.append((band, line))
+        handles.append(keys[0])  # the legend's key shows the band behind the line
     resumed = [d for ds in groups.values() for d in ds]
-    mark_resumes(axes[0], resumed)
+    for row in grid:
+        mark_resumes(row[0], resumed)
     if snapshot_resumes(resumed):
         axes[0].legend(loc="lower right", fontsize=8)
     _legend_below(fig, handles, list(text.values()), ncols, _band(groups))
@@ -249,7 +286,7 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     # One colour per learner in every panel, also where a learner has no such curve.
     colors = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"] * len(groups)))
     for ax, (file, y, name) in zip(axes.flat, panels):
-        lows = []
+        lows, highs = [], []
         for label, ds in groups.items():
             gx, mean, std = curves(ds, "step", y, file)
             if not len(gx):
@@ -257,13 +294,13 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
             ax.plot(gx, mean, label=label, color=colors[label])
             ax.fill_between(gx, mean - std, mean + std, color=colors[label], alpha=0.2)
             lows.append(float((mean - std).min()))
+            highs.append(float((mean + std).max()))
         mark_resumes(ax, [d for ds in groups.values() for d in ds])
         ax.set_title(name, fontsize=10)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
         if y.startswith("loss_") and lows:
-            # Losses span decades; actor and temperature losses can be negative.
-            ax.set_yscale("log") if min(lows) > 0 else ax.set_yscale("symlog", linthresh=1.0)
+            loss_scale(ax, min(lows), max(highs))
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     from matplotlib.lines import Line2D
@@ -272,6 +309,27 @@ def plot_training(groups: dict[str, list], out: Path, title: str | None = None) 
     keys = [(Patch(color=colors[g], alpha=0.2), Line2D([], [], color=colors[g])) for g in groups]
     _legend_below(fig, keys, list(text.values()), ncols, _band(groups))
     return save_figure(fig, out, title)
+
+
+def loss_scale(ax, low: float, high: float) -> None:
+    """A loss panel's y axis, with readable tick labels whatever its range: logarithmic where the values (all
+    positive) span two decades or more, symmetric-log where they cross zero and reach 100 or more in size (actor
+    and temperature losses can be negative), else linear; decades labelled as plain numbers (0.01, 100), not
+    1.2x10^0."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, SymmetricalLogLocator
+
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    if low > 0 and high / low >= 100:
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(LogLocator(base=10))
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    elif low < 0 < high and max(-low, high) >= 100:
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.yaxis.set_major_locator(SymmetricalLogLocator(base=10, linthresh=1.0))
+        ax.yaxis.set_major_formatter(plain)
+        ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+    # else: matplotlib's linear ticks, which label any range
 
 
 def episode_reward_terms(actor, env_cfg, seed: int = 0) -> tuple[dict[str, np.ndarray], float]:

@@ -577,8 +577,12 @@ def _runs_section(src: Source) -> list:
             diff = "the reference (its config is below)"
         else:
             mine = _settings(cfg)
+            # A key of the reference's learner that this run's learner has not (SAC's alpha beside TD3) is no
+            # setting of this run: only the keys it has, and other sections' keys it leaves unset, differ.
+            other_learner = mine.get("algo.name") != ref.get("algo.name")
             diff = ", ".join([f"`{k}={v}`" for k, v in mine.items() if ref.get(k) != v]
-                             + [f"`{k}` unset" for k in ref if k not in mine]) or "—"
+                             + [f"`{k}` unset" for k in ref if k not in mine
+                                and not (other_learner and k.startswith("algo."))]) or "—"
         seed = cfg["run"].get("seed", run.name) if cfg and isinstance(cfg.get("run"), dict) else run.name
         steps, final = _final(run)
         lines.append("| " + " | ".join(_cell(str(c)) for c in (run.parent.relative_to(src.root).as_posix(), seed,
