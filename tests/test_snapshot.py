@@ -35,6 +35,14 @@ def test_snapshot_round_trip_in_a_fresh_process(tmp_path, capsys):
     state = torch.load(out, weights_only=True)
     assert state["buffer"] is None and state["step"] == 400 and state["snapshot"]["kind"] == "softac-snapshot"
     assert torch.load(run / "checkpoint.pt", weights_only=True)["buffer"] is not None  # the replay stays behind
+    # The target critics stay behind too, and come back as copies of the critics.
+    assert "critic_target" not in state["algo"] and state["snapshot"]["targets_from_online"] == ["critic_target"]
+    from softac.train.snapshot import load_snapshot
+
+    loaded = load_snapshot(out)
+    for k, v in loaded["algo"]["critic"].items():
+        assert torch.equal(loaded["algo"]["critic_target"][k], v)
+    assert loaded["logs"]["csv"]["train.csv"] == (run / "train.csv").read_text()
     # Not over an existing file without --force; the file is untouched.
     before = out.read_bytes()
     assert main(["snapshot", str(run), "--out", str(out)]) == 2

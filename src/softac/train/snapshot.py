@@ -4,18 +4,20 @@ A 2M-step run whose machine is gone (a reclaimed spot instance, a laptop swapped
 anywhere from its snapshot: ``softac snapshot RUN --out FILE`` writes one, ``softac train --resume FILE --run-dir
 NEW`` continues it in a new directory. It is not the uninterrupted run: the replay is not in the file (a Hardcore
 replay is 0.2 GB), so the resumed run first refills ``learning_starts`` transitions with the current policy, as
-``--resume`` of a run saved without its replay does. The resumed run's ``config.yaml`` lists in
+``--resume`` of a run saved without its replay does, and its target networks restart as copies of the online
+ones (left out of the file, a fifth of a TQC learner's state). The resumed run's ``config.yaml`` lists in
 ``run.resumed_from_snapshot`` the step of every such resumption, its ``train.csv`` rows carry the latest in the
 ``resumed_from_snapshot`` column, and ``softac plot`` marks it on the curves.
 
 The file is a softac checkpoint (``softac eval FILE`` and ``softac export`` read it as one) with two more entries:
 ``snapshot`` (its format, the run and step it was taken from) and ``logs`` (train.csv, eval.csv and episodes.csv
-up to the checkpoint's step, and best.pt's policy).
+up to the checkpoint's step, gzipped, and best.pt's policy).
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
 import os
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,6 +27,7 @@ from softac.train.checkpoint import (BEST, CHECKPOINT, POLICY_KEYS, RESUME_KEYS,
                                      save_checkpoint)
 
 SNAPSHOT_FORMAT = 1
+TARGET = "_target"  # a learner's target net is saved as "<net>_target" beside "<net>"
 KIND = "softac-snapshot"
 LOGS = ("train.csv", "eval.csv", "episodes.csv")
 
@@ -73,9 +76,17 @@ def snapshot_state(run_dir: str | Path) -> dict:
             best = None  # the resumed run writes a new one at its next evaluation that beats its best
     state.pop("format", None)
     state["buffer"] = None
+    # Target networks are left out and restart as copies of their online nets: a fifth of a TQC learner's state,
+    # for a Polyak average that follows them again within ~1/tau updates, in a run that refills its replay anyway.
+    algo = state["algo"] = dict(state["algo"])
+    targets = [k for k in algo if k.endswith(TARGET) and k[:-len(TARGET)] in algo]
+    for k in targets:
+        del algo[k]
     state["snapshot"] = {"format": SNAPSHOT_FORMAT, "kind": KIND, "run": run_dir.resolve().name, "step": step,
-                         "written": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
-    state["logs"] = {"csv": {name: text for name in LOGS
+                         "written": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                         "targets_from_online": targets}
+    # The logs gzipped: a 2M-step run's episodes.csv is ~1 MB of text.
+    state["logs"] = {"csv": {name: gzip.compress(text.encode(), mtime=0) for name in LOGS
                              if (text := rows_up_to(run_dir / name, step)) is not None},
                      "best": best}
     return state
@@ -137,9 +148,15 @@ def load_snapshot(path: str | Path, device: str = "cpu") -> dict:
         raise CheckpointError(f"{path} is a snapshot of format {meta.get('format')!r}; this softac reads format "
                               f"{SNAPSHOT_FORMAT}")
     logs = state.get("logs")
-    if not isinstance(logs, dict) or not isinstance(logs.get("csv"), dict) or \
-            not all(isinstance(v, str) for v in logs["csv"].values()):
-        raise CheckpointError(f"{path} is a damaged snapshot (its logs are missing or not text)")
+    try:
+        logs["csv"] = {name: gzip.decompress(data).decode() for name, data in logs["csv"].items()}
+    except (TypeError, KeyError, AttributeError, OSError, EOFError, UnicodeDecodeError, gzip.BadGzipFile):
+        raise CheckpointError(f"{path} is a damaged snapshot (its logs are missing or do not read)") from None
+    algo = state["algo"]
+    for k in meta.get("targets_from_online", []):
+        if not isinstance(algo, dict) or k[:-len(TARGET)] not in algo:
+            raise CheckpointError(f"{path} is a damaged snapshot (it has no {k[:-len(TARGET)]} for {k})")
+        algo[k] = {name: t.clone() for name, t in algo[k[:-len(TARGET)]].items()}
     if meta.get("step") != state["step"]:
         raise CheckpointError(f"{path} is a damaged snapshot (taken at step {meta.get('step')!r}, holding step "
                               f"{state['step']})")
