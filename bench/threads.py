@@ -4,6 +4,7 @@
     .venv/bin/python bench/threads.py --busy 2 --spin         # also 2 threads with libgomp's default wait (spinning)
     .venv/bin/python bench/threads.py --set algo.hidden_sizes=[1024,1024] --steps 600
     .venv/bin/python bench/threads.py --demo --busy 0,2       # `make demo`'s training command, whole, timed
+    .venv/bin/python bench/threads.py --updates 256,512,1024  # the update alone, 1 and 2 threads, by its size
 
 Each run is a fresh ``softac train PRESET`` process (``--warmup`` random steps, then ``--steps`` steps with updates,
 no evaluation until the end); its env steps/s are read from train.csv over the steps with updates, less the first
@@ -103,6 +104,44 @@ def one_run(args, tmp: Path, label: str, threads: str | None, env_extra: dict) -
     return (end - start) / (at[end] - at[start]), used
 
 
+def updates(widths: list[int], rounds: int, n: int) -> None:
+    """SAC's update alone (BipedalWalker's sizes: 24 observations, 4 actions, batch 256) at each width, on 1 and 2
+    threads in turn, ``rounds`` bursts of ``n`` updates each: alternating bursts keep a load that comes and goes
+    from favouring one count. Prints ms per update (the median burst) and 2 threads' speed-up, beside the update's
+    size as ``run.threads: auto`` counts it."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    from types import SimpleNamespace
+
+    from softac.algos.sac import SAC
+    from softac.config import SACConfig
+    from softac.threads import MACS_PER_EXTRA_THREAD, update_macs
+
+    space = gym.spaces.Dict({"state": gym.spaces.Box(-1, 1, (24,), np.float32)})
+    b = 256
+    batch = SimpleNamespace(obs={"state": torch.randn(b, 24)}, next_obs={"state": torch.randn(b, 24)},
+                            action=torch.rand(b, 4) * 2 - 1, reward=torch.randn(b), discount=torch.full((b,), .99))
+    print(f"| hidden | MAC/update (auto's size; one more thread per {MACS_PER_EXTRA_THREAD:.0e}) | 1 thread, ms | "
+          f"2 threads, ms | 2 / 1 speed |\n|---|---|---|---|---|")
+    for w in widths:
+        cfg = SACConfig(hidden_sizes=(w, w), batch_size=b)
+        agent = SAC(cfg, space, 4)
+        times = {1: [], 2: []}
+        for r in range(rounds):
+            for t in ((1, 2) if r % 2 == 0 else (2, 1)):
+                torch.set_num_threads(t)
+                for _ in range(max(n // 5, 2)):
+                    agent.update(batch)
+                start = time.perf_counter()
+                for _ in range(n):
+                    agent.update(batch)
+                times[t].append((time.perf_counter() - start) / n * 1e3)
+        one, two = (sorted(times[t])[rounds // 2] for t in (1, 2))
+        print(f"| {w}x{w} | {update_macs(agent, cfg, space):.1e} | {one:.2f} | {two:.2f} | {one / two:.2f}x |",
+              flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--preset", default="pendulum")
@@ -116,8 +155,16 @@ def main(argv=None) -> int:
     p.add_argument("--demo", action="store_true", help="time the preset's whole training command (as `make demo`) "
                    "with its default threads instead")
     p.add_argument("--set", action="append", default=[], help="an override for every run, e.g. algo.hidden_sizes=[1024,1024]")
+    p.add_argument("--updates", default="", help="instead: the SAC update alone on 1 and 2 threads at these hidden "
+                   "widths, comma-separated (e.g. 256,1024)")
+    p.add_argument("--rounds", type=int, default=6, help="--updates: alternating bursts per thread count")
     args = p.parse_args(argv)
     from softac.threads import busy_cores, usable_cores
+
+    if args.updates:
+        print(f"{cpu_model()}, {usable_cores()} cores, commit {commit()}, cores busy now: {busy_cores(window_s=0.5)[0]:.1f}")
+        updates([int(w) for w in args.updates.split(",")], args.rounds, args.steps // 20)
+        return 0
 
     settings = [(None, "default", {})] if args.demo else [(t, t, {}) for t in args.threads.split(",")]
     if args.spin and not args.demo:

@@ -129,3 +129,16 @@ def test_waiting_openmp_threads_sleep_unless_the_user_said_otherwise(monkeypatch
     monkeypatch.setenv("GOMP_SPINCOUNT", "10000")  # libgomp's own spin count wins over the policy: left alone
     T.passive_openmp_waits()
     assert "OMP_WAIT_POLICY" not in T.os.environ
+
+
+def test_a_sweeps_parallel_workers_share_the_cores_and_a_number_is_kept(monkeypatch):
+    from types import SimpleNamespace
+
+    from softac.sweep import trial_threads
+
+    monkeypatch.setattr(T, "usable_cores", lambda: 4)
+    sweep = lambda threads: SimpleNamespace(base_cfg=from_dict({"run": {"threads": threads}}))
+    assert trial_threads(sweep("auto"), 1) is None  # one process: each trial's run resolves auto itself
+    assert trial_threads(sweep("auto"), 2) == 2  # workers that start together would find each other's cores idle
+    assert trial_threads(sweep(0), 3) == 1
+    assert trial_threads(sweep(3), 2) == 3

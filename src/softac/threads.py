@@ -17,15 +17,15 @@ images, or a 1024-wide one, uses the cores that are free.
 iowait, niced processes and stolen time included), not from ``os.getloadavg()``: the load average is a one-minute
 exponential mean, so a run started just after others started (several seeds launched together, or a bench that
 starts its busy processes a second before) would still read an idle machine, and one started just after others
-ended a busy one. Where ``/proc/stat`` cannot be read (not Linux) the one-minute load average stands in. The load
+ended would read a busy one. Where ``/proc/stat`` cannot be read (not Linux) the one-minute load average stands in. The load
 is only sampled when the update could use a second thread, so a small run starts without the wait and resolves to
 1 whatever the load.
 
 Waiting threads: torch's OpenMP pool (libgomp in the PyPI wheels, which MKL's threads share) by default spins
 for a while after each parallel region before it sleeps. On a machine whose cores are taken, those spins are
 stolen from the other processes, and from the run's own other thread. :func:`passive_openmp_waits` sets
-``OMP_WAIT_POLICY=PASSIVE`` (spin count 0: libgomp's threads sleep at once; Intel's libiomp reads the same
-standard variable) unless the user set it. The runtime reads it once, when torch loads it, so ``softac``'s
+``OMP_WAIT_POLICY=PASSIVE`` (spin count 0: libgomp's threads sleep at once; LLVM's and Intel's libomp / libiomp,
+which ``KMP_BLOCKTIME`` also tunes, read the same standard variable) unless the user set it. The runtime reads it once, when torch loads it, so ``softac``'s
 package ``__init__`` calls it before anything imports torch: every ``softac`` command and ``import softac``
 before ``import torch`` get it.
 """
