@@ -47,7 +47,7 @@ def presets_text() -> str:
     return _printed(["presets"])
 
 
-KEY_LINE = re.compile(r"^  (?P<key>\S+) = (?P<default>.*)  \((?P<type>[^()]*(?:\([^()]*\)[^()]*)*)\)$")
+KEY_LINE = re.compile(r"^  (?P<key>\S+) = (?P<default>.*?)  \((?P<type>.*)\)$")
 
 
 def parse_keys(text: str) -> list[dict]:

@@ -342,13 +342,15 @@ def test_other_learners_learn_and_predict(tmp_path, cls, settings, steps):
     agent.close()
 
 
-# --------------------------------------------------------------------------- the README's example
-def test_readme_python_api_example_runs(tmp_path, monkeypatch):
-    text = (ROOT / "README.md").read_text()
-    section = text.split("## Python API", 1)[1]
+# --------------------------------------------------------------------------- the README's and the docs' examples
+@pytest.mark.parametrize("page,heading", [("README.md", "## Python API"),
+                                          ("docs/python-api.md", "## The agent object")])
+def test_readme_python_api_example_runs(tmp_path, monkeypatch, page, heading):
+    text = (ROOT / page).read_text()
+    section = text.split(heading, 1)[1]
     code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
     monkeypatch.chdir(tmp_path)
-    exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+    exec(compile(code, page, "exec"), {"__name__": "readme"})
     assert list((tmp_path / "runs").iterdir())
 
 

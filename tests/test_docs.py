@@ -84,7 +84,7 @@ def test_the_generated_pages_match_softac_keys_and_presets(site, capsys):
     lines = printed.splitlines()
     found = 0
     for i, line in enumerate(lines):
-        m = re.match(r"^  (\S+) = (.*)  \((.*)\)$", line)
+        m = re.match(r"^  (\S+) = (.*?)  \((.*)\)$", line)
         if not m:
             continue
         found += 1
