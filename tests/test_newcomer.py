@@ -507,3 +507,22 @@ def test_compare_quotes_the_command_as_typed(tmp_path, monkeypatch):
     exp = compare_module.load_experiment("report001-bipedal", ["run.total_steps=5000"], str(tmp_path), [0])
     exp.command = seen["command"]
     assert f"`{seen['command']}` (ran seeds [0]" in compare_module._markdown(exp, [])
+
+
+def test_learn_puts_the_agents_runs_under_a_root_and_says_what_replaces_sb3_callbacks(tmp_path):
+    agent = softac.SAC("Pendulum-v1", tensorboard_log=str(tmp_path / "root"), **TINY)
+    agent.learn(60)
+    assert agent.run_dir.parent == tmp_path / "root" and (agent.run_dir / "tb").is_dir()
+
+    class EvalCallback:  # SB3's, by its shape: BaseCallback.init_callback
+        def init_callback(self, model):
+            pass
+
+    for cb, words in [(EvalCallback(), "EvalCallback is an SB3 callback, which softac's loop does not call; "
+                                       "instead: every run evaluates every run.eval_every"),
+                      (lambda _locals, _globals: True, "is not a softac.Callback; subclass softac.Callback")]:
+        with pytest.raises(ConfigError) as e:
+            agent.learn(10, callback=cb)
+        assert words in str(e.value) and "\n" not in str(e.value)
+    assert agent.num_timesteps == 60
+    agent.close()

@@ -28,7 +28,7 @@ from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, fl
 from softac.envs.make import env_factory, env_spec, import_env_modules
 from softac.envs.spec import EnvSpec
 from softac.policy import actor_encoder, load_learner, run_spec
-from softac.sb3 import SB3_POLICIES, constructor_settings, learn_settings
+from softac.sb3 import SB3_POLICIES, check_callbacks, constructor_settings, learn_settings
 from softac.train.checkpoint import FORMAT, find_checkpoint, save_checkpoint
 from softac.train.evaluate import evaluate
 from softac.train.loop import EVAL_SEED_OFFSET, Results, TrainingSession, run_dir_for, with_env_id
@@ -228,6 +228,7 @@ class Agent:
             if callbacks is not None:
                 raise ConfigError("learn: give callbacks or callback, not both")
             callbacks = callback
+        check_callbacks(callbacks)
         n = self.config.run.total_steps if total_steps is None else total_steps
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ConfigError(f"learn: total_steps must be a whole number of env steps >= 1, got {n!r}")

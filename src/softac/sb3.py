@@ -261,3 +261,31 @@ def learn_settings(learner: str, log_interval, tb_log_name, reset_num_timesteps,
         raise ConfigError(f"learn: reset_num_timesteps=True: this agent has trained {steps_so_far} steps and a "
                           f"later learn goes on with the same run and step count (SB3's reset_num_timesteps=False); "
                           f"for a fresh run make a new agent")
+
+
+# SB3's callbacks and the softac setting or class that does their work.
+CALLBACKS = {"EvalCallback": "every run evaluates every run.eval_every env steps over run.eval_episodes episodes "
+                             "and keeps the best policy in RUN/best.pt: run={'eval_every': N, 'eval_episodes': M}",
+             "CheckpointCallback": "every run writes RUN/checkpoint.pt every run.checkpoint_every env steps: "
+                                   "run={'checkpoint_every': N}",
+             "StopTrainingOnRewardThreshold": "softac.StopTrainingOnRewardThreshold(threshold)",
+             "ProgressBarCallback": "progress_bar=True",
+             "CallbackList": "a list of softac.Callback"}
+
+
+def check_callbacks(callbacks) -> None:
+    """An SB3 callback (or SB3's plain ``f(locals, globals)``) handed to ``learn`` is refused in one line naming
+    what does its work in softac; softac's callbacks subclass :class:`softac.callbacks.Callback`."""
+    from softac.callbacks import Callback
+
+    for cb in callbacks if isinstance(callbacks, (list, tuple)) else [callbacks]:
+        if cb is None or isinstance(cb, Callback):
+            continue
+        name = type(cb).__name__
+        if hasattr(cb, "init_callback") or name in CALLBACKS:
+            instead = CALLBACKS.get(name, "a softac.Callback subclass with on_step(trainer) and the other events")
+            raise ConfigError(f"learn: {name} is an SB3 callback, which softac's loop does not call; instead: "
+                              f"{instead}")
+        raise ConfigError(f"learn: callback {cb!r} is not a softac.Callback; subclass softac.Callback and override "
+                          f"its events (on_step(trainer), on_eval(trainer, results), ...), or wrap a function in "
+                          f"softac.EveryNSteps(n, fn)")
