@@ -529,7 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
     _imports_option(pl)
     pl.set_defaults(fn=cmd_plot)
 
-    cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table and one PNG")
+    cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table (mean ± "
+                        "std, IQM and mean with 95 %% bootstrap intervals, P(one learner beats another)) and PNG figures")
     cp.add_argument("experiment", help="experiment YAML with a 'compare:' section, e.g. experiments/report001-bipedal.yaml")
     cp.add_argument("overrides", nargs="*", help="key=value applied to every run, e.g. run.total_steps=50000")
     cp.add_argument("--jobs", type=int, help="runs at a time, each on one thread (default: the number of cores)")
