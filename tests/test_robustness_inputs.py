@@ -75,16 +75,41 @@ def runs(tmp_path_factory):
     (["algo.log_std_min=5", "algo.log_std_max=-5"],
      "algo.log_std_min = 5.0 is not below algo.log_std_max = -5.0; valid: min < max"),
     (["algo.log_std_min=3"], "algo.log_std_min = 3.0 is not below algo.log_std_max = 2.0"),  # the default max
-    (["algo.hidden_sizes=[0]"], "algo.hidden_sizes[0]: 0 is out of range; valid: [1, inf)"),
-    (["algo.hidden_sizes=[64, -1]"], "algo.hidden_sizes[1]: -1 is out of range; valid: [1, inf)"),
+    (["algo.hidden_sizes=[0]"], "algo.hidden_sizes[0]: 0 is out of range; valid: [1, 1000000]"),
+    (["algo.hidden_sizes=[64, -1]"], "algo.hidden_sizes[1]: -1 is out of range; valid: [1, 1000000]"),
     (["algo.cnn_channels=[32, 64]"], "algo.cnn_channels: [32, 64] is not valid; expected 3 widths"),
     (["run.seed=-1"], "run.seed: -1 is out of range; valid: [0, inf)"),
     # Pendulum's replay: s and s' of 3 float32, a of 1, r and terminated: 36 bytes x 1e12 = 33,527.6 GiB.
     (["buffer.capacity=1e12"], "buffer.capacity: 1,000,000,000,000 transitions need 33,527.6 GiB of replay memory"),
+    # Numbers too large for any machine, and work that would never end: each key's range, as `softac keys` says.
+    (["algo.batch_size=1e40"], "algo.batch_size: 10000000000000000303786028427003666890752 is out of range; "
+                               "valid: [1, 100000000]"),
+    (["algo.n_critics=1e30"], "algo.n_critics: 1000000000000000019884624838656 is out of range; valid: [1, 100]"),
+    (["algo.hidden_sizes=[1e30]"], "algo.hidden_sizes[0]: 1000000000000000019884624838656 is out of range"),
+    (["algo.hidden_sizes=[1e8]"], "algo.hidden_sizes[0]: 100000000 is out of range; valid: [1, 1000000]"),
+    (["algo.batch_size=1e11"], "algo.batch_size: 100000000000 is out of range"),
+    (["env.n_envs=100000"], "env.n_envs: 100000 is out of range; valid: [1, 1024]"),
+    (["run.threads=1e30"], "run.threads: 1000000000000000019884624838656 is out of range; valid: [0, 4096]"),
+    (["env.max_episode_steps=1e30"], "env.max_episode_steps: 1000000000000000019884624838656 is out of range"),
+    (["buffer.her_k=1e30"], "buffer.her_k: 1000000000000000019884624838656 is out of range; valid: [1, 100]"),
+    (["run.eval_episodes=1e9"], "run.eval_episodes: 1000000000 is out of range; valid: [1, 100000]"),
+    (["algo.critic_keys=[]"], "algo.critic_keys: [] names no observation leaf for the critics to read"),
+    (["algo.actor_keys=[]"], "algo.actor_keys: [] names no observation leaf for the actor to read"),
+    (["run.name=../../x"], "run.name='../../x' is not one folder name"),
+    (["run.name=."], "run.name='.' is not one folder name"),
 ], ids=lambda v: v[0] if isinstance(v, list) else None)
 def test_bad_setting_is_one_line_and_creates_no_run(overrides, message, tmp_path, capsys):
     err = refused(capsys, "train", "pendulum", *overrides, "run.total_steps=1", "--run-dir", tmp_path / "run")
     assert message in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_endless_run_length_and_a_key_given_twice_are_one_line(tmp_path, capsys):
+    err = refused(capsys, "train", "pendulum", "run.total_steps=1e30", "--run-dir", tmp_path / "run")
+    assert "run.total_steps: 1000000000000000019884624838656 is out of range; valid: [1, 10000000000]" in err
+    err = refused(capsys, "train", "pendulum", "run.seed=1", "run.total_steps=5", "run.seed=2",
+                  "--run-dir", tmp_path / "run")
+    assert "run.seed is given twice on the command line (run.seed=1, then run.seed=2); give it once" in err
     assert not (tmp_path / "run").exists()
 
 
@@ -134,9 +159,12 @@ def test_yaml_path_that_is_a_directory_is_one_line(command, tmp_path, capsys):
 
 # --------------------------------------------------------------------------- command-line arguments
 @pytest.mark.parametrize("argv, message", [
-    (["eval", "{run}", "--episodes", "0"], "argument --episodes: 0 is out of range; valid: a whole number >= 1"),
-    (["eval", "{run}", "--episodes", "-1"], "argument --episodes: -1 is out of range; valid: a whole number >= 1"),
-    (["eval", "{run}", "--episodes", "two"], "argument --episodes: expected a whole number >= 1, got 'two'"),
+    (["eval", "{run}", "--episodes", "0"], "argument --episodes: 0 is out of range; valid: a whole number from 1 "
+                                           "to 1,000,000"),
+    (["eval", "{run}", "--episodes", "-1"], "argument --episodes: -1 is out of range; valid: a whole number from 1"),
+    (["eval", "{run}", "--episodes", "two"], "argument --episodes: expected a whole number from 1 to 1,000,000, "
+                                             "got 'two'"),
+    (["eval", "{run}", "--episodes", str(10**20)], f"argument --episodes: {10**20} is out of range"),
     (["eval", "{run}", "--seed", "-1"], "argument --seed: -1 is out of range; valid: a whole number >= 0"),
     (["video", "{run}", "--fps", "0"], "argument --fps: 0 is out of range; valid: a whole number >= 1"),
     (["video", "{run}", "--episodes", "0"], "argument --episodes: 0 is out of range"),
@@ -289,6 +317,42 @@ def test_finite_weights_whose_actions_overflow_are_refused_too(command, message,
     before = sorted((runs / "overflow").iterdir())
     assert message in refused(capsys, command, runs / "overflow", *(["--episodes", "1"] if command == "eval" else []))
     assert sorted((runs / "overflow").iterdir()) == before  # no actor.onnx, no temporary file
+
+
+# --------------------------------------------------------------------------- the memory checks
+@pytest.mark.parametrize("overrides", [["algo.hidden_sizes=[100000, 100000]"], ["algo.batch_size=50000000"],
+                                       ["algo.n_critics=100", "algo.hidden_sizes=[20000, 20000]"]],
+                         ids=["wide", "batch", "critics"])
+def test_networks_too_large_for_the_machine_are_refused_before_they_are_built(overrides, tmp_path, capsys,
+                                                                            monkeypatch):
+    from softac.algos import memory
+
+    monkeypatch.setattr(memory, "memory_bytes", lambda device: 16 * 2**30)  # a 16 GiB machine
+    err = refused(capsys, "train", "pendulum", *overrides, "run.total_steps=1", "--run-dir", tmp_path / "run")
+    assert "need at least" in err and "and this machine has 16.0 GiB; give smaller algo.hidden_sizes" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_network_memory_check_never_refuses_what_fits():
+    """The bound counts what a built learner holds at least: the parameters of its actor and critics."""
+    from softac.algos import make_algo
+    from softac.algos.memory import learner_bytes
+
+    cfg = load_config("pendulum", ["algo.hidden_sizes=[300, 200]", "algo.n_critics=3"])
+    space = gym.spaces.Dict({"obs": gym.spaces.Box(-1, 1, (3,), np.float32)})
+    algo = make_algo(cfg.algo, space, 1)
+    params = sum(p.numel() for net in (algo.actor, algo.critic, algo.critic_target) for p in net.parameters())
+    assert params * 4 <= learner_bytes(cfg.algo, space, 1) <= 4 * params * 4 + 256 * 500 * 4 * 4 * 4
+
+
+def test_more_env_processes_than_the_machine_runs_is_one_line(monkeypatch):
+    from softac.envs import make
+
+    monkeypatch.setattr("softac.buffers.replay.memory_bytes", lambda device: 2 * 2**30)
+    with pytest.raises(ConfigError, match=r"env.n_envs: 1,000 env processes are more than this machine can run "
+                                          r"\(64 MiB each in 2.0 GiB of memory\); valid here: at most 32"):
+        make.check_env_processes(1000)
+    make.check_env_processes(32)
 
 
 # --------------------------------------------------------------------------- the replay's memory check

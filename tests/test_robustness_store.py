@@ -113,11 +113,11 @@ def test_force_removes_only_what_softac_wrote_and_needs_the_runs_identity(tmp_pa
     assert code == 2
     one_line(err, f"--force: {run} holds images/, notes.txt, which softac did not write there")
     assert files(run) == kept
-    # run.name=. names the out_dir itself, which holds a run (a folder softac did not write directly there).
+    # The out_dir itself as the run directory (run.name=. before names were checked): it holds a run.
     (run / "images").rmdir()
     (run / "notes.txt").unlink()
     (out / MARKER).write_text((run / MARKER).read_text())  # even a copied identity file does not make it a run
-    code, err = train("run.total_steps=300", f"run.out_dir={out}", "run.name=.", "--force", capsys=capsys)
+    code, err = train("run.total_steps=300", "--run-dir", out, "--force", capsys=capsys)
     assert code == 2 and "holds .softac-run" not in err
     one_line(err, f"holds a/, which softac did not write there")
     assert load_checkpoint(run)["step"] == 300

@@ -241,7 +241,9 @@ def cmd_keys(args) -> None:
         docs, hints = C.field_docs(cls), typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            print(f"  {prefix}.{f.name} = {default!r}  ({C._describe(hints[f.name])})\n      {docs.get(f.name, '')}")
+            valid = C.range_text(f.metadata)
+            print(f"  {prefix}.{f.name} = {default!r}  ({C._describe(hints[f.name])}{f'; valid: {valid}' if valid else ''})"
+                  f"\n      {docs.get(f.name, '')}")
 
 
 def cmd_export(args) -> None:
@@ -421,16 +423,18 @@ def cmd_report(args) -> None:
     print(f"wrote {out['html']} and {out['md']}")
 
 
-def at_least(lo: int):
-    """An argparse ``type``: a whole number >= ``lo``. Anything else is argparse's one error line (after the usage),
-    naming the option, before any work starts."""
+def at_least(lo: int, hi: int | None = None):
+    """An argparse ``type``: a whole number >= ``lo`` (and <= ``hi``, where work grows with it). Anything else is
+    argparse's one error line (after the usage), naming the option, before any work starts."""
+    valid = f"a whole number >= {lo}" if hi is None else f"a whole number from {lo} to {hi:,}"
+
     def whole_number(text: str) -> int:
         try:
             n = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {lo}, got {text!r}") from None
-        if n < lo:
-            raise argparse.ArgumentTypeError(f"{n} is out of range; valid: a whole number >= {lo}")
+            raise argparse.ArgumentTypeError(f"expected {valid}, got {text!r}") from None
+        if n < lo or (hi is not None and n > hi):
+            raise argparse.ArgumentTypeError(f"{n} is out of range; valid: {valid}")
         return n
     return whole_number
 
@@ -447,6 +451,7 @@ def fraction(text: str) -> float:
 
 
 COUNT = at_least(1)  # episodes, frames, frames per second, CPUs
+EPISODES = at_least(1, 1_000_000)  # episodes to run: a test must end
 SEED = at_least(0)   # numpy's rule: a seed is a non-negative integer
 
 
@@ -495,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluate a run's policy: mean ± std, min, max return and success rate")
     e.add_argument("run", help="run directory or checkpoint file")
     e.add_argument("overrides", nargs="*", help=ENV_OVERRIDES_HELP)
-    e.add_argument("--episodes", type=COUNT, default=100)
+    e.add_argument("--episodes", type=EPISODES, default=100)
     e.add_argument("--seed", type=SEED, default=C.TEST_SEED, help="first episode seed (the default's episodes never "
                    "share a seed with the evaluations during training, which pick best.pt)")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
@@ -507,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("run", help="run directory or checkpoint file")
     v.add_argument("overrides", nargs="*", help=ENV_OVERRIDES_HELP)
     v.add_argument("--out", help="output file, .mp4 or .gif (default RUN/video.mp4)")
-    v.add_argument("--episodes", type=COUNT, default=1)
+    v.add_argument("--episodes", type=EPISODES, default=1)
     v.add_argument("--seed", type=SEED, default=0)
     v.add_argument("--fps", type=COUNT, default=50)
     _best_option(v, "RUN/video-best.mp4")
@@ -692,6 +697,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def given_once(overrides: list[str]) -> None:
+    """Refuse a key the command line gives twice (`run.seed=1 ... run.seed=2`): which one was meant is a guess."""
+    first: dict[str, str] = {}
+    for text in overrides:
+        key = text.split("=", 1)[0].strip()
+        if key in first:
+            raise C.ConfigError(f"{key} is given twice on the command line ({first[key]}, then {text}); give it once")
+        first[key] = text
+
+
 def _version() -> str:
     """The installed distribution's version (the package's own where it is run from a checkout)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -735,6 +750,7 @@ PATH_ERRORS = {getattr(errno, name) for name in ("EACCES", "EPERM", "EROFS", "EN
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        given_once(getattr(args, "overrides", None) or [])
         args.fn(args)
         sys.stdout.flush()  # a closed pipe shows here, not at exit where nothing can catch it
     except BrokenPipeError:

@@ -198,10 +198,11 @@ class EnvConfig:
     wrappers: tuple[str, ...] = ()
     """The user's own wrappers, ``module:Name`` each (a ``gymnasium.Wrapper`` class or a function env -> env), applied
     in order around the task before softac's own (actions to [-1, 1], dict leaves), so they see the env's own spaces."""
-    max_episode_steps: Optional[int] = bounded(None, 1)
-    """Time limit in env steps; null keeps the env's own limit."""
-    n_envs: int = bounded(1, 1)
-    """Envs stepped in parallel by the collector (async processes when > 1)."""
+    max_episode_steps: Optional[int] = bounded(None, 1, 10_000_000)
+    """Time limit in env steps; null keeps the env's own limit (at most 10 million: an episode must end)."""
+    n_envs: int = bounded(1, 1, 1024)
+    """Envs stepped in parallel by the collector (async processes when > 1; at most as many as the machine's
+    memory holds, which a run checks as it starts)."""
     step_beside_update: bool = False
     """Off-policy learners: step the envs in their own process(es) while the learner's update runs, so
     an env step costs only its round trip (the update then samples the replay without the step in
@@ -248,9 +249,10 @@ class NeuralLearnerConfig(LearnerConfig):
     """The settings of every learner with networks (SAC, TD3, PPO), declared once: one type, range, docstring and
     default each. A learner that needs another default says so with ``own_default``."""
 
-    batch_size: int = bounded(256, 1)
-    """Transitions per gradient step (PPO: per minibatch of the rollout)."""
-    hidden_sizes: tuple[int, ...] = bounded((256, 256), 1)
+    batch_size: int = bounded(256, 1, 100_000_000)
+    """Transitions per gradient step (PPO: per minibatch of the rollout); a run checks that one batch's
+    activations fit the machine's memory before it builds the networks."""
+    hidden_sizes: tuple[int, ...] = bounded((256, 256), 1, 1_000_000)
     """Hidden layer widths of the actor and the critics (PPO: of the policy and the value function; report 002's
     PPO uses 512, 256); an empty list makes them linear."""
     activation: Literal["relu", "tanh", "elu", "gelu", "silu"] = "relu"
@@ -305,7 +307,7 @@ class OffPolicyConfig(NeuralLearnerConfig):
     """Adam learning rate of the actor."""
     lr_critic: float = bounded(3e-4, 0.0, lo_open=True)
     """Adam learning rate of the critics."""
-    n_critics: int = bounded(2, 1)
+    n_critics: int = bounded(2, 1, 100)
     """Critics in the ensemble (report 001 uses 2; TD3's twin critics are 2, DDPG has 1)."""
     aggregation: Literal["min", "mean", "median"] = "min"
     """How the target (and SAC's actor loss) aggregates the critics (report 001 compares the three; TD3's clipped
@@ -443,14 +445,14 @@ class BufferConfig:
     her_strategy: Literal["none", "future", "final", "episode"] = "none"
     """Hindsight experience replay on goal envs: where relabelled goals come from in the transition's episode
     (later steps, the last step, any step); ``none`` replays the original goals only."""
-    her_k: int = bounded(4, 1)
+    her_k: int = bounded(4, 1, 100)
     """HER goals sampled per real goal: a fraction k / (k + 1) of each batch is relabelled."""
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    total_steps: int = bounded(100_000, 1)
-    """Env steps to train for."""
+    total_steps: int = bounded(100_000, 1, 10_000_000_000)
+    """Env steps to train for (at most 10 billion: a run must end)."""
     seed: int = bounded(0, 0)
     """Seeds torch, numpy and the envs (in one place: softac.envs.make.seed_everything). The training envs' episodes
     start from seeds run.seed, run.seed + 1, ...; the evaluations during training from 1,000,000 + run.seed (see
@@ -458,7 +460,7 @@ class RunConfig:
     eval_every: int = bounded(10_000, 1)
     """Evaluate the deterministic policy every N env steps; each evaluation that beats the best so far writes
     RUN/best.pt (the policy alone, with its step and figures; ``softac eval/video/export RUN --best``)."""
-    eval_episodes: int = bounded(10, 1)
+    eval_episodes: int = bounded(10, 1, 100_000)
     """Episodes per evaluation, seeded 1,000,000 + run.seed + k (k < eval_episodes), the same at every evaluation.
     These evaluations pick best.pt, so their seeds stay below 10,000,000, where the seeds of the final test
     (``softac eval``: 10,000,000 + k) begin: run.seed + eval_episodes <= 9,000,000, so the best is never picked on
@@ -470,10 +472,11 @@ class RunConfig:
     out_dir: str = "runs"
     """Parent folder of run directories (runs/<env>__<algo>__<seed>__<time>)."""
     name: Optional[str] = None
-    """Run directory name under out_dir; null makes <env>__<algo>__<seed>__<time>."""
+    """Run directory name under out_dir (one folder name: no '/', not '.' or '..'); null makes
+    <env>__<algo>__<seed>__<time>."""
     device: str = "cpu"
     """Torch device of the networks and the replay buffer."""
-    threads: Union[int, Literal["auto"]] = bounded("auto", 0)
+    threads: Union[int, Literal["auto"]] = bounded("auto", 0, 4096)
     """Torch intra-op threads. ``auto``: chosen when the run starts from the cores this process may use, how busy
     other processes keep them at that moment and the size of the update (softac.threads: a small MLP update gets
     one thread, one over images or 1024 wide the idle cores); the run's header prints the choice and its
@@ -738,13 +741,21 @@ def _build(cls, data: dict, prefix: str):
     return section
 
 
+def range_text(meta) -> str | None:
+    """A ``bounded`` field's range as ``[lo, hi]`` (``(`` where open, inf where unbounded); None for no range."""
+    lo, hi, lo_open, inf_ok = (meta.get(k) for k in ("lo", "hi", "lo_open", "inf_ok"))
+    if lo is None and hi is None:
+        return None
+    return (f"{'(' if lo_open or lo is None else '['}{'-inf' if lo is None else lo}, "
+            f"{'inf' if hi is None else hi}{']' if hi is not None or inf_ok else ')'}")
+
+
 def _check_range(value, key: str, meta) -> None:
     """A number within its field's range (``bounded``); a float also finite (inf only where ``inf_ok``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return
     lo, hi, lo_open, inf_ok = (meta.get(k) for k in ("lo", "hi", "lo_open", "inf_ok"))
-    rng = (f"{'(' if lo_open or lo is None else '['}{'-inf' if lo is None else lo}, "
-           f"{'inf' if hi is None else hi}{']' if hi is not None or inf_ok else ')'}")
+    rng = range_text(meta) or "(-inf, inf)"
     if math.isnan(value) or (math.isinf(value) and not inf_ok):
         valid = rng if (lo, hi) != (None, None) else "a finite number"
         raise ConfigError(f"{key}: {value!r} is not a finite number; valid: {valid}")
@@ -788,9 +799,18 @@ RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
      "{p}learn_alpha is false; set {p}learn_alpha=true or {p}exploration_schedule=constant"),
     (TD3Config, lambda c: c.exploration_end is None or c.exploration_end >= 0,
      "{p}exploration_end={exploration_end} is TD3's exploration noise sigma at the end of the run; valid: >= 0"),
+    (RunConfig, lambda c: c.name is None or (c.name not in ("", ".", "..") and "/" not in c.name
+                                             and "\0" not in c.name),
+     "{p}name={name!r} is not one folder name: the run directory would not be a folder of {p}out_dir; give a name "
+     "without '/' that is not '.' or '..' (or set {p}out_dir, or --run-dir)"),
     (RunConfig, lambda c: c.seed + c.eval_episodes <= TEST_SEED - SELECTION_SEED,
      "{p}seed={seed} with {p}eval_episodes={eval_episodes}: the evaluations' episode seeds (1,000,000 + seed + k) "
      "would reach 10,000,000, where the final test's (softac eval) begin; valid: seed + eval_episodes <= 9,000,000"),
+    (NeuralLearnerConfig, lambda c: c.actor_keys is None or len(c.actor_keys) > 0,
+     "{p}actor_keys: [] names no observation leaf for the actor to read; give at least one leaf, or null for all"),
+    (NeuralLearnerConfig, lambda c: c.critic_keys is None or len(c.critic_keys) > 0,
+     "{p}critic_keys: [] names no observation leaf for the critics to read; give at least one leaf, or null for "
+     "all"),
     (NeuralLearnerConfig, lambda c: len(c.cnn_channels) == 3,
      "{p}cnn_channels: {cnn_channels} is not valid; expected 3 widths, one per convolution (8x8/4, 4x4/2, 3x3/1)"),
 )

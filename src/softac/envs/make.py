@@ -218,6 +218,33 @@ def env_spec(cfg: EnvConfig, factory: EnvFactory | None = None) -> EnvSpec:
         env.close()
 
 
+ENV_PROCESS_BYTES = 64 * 2**20  # the least a spawned env worker takes (an interpreter with numpy and Gymnasium)
+
+
+def check_env_processes(n: int) -> None:
+    """Refuse more env worker processes than this machine can run: what its memory holds at ENV_PROCESS_BYTES
+    each, and what the process limit (RLIMIT_NPROC) leaves."""
+    if n <= 1:
+        return
+    import resource
+
+    from softac.buffers.replay import memory_bytes
+
+    total = memory_bytes(torch.device("cpu"))
+    limits = [(total // ENV_PROCESS_BYTES, f"{ENV_PROCESS_BYTES // 2**20} MiB each in {total / 2**30:,.1f} GiB of "
+                                           f"memory")] if total else []
+    try:
+        soft = resource.getrlimit(resource.RLIMIT_NPROC)[0]
+    except (AttributeError, ValueError, OSError):
+        soft = resource.RLIM_INFINITY
+    if soft != resource.RLIM_INFINITY:
+        limits.append((soft, f"the process limit, ulimit -u {soft}"))
+    for most, why in limits:
+        if n > most:
+            raise ConfigError(f"env.n_envs: {n:,} env processes are more than this machine can run ({why}); valid "
+                              f"here: at most {most:,}")
+
+
 def make_vector_env(cfg: EnvConfig, n_envs: int | None = None, render_mode: str | None = None,
                     factory: EnvFactory | None = None, checked: bool = False):
     """``n_envs`` envs behind Gymnasium's vector API, autoresetting in the same step (final obs in info).
@@ -226,6 +253,7 @@ def make_vector_env(cfg: EnvConfig, n_envs: int | None = None, render_mode: str 
     already failed readably; otherwise one is made and closed here first, for the same reason.
     """
     n = cfg.n_envs if n_envs is None else n_envs
+    check_env_processes(n)
     if not checked:
         make_env(cfg, factory=factory).close()
     fns = [lambda: make_env(cfg, render_mode, factory) for _ in range(n)]

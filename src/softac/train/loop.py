@@ -24,6 +24,7 @@ import torch
 
 from softac.algos import make_algo
 from softac.algos.common import obs_to_tensor
+from softac.algos.memory import check_learner_fits
 from softac.buffers import make_replay
 from softac.callbacks import as_callback
 from softac.config import (SELECTION_SEED, Config, ConfigError, apply_overrides, flatten, from_dict, save_yaml,
@@ -50,9 +51,11 @@ RESUMABLE_CHANGES = {"run.total_steps", "run.progress", "run.eval_episodes", "ru
 EVAL_SEED_OFFSET = SELECTION_SEED  # evaluation episodes never share seeds with training episodes, nor the test's
 
 
-# The files a run writes (SIGNATURE: those of a run from its first step on).
+# The files a run writes (SIGNATURE: those of a run from its first step on). A file a run writes that is not named
+# here (or in OWN_FILES) makes --force refuse the run directory as holding what softac did not write.
 SIGNATURE = ("config.yaml", CHECKPOINT, "train.csv")
-RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt", BEST, BEST_EVAL)
+RUN_FILES = SIGNATURE + ("env_spec.yaml", "eval.csv", "episodes.csv", "final_eval.txt", BEST, BEST_EVAL,
+                         "commands.txt")
 RUN_FOLDERS = ("tb", "videos")  # TensorBoard's event files; run.video_every's clips
 # All that --force may remove: what a run writes (its identity, files and folders, and their temporary siblings),
 # and what `softac video`, `export`, `inspect` and `plot --terms` write beside a run by default.
@@ -343,6 +346,7 @@ class Trainer:
 
     def _build_learner(self, cfg: Config) -> None:
         self.action_dim = self.spec.action_dim
+        check_learner_fits(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
         self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
         self.off_policy = getattr(self.algo, "off_policy", True)
         self._set_threads(cfg)  # before the update is compiled: Inductor's kernels take the thread count then
