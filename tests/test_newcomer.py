@@ -3,6 +3,7 @@ GIFs, optional extras that are not installed, and the commands that test a run w
 
 from __future__ import annotations
 
+import shlex
 import subprocess
 import sys
 import textwrap
@@ -526,3 +527,20 @@ def test_learn_puts_the_agents_runs_under_a_root_and_says_what_replaces_sb3_call
         assert words in str(e.value) and "\n" not in str(e.value)
     assert agent.num_timesteps == 60
     agent.close()
+
+
+def test_a_runs_report_shows_the_commands_typed(tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["train", "pendulum", "run.total_steps=60", "algo.learning_starts=30", "algo.hidden_sizes=[16,16]",
+            "algo.batch_size=16", "run.eval_episodes=1", "run.progress=false", "algo.compile=off"]
+    assert main([*args, "--run-dir", str(run)]) == 0
+    assert main(["train", "--resume", str(run), "run.total_steps=90"]) == 0
+    typed = [f"softac {shlex.join(args)} --run-dir {run}", f"softac train --resume {run} run.total_steps=90"]
+    assert "'algo.hidden_sizes=[16,16]'" in typed[0]  # as a shell takes it again
+    assert (run / "commands.txt").read_text().splitlines() == typed
+    assert main([*args, "--run-dir", str(run)]) == 2  # refused (exists): recorded nowhere
+    assert (run / "commands.txt").read_text().splitlines() == typed
+    assert main(["report", str(run)]) == 0
+    md = (run / "report.md").read_text()
+    made = md.split("How it was made", 1)[1]
+    assert made.index(typed[0]) < made.index(typed[1]) < made.index(f"softac train {run}/config.yaml")

@@ -256,9 +256,10 @@ def test_the_page_in_a_headless_browser(racing, tmp_path):
 
     for extra in ("carracing.md", "comparison_training.png"):  # the table and one figure: a small page
         (racing / extra).unlink()
-    png = screenshot(make_report(racing)["html"], tmp_path / "page.png", size=(1280, 1600))
+    # 2400 px: the comparison's table of 10 learners alone fills the first 1600
+    png = screenshot(make_report(racing)["html"], tmp_path / "page.png", size=(1280, 2400))
     picture = mpimg.imread(png)[..., :3]
-    assert picture.shape == (1600, 1280, 3)
+    assert picture.shape == (2400, 1280, 3)
     gray = picture.mean(-1)
     ink = gray < 0.5  # text and lines
     assert gray.std() > 0.1 and 0.01 < ink.mean() < 0.5

@@ -70,7 +70,7 @@ def cmd_train(args) -> None:
     old_term = sigterm_as_sigint()  # a scheduler's or `kill`'s stop is handled as Ctrl-C: message, checkpoint
     try:
         res = train(cfg, resume=args.resume and snapshot is None, force=args.force, run_dir=run_dir,
-                    snapshot=snapshot)
+                    snapshot=snapshot, callbacks=[_command_recorder(args.typed)])
     except NonFiniteLoss as e:
         raise SystemExit(f"error: {e}")
     finally:
@@ -81,6 +81,30 @@ def cmd_train(args) -> None:
     print(f"run: {res.run_dir}")
     print(f"{res.steps} env steps in {res.wall_time:.0f}s ({res.steps_per_second:.0f} steps/s)")
     print(f"final eval: {format_eval(res.final_eval)}")
+
+
+COMMANDS = "commands.txt"
+"""``RUN/commands.txt``: each ``softac train`` command that trained in the run, as typed (a resume adds a line;
+``--force`` starts it again), which ``softac report`` shows as how the run was made."""
+
+
+def _record_command(run_dir: Path, command: str) -> None:
+    from softac.store import atomic_write
+
+    path = Path(run_dir) / COMMANDS
+    atomic_write(path, (path.read_text() if path.is_file() else "") + command + "\n")
+
+
+def _command_recorder(command: str):
+    """A training callback that records ``command`` in the run once this process trains in it (never in a run
+    directory it was refused)."""
+    from softac.callbacks import Callback
+
+    class RecordCommand(Callback):
+        def on_training_start(self, trainer):
+            _record_command(trainer.run_dir, command)
+
+    return RecordCommand()
 
 
 def cmd_snapshot(args) -> None:
@@ -122,7 +146,7 @@ def cmd_eval(args) -> None:
     if args.best:
         _check_not_picked_on(state, args)
     env = _tested_env(cfg, state, args.overrides)
-    res = evaluate(algo.actor, env, args.episodes, args.seed, run.device, deterministic=not args.stochastic)
+    res = evaluate(algo.actor, env, args.episodes, args.seed, device=run.device, deterministic=not args.stochastic)
     which = "best policy (best.pt)" if args.best else "policy"
     on = (f" on {env.id}" if env.id != cfg.env.id else "") + (f" with {' '.join(args.overrides)}"
                                                                if args.overrides else "")

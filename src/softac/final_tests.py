@@ -185,7 +185,8 @@ def run_test(run_dir: Path, test: PolicyTest) -> dict:
     env = env_under_test(cfg, spec, test.overrides)
     definition = test.definition(cfg)
     n = definition["episodes"]
-    res = evaluate(algo.actor, env, n, test.seed, run.device, deterministic=not test.stochastic, metrics=spec.metrics)
+    res = evaluate(algo.actor, env, n, test.seed, device=run.device, deterministic=not test.stochastic,
+                   metrics=spec.metrics)
     names = {m.name: m.info_key for m in spec.metrics}
     columns = list(dict.fromkeys(names[k] for ends in res["episode_metrics"] for k in ends))
     table, record = result_paths(run_dir, test.name)

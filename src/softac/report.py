@@ -469,11 +469,14 @@ def _commands(src: Source) -> list:
     if src.kind == "sweep" and not swept and (src.root / "sweep.yaml").exists():
         commands.append(f"softac sweep {shown}/sweep.yaml")
     if src.kind == "run":
+        typed = src.root / "commands.txt"  # each `softac train` that trained in the run, as typed
+        if typed.is_file():
+            commands += [c for c in typed.read_text().splitlines() if c.strip() and c not in commands]
         commands.append(f"softac train {shown}/config.yaml")
     blocks = [Code("\n".join(commands), "sh")] if commands else [Md("No table here names the command that made it.")]
     again = "trains again alone with `softac train"
     best = f"; the best settings with `softac train {shown}/best.yaml`" if (src.root / "best.yaml").exists() else ""
-    notes = {"run": "The run's saved config trains as is (`--run-dir DIR` chooses where).",
+    notes = {"run": "The run's saved config trains as is (the last line; `--run-dir DIR` chooses where).",
              "compare": f"Each run below {again} {shown}/<learner>/seed<k>/config.yaml`.",
              "sweep": f"Each trial's run {again} {shown}/trials/<trial>/seed<k>/config.yaml`{best}."}
     blocks.append(Md(notes[src.kind]))
@@ -685,8 +688,7 @@ def sections(src: Source, outputs=()) -> tuple[str, str, list[tuple[str, str]], 
     if src.tables:  # the command's own table, then the figures, then every further table
         results.append(Md(_demote(texts[0], drop_title=True), src.root))
     over_seeds = _over_seeds(src, texts[0] if src.tables else "") if src.kind == "compare" else []
-    results += [b for b in over_seeds if isinstance(b, Md)] + _figures(src, referenced)
-    results += [b for b in over_seeds if isinstance(b, Figure)]
+    results += _figures(src, referenced) + over_seeds  # the table's figures first, then the statistics over seeds
     out = [("How it was made", _commands(src)), ("Results", results)]
     for path, text in zip(src.tables[1:], texts[1:]):
         heading = text.lstrip().splitlines()[0][2:].strip() if text.lstrip().startswith("# ") else path.stem
