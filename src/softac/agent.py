@@ -65,7 +65,8 @@ class Agent:
             raise TypeError("softac.Agent is the base of the agents: make softac.SAC, TD3, DDPG, PPO or SARSA")
         policy = None
         if isinstance(env, str) and env in SB3_POLICIES:  # SB3's SAC("MlpPolicy", env): checked below
-            policy, env = env, (args[0] if args else settings.pop("env", None))
+            by_name = None if isinstance(settings.get("env", {}), dict) else settings.pop("env")  # SAC(p, env=...)
+            policy, env = env, (args[0] if args else by_name)
             args = args[1:]
             if env is None and preset is None:
                 raise ConfigError(f"softac.{name}({policy!r}): no env after the policy name; pass one: "
