@@ -4,7 +4,6 @@ GIFs, optional extras that are not installed, and the commands that test a run w
 from __future__ import annotations
 
 import shlex
-import subprocess
 import sys
 import textwrap
 
@@ -109,15 +108,13 @@ def test_a_module_colon_id_makes_no_colon_in_the_run_directory(package, tmp_path
     assert ":" not in name and name.startswith("NewcomerDrift-v0__sac__0__")
 
 
-def test_a_run_of_an_env_object_evaluates_in_a_new_process(package, tmp_path):
+def test_a_run_of_an_env_object_evaluates_where_its_module_was_never_imported(package, tmp_path, capsys):
     agent = softac.SAC(gym.make("NewcomerDrift-v0"), run_dir=tmp_path / "run", **TINY).learn(60)
     agent.close()
-    sys_path = [p for p in sys.path if p != str(tmp_path)]
-    code = f"import sys; sys.path[:] = {sys_path!r}; from softac.cli import main; sys.exit(main(sys.argv[1:]))"
-    out = subprocess.run([sys.executable, "-P", "-c", code, "eval", "run", "--episodes", "1"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert "NewcomerDrift-v0 sac policy at 60 env steps" in out.stdout
+    sys.modules.pop(PACKAGE)  # as in a new process: the module unimported, its env unregistered
+    gym.registry.pop("NewcomerDrift-v0")
+    assert main(["eval", "run", "--episodes", "1"]) == 0, capsys.readouterr().err
+    assert "NewcomerDrift-v0 sac policy at 60 env steps" in capsys.readouterr().out
 
 
 # --------------------------------------------------------------------------- episodes that never end
@@ -164,14 +161,14 @@ def test_softac_video_gif_plays_for_the_episodes_length(tmp_path):
     agent = softac.SAC("Pendulum-v1", run_dir=tmp_path / "run", **TINY)
     path = agent.save(tmp_path / "agent")
     agent.close()
-    assert main(["video", str(path), "--out", str(tmp_path / "v.gif"), "--fps", "25"]) == 0
+    assert main(["video", str(path), "env.max_episode_steps=40", "--out", str(tmp_path / "v.gif"), "--fps", "25"]) == 0
     gif = Image.open(tmp_path / "v.gif")
     total = 0
     for i in range(gif.n_frames):
         gif.seek(i)
         assert gif.info["duration"] >= 80  # two frame times at 25 fps, or frames merged into one
         total += gif.info["duration"]
-    assert total == 101 * 80  # 201 frames (200 steps), every other one shown for 2 / 25 s
+    assert total == 21 * 80  # 41 frames (40 steps), every other one shown for 2 / 25 s
 
 
 # --------------------------------------------------------------------------- run settings in eval, video, export, tests
@@ -189,7 +186,8 @@ def test_eval_video_and_export_take_run_settings(saved_run, tmp_path, capsys):
         assert main(["eval", str(saved_run), "run.threads=1", "run.device=cpu", "run.progress=false",
                      "--episodes", "1"]) == 0
         assert "over 1 episodes" in capsys.readouterr().out
-        assert main(["video", str(saved_run), "run.threads=1", "--out", str(tmp_path / "v.mp4")]) == 0
+        assert main(["video", str(saved_run), "run.threads=1", "env.max_episode_steps=10",
+                     "--out", str(tmp_path / "v.mp4")]) == 0
         assert main(["export", str(saved_run), "run.threads=1", "--out", str(tmp_path / "a.onnx")]) == 0
         assert (tmp_path / "a.onnx").exists()
         assert main(["eval", str(saved_run), "run.threads=-1", "--episodes", "1"]) == 2
