@@ -241,6 +241,19 @@ def test_a_mujoco_video_without_a_display_renders_with_egl_and_says_so(tmp_path,
     agent.close()
 
 
+def test_a_mujoco_video_without_an_opengl_platform_is_one_line_naming_the_setting(tmp_path, monkeypatch):
+    from softac.video import record
+
+    monkeypatch.setenv("MUJOCO_GL", "no-such-platform")
+    agent = softac.SAC("InvertedPendulum-v5", run_dir=tmp_path / "run", **TINY)
+    with pytest.raises(ConfigError) as e:
+        record(agent.learner.actor, agent.config.env, tmp_path / "v.mp4", max_frames=3)
+    assert "video: MuJoCo found no OpenGL platform with MUJOCO_GL=no-such-platform" in str(e.value)
+    assert "set MUJOCO_GL=egl" in str(e.value) and "\n" not in str(e.value)
+    assert not (tmp_path / "v.mp4").exists()
+    agent.close()
+
+
 def test_a_task_section_that_does_not_fit_the_env_says_how_to_drop_it(tmp_path, capsys):
     args = ["train", "parking-sac-her", f"env.id={POINT_GOAL_ID}", "run.total_steps=60", "algo.learning_starts=30",
             "algo.hidden_sizes=[16,16]", "algo.batch_size=16", "run.eval_episodes=1", "run.progress=false",
