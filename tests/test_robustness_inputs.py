@@ -107,10 +107,12 @@ def test_bad_setting_is_one_line_and_creates_no_run(overrides, message, tmp_path
 def test_endless_run_length_and_a_key_given_twice_are_one_line(tmp_path, capsys):
     err = refused(capsys, "train", "pendulum", "run.total_steps=1e30", "--run-dir", tmp_path / "run")
     assert "run.total_steps: 1000000000000000019884624838656 is out of range; valid: [1, 10000000000]" in err
-    err = refused(capsys, "train", "pendulum", "run.seed=1", "run.total_steps=5", "run.seed=2",
-                  "--run-dir", tmp_path / "run")
-    assert "run.seed is given twice on the command line (run.seed=1, then run.seed=2); give it once" in err
     assert not (tmp_path / "run").exists()
+    # A key given twice: the last wins, and a line says so.
+    assert main(["train", "pendulum", *TINY, "run.seed=1", "run.seed=2", "--run-dir", str(tmp_path / "run")]) == 0
+    assert ("note: run.seed is given 2 times on the command line (run.seed=1, run.seed=2); the last, run.seed=2, "
+            "is used") in capsys.readouterr().err
+    assert load_checkpoint(tmp_path / "run")["config"]["run"]["seed"] == 2
 
 
 def test_inf_is_a_setting_only_where_its_docstring_says_what_it_means():
@@ -442,3 +444,45 @@ def test_agent_save_writes_the_current_weights_and_never_over_a_runs_files(runs,
     with pytest.raises(ConfigError, match="the learner's state holds NaN or inf"):
         agent.save(tmp_path / "nan.pt")
     assert not (tmp_path / "nan.pt").exists()
+
+
+# --------------------------------------------------------------------------- accepted before, and wrong
+@pytest.fixture
+def damaged(runs, tmp_path):
+    """Copies of the good run with a config holding NaN, an empty eval.csv, an eval.csv that is not UTF-8 and one
+    with a cell that is no number; and YAML files with a learner that is a number, a bad number, bytes not UTF-8."""
+    def copy(name, edit):
+        shutil.copytree(runs / "good", tmp_path / name)
+        edit(tmp_path / name)
+    copy("nan-config", lambda d: (d / "config.yaml").write_text((d / "config.yaml").read_text()
+                                                                 .replace("tau: 0.005", "tau: .nan")))
+    copy("no-evals", lambda d: (d / "eval.csv").write_text((d / "eval.csv").read_text().splitlines()[0] + "\n"))
+    copy("not-utf8", lambda d: (d / "eval.csv").write_bytes((d / "eval.csv").read_bytes() + b"300,\xff\n"))
+    copy("not-number", lambda d: (d / "eval.csv").write_bytes((d / "eval.csv").read_bytes().replace(b"\n200,",
+                                                                                                  b"\n200,x", 1)))
+    (tmp_path / "algo5.yaml").write_text("extends: pendulum\nalgo: 5\n")
+    (tmp_path / "bad-number.yaml").write_text("extends: pendulum\nrun:\n  seed: one\n")
+    (tmp_path / "not-utf8.yaml").write_bytes(b"extends: pendulum\nrun:\n  seed: 1 \xff\n")
+    return tmp_path
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train", "--resume", "{run}", "--force"], "--resume goes on with the run in {run} and --force replaces it"),
+    (["eval", "{run}", "env.bipedal.terrain=random"], "env.bipedal.terrain=random: env.bipedal applies to "
+                                                      "BipedalWalker only, and this run's env is Pendulum-v1"),
+    (["export", "{run}", "--out", "{tmp}/a.txt"], "--out {tmp}/a.txt: expected a file ending in .onnx"),
+    (["report", "{tmp}/nan-config", "--out", "{tmp}/r"], "{tmp}/nan-config/config.yaml: algo.tau is NaN"),
+    (["plot", "{tmp}/no-evals", "--out", "{tmp}/c.png"], "{tmp}/no-evals has no evaluation yet (eval.csv holds no"),
+    (["plot", "{tmp}/not-utf8", "--out", "{tmp}/c.png"], "{tmp}/not-utf8/eval.csv, line 3: not UTF-8 text"),
+    (["report", "{tmp}/not-number", "--out", "{tmp}/r"], "{tmp}/not-number/eval.csv, line 2: return_mean='x"),
+    (["train", "{tmp}/algo5.yaml"], "{tmp}/algo5.yaml, line 2: algo: expected a learner name or a mapping, got 5"),
+    (["train", "{tmp}/bad-number.yaml"], "{tmp}/bad-number.yaml, line 3: run.seed: expected int, got 'one'"),
+    (["train", "{tmp}/not-utf8.yaml"], "{tmp}/not-utf8.yaml, line 3: not a YAML file (not UTF-8 text"),
+], ids=["resume-force", "other-task-option", "export-txt", "report-nan", "plot-empty", "csv-utf8", "csv-number",
+        "yaml-algo", "yaml-number", "yaml-utf8"])
+def test_what_was_accepted_and_wrong_is_one_line(argv, message, runs, damaged, capsys):
+    fill = lambda s: s.format(run=runs / "good", tmp=damaged)
+    before = sorted((runs / "good").rglob("*"))
+    assert fill(message) in refused(capsys, *map(fill, argv))
+    assert sorted((runs / "good").rglob("*")) == before and not (damaged / "r").exists()
+    assert not (damaged / "c.png").exists() and not (damaged / "a.txt").exists()

@@ -184,14 +184,14 @@ def _beside_run(args, name: str) -> Path:
 def check_out(path: Path, what: str = "--out", folder: bool = False, suffixes: tuple[str, ...] = ()) -> Path:
     """Refuse, before any work, an output that could not be written: one line naming it and what is valid. A file
     goes into an existing folder (a typo in it makes no new folders); a folder may be new, in an existing one."""
-    if suffixes and path.suffix.lower() not in suffixes:
-        raise C.ConfigError(f"{what} {path}: expected a file ending in {', '.join(suffixes)}")
     too_long = name_problem(path)
     if too_long:
         raise C.ConfigError(f"{what} {path}: {too_long}; give a shorter one")
     if path.is_dir() != folder and path.exists():
         raise C.ConfigError(f"{what} {path}: is a {'file' if folder else 'directory'}; give a "
                             f"{'folder' if folder else 'file path'}")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise C.ConfigError(f"{what} {path}: expected a file ending in {', '.join(suffixes)}")
     parent = path if path.is_dir() else path.parent
     if not parent.is_dir():
         why = f"{parent} is a file, not a folder" if parent.exists() else f"there is no folder {parent}"
@@ -280,7 +280,8 @@ def cmd_export(args) -> None:
         raise C.ConfigError(f"export: {' '.join(args.overrides)}: export takes run settings only "
                             f"({', '.join(RUN_SETTINGS)}); the actor is exported as the run trained it")
 
-    info = export_onnx(args.run, check_out(_beside_run(args, "actor-best.onnx" if args.best else "actor.onnx")),
+    info = export_onnx(args.run, check_out(_beside_run(args, "actor-best.onnx" if args.best else "actor.onnx"),
+                                           suffixes=(".onnx",)),
                        best=args.best)
     print(f"wrote {info['path']}: actor + encoder, {info['parameters']} parameters, inputs {', '.join(info['inputs'])}; "
           f"onnxruntime matches PyTorch to {info['max_abs_diff']:.1e}")
@@ -722,13 +723,15 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def given_once(overrides: list[str]) -> None:
-    """Refuse a key the command line gives twice (`run.seed=1 ... run.seed=2`): which one was meant is a guess."""
-    first: dict[str, str] = {}
+    """Say which value wins where the command line gives a key twice (`run.seed=1 ... run.seed=2`): the last, as
+    a later override of a preset's key wins, said in a line on stderr so that the other is not thought used."""
+    seen: dict[str, list[str]] = {}
     for text in overrides:
-        key = text.split("=", 1)[0].strip()
-        if key in first:
-            raise C.ConfigError(f"{key} is given twice on the command line ({first[key]}, then {text}); give it once")
-        first[key] = text
+        seen.setdefault(text.split("=", 1)[0].strip(), []).append(text)
+    for key, texts in seen.items():
+        if len(texts) > 1:
+            print(f"note: {key} is given {len(texts)} times on the command line ({', '.join(texts)}); the last, "
+                  f"{texts[-1]}, is used", file=sys.stderr)
 
 
 def _version() -> str:

@@ -12,6 +12,7 @@ import dataclasses
 import difflib
 import inspect
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -975,11 +976,13 @@ def _read_yaml(path: Path, empty_ok: bool = False) -> dict:
     """A YAML file's top-level mapping; any file that is not one (unreadable, invalid, a duplicate key, empty
     unless ``empty_ok``) is one line."""
     try:
-        text = Path(path).read_text()
+        raw = Path(path).read_bytes()
+        text = raw.decode()
     except IsADirectoryError:
         raise ConfigError(f"{path}: is a directory, not a YAML file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a YAML file (not UTF-8 text)") from None
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{path}, line {line}: not a YAML file (not UTF-8 text: byte {e.start})") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot be read ({e.strerror or e})") from None
     try:
@@ -1074,8 +1077,48 @@ def apply_overrides(data: dict, overrides) -> dict:
 
 
 def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
-    """Build a :class:`Config` from a preset or YAML file plus ``key=value`` overrides."""
-    return from_dict(apply_overrides(load_raw(name_or_path), list(overrides)))
+    """Build a :class:`Config` from a preset or YAML file plus ``key=value`` overrides. A setting of the file that
+    does not build is said with the file and its line."""
+    raw = load_raw(name_or_path)
+    try:
+        return from_dict(apply_overrides(raw, list(overrides)))
+    except ConfigError as e:
+        raise in_file(e, name_or_path, overrides) from None
+
+
+_ERROR_KEY = re.compile(r"^(?:unknown key '([\w.]+)'|([\w.]+)(?:\[\d+\])?(?::| = | is | with ))")
+
+
+def in_file(error: ConfigError, name_or_path: str, overrides=()) -> ConfigError:
+    """``error`` (a config's one line, which begins with the key it is about) prefixed with the YAML file and line
+    that set that key, where the file ``name_or_path`` sets it and no override does; else ``error`` itself."""
+    m = _ERROR_KEY.match(str(error))
+    path = Path(name_or_path)
+    if not m or path.suffix not in (".yaml", ".yml") or not path.is_file():
+        return error
+    key = m.group(1) or m.group(2)
+    given = {(o.split("=", 1)[0] if isinstance(o, str) else o[0]).strip() for o in overrides}
+    if any(g == key or key.startswith(g + ".") or g.startswith(key + ".") for g in given):
+        return error
+    line = key_line(path, key)
+    return type(error)(f"{path}, line {line}: {error}") if line else error
+
+
+def key_line(path: Path, key: str) -> int | None:
+    """The line of ``path`` (a YAML file) where the dotted ``key`` is set (the deepest part of it the file has)."""
+    try:
+        node = yaml.compose(Path(path).read_text(), Loader=yaml.SafeLoader)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    line = None
+    for part in key.split("."):
+        if not isinstance(node, yaml.MappingNode):
+            break
+        found = next(((k, v) for k, v in node.value if getattr(k, "value", None) == part), None)
+        if found is None:
+            break
+        line, node = found[0].start_mark.line + 1, found[1]
+    return line
 
 
 def save_yaml(cfg: Config, path: Path) -> None:

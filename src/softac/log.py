@@ -152,8 +152,34 @@ def _csv_text(fields: list[str], rows: list[dict], header: bool = False) -> str:
 
 
 def read_csv(path: Path) -> list[dict]:
-    with open(path) as f:
-        return [{k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()} for r in csv.DictReader(f)]
+    """A run's CSV log as rows of floats (an empty cell: NaN). Text that is not UTF-8 or a cell that is not a number
+    is a one-line :class:`DamagedLog` naming the file and line."""
+    raw = Path(path).read_bytes()
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise DamagedLog(f"{path}, line {line}: not UTF-8 text (byte {e.start}); a softac log is numbers") from None
+    reader = csv.DictReader(io.StringIO(text))
+    rows = []
+    for r in reader:
+        try:
+            rows.append({k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()})
+        except (TypeError, ValueError):
+            bad = next((f"{k}={v!r}" for k, v in r.items() if not _is_number(v)), "a cell")
+            raise DamagedLog(f"{path}, line {reader.line_num}: {bad[:60]} is not a number; a softac log holds "
+                             f"numbers (was the file edited or cut?)") from None
+    return rows
+
+
+def _is_number(v) -> bool:
+    if v in ("", None):
+        return True
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def term_columns(episodes, prefix: str = "") -> dict[str, float]:

@@ -43,6 +43,9 @@ def _grouped(run_dirs) -> list[tuple[dict[str, str] | None, list[Path]]]:
     for d in map(Path, run_dirs):
         if not (d / "eval.csv").exists():
             raise FileNotFoundError(f"{d} has no eval.csv: is it a run directory with at least one evaluation?")
+        if not read_csv(d / "eval.csv"):  # as `softac report` refuses a run with nothing to show
+            raise FileNotFoundError(f"{d} has no evaluation yet (eval.csv holds no row): a plot needs at least one; "
+                                    f"run it on with `softac train --resume {d}`")
         s = _settings(d)
         key = tuple(sorted(s.items())) if s is not None else d  # no config: a group of its own
         groups.setdefault(key, (s, []))[1].append(d)

@@ -164,6 +164,15 @@ def env_under_test(cfg: Config, spec: EnvSpec, overrides=()):
             raise ConfigError(f"{text}: a test changes the env only (and run settings that change neither the "
                               f"policy nor the env: {', '.join(RUN_SETTINGS)}); give env.* settings that keep the "
                               f"policy's observation and action spaces: {hint}")
+    from softac.envs.tasks import FAMILIES, task_family
+
+    family = task_family(cfg.env)
+    for item in overrides:
+        key = (item.split("=", 1)[0] if isinstance(item, str) else item[0]).strip()
+        other = next((f for f in FAMILIES if key.startswith(f"env.{f.section}.") or key == f"env.{f.section}"), None)
+        if other is not None and other is not family:
+            raise ConfigError(f"{_override_text(item)}: env.{other.section} applies to {other.envs} only, and this "
+                              f"run's env is {cfg.env.id}; give settings of its own env: {hint}")
     env = from_dict(apply_overrides(to_dict(cfg), overrides)).env
     got = env_spec(env)
 

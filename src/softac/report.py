@@ -156,6 +156,13 @@ def _run_config(run: Path, strict: bool = False) -> dict | None:
         if strict:
             raise ConfigError(f"{run / 'config.yaml'}: not a softac run config")
         return None
+    if strict:  # a run config holds no NaN (a run refuses one as it starts): this one was edited or damaged
+        from softac.config import flatten
+
+        bad = next((k for k, v in flatten(data).items() if isinstance(v, float) and v != v), None)
+        if bad is not None:
+            raise ConfigError(f"{run / 'config.yaml'}: {bad} is NaN, which no run trains with; restore the file "
+                              f"(the run's checkpoint holds its config)")
     return data
 
 

@@ -213,6 +213,8 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> RunLock:
     Nothing is removed here: with ``force`` the old run is cleared only once the new run's config, env and
     learner have been built (:class:`TrainingSession`)."""
     run_dir = Path(run_dir)
+    if resume and force:
+        raise ConfigError(f"--resume goes on with the run in {run_dir} and --force replaces it; give one of them")
     too_long = name_problem(run_dir)
     if too_long:
         raise ConfigError(f"run directory {run_dir}: {too_long}; give a shorter --run-dir or run.name")
