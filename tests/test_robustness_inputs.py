@@ -486,3 +486,19 @@ def test_what_was_accepted_and_wrong_is_one_line(argv, message, runs, damaged, c
     assert fill(message) in refused(capsys, *map(fill, argv))
     assert sorted((runs / "good").rglob("*")) == before and not (damaged / "r").exists()
     assert not (damaged / "c.png").exists() and not (damaged / "a.txt").exists()
+
+
+def test_the_python_api_refuses_bad_arguments_in_one_line(runs, tmp_path):
+    agent = softac.load(runs / "good")
+    obs = np.zeros(3, np.float32)
+    for call, message in ((lambda: agent.predict(np.zeros((0, 3), np.float32)),
+                           r"predict: observation 'obs' is an empty batch \(0, 3\); give at least one"),
+                          (lambda: agent.predict(obs, deterministic="no"),
+                           "predict: deterministic must be True or False, got 'no'"),
+                          (lambda: agent.predict(obs.astype(np.complex64)),
+                           r"predict: observation 'obs' holds complex64 values; the env's 'obs' is float32"),
+                          (lambda: agent.learn(10, callbacks=5), "learn: callback 5 is not a softac.Callback")):
+        with pytest.raises(ValueError, match=message) as e:
+            call()
+        assert "\n" not in str(e.value)
+    assert agent.run_dir is None  # the refused learn made no run

@@ -286,6 +286,8 @@ class Agent:
         next observation, and ``episode_start`` (a bool per env) where an episode begins; ``state=None`` starts
         every env afresh. The state is the memory's tensors (``state``, ``prev_action``, ``prev_reward``; set
         ``prev_reward`` yourself where ``algo.memory_inputs`` reads rewards). Other learners return None."""
+        if not isinstance(deterministic, (bool, np.bool_)):  # "no" is truthy: it would act deterministically
+            raise ValueError(f"predict: deterministic must be True or False, got {deterministic!r}")
         spec, algo = self.spec, self.learner
         actor = algo.actor
         batch, single = as_batch(obs, spec, actor_leaves(actor, spec))
@@ -595,6 +597,11 @@ def as_batch(obs, spec: EnvSpec, needed: tuple[str, ...]) -> tuple[dict[str, np.
     for k in needed:
         want = tuple(space[k].shape)
         x = np.asarray(obs[k])
+        if np.iscomplexobj(x) or x.dtype.kind not in "biuf":  # a cast would drop the imaginary part silently
+            raise ValueError(f"predict: observation {k!r} holds {x.dtype} values; the env's {k!r} is "
+                             f"{np.dtype(space[k].dtype)} (real numbers)")
+        if x.ndim == len(want) + 1 and x.shape[1:] == want and x.shape[0] == 0:
+            raise ValueError(f"predict: observation {k!r} is an empty batch {x.shape}; give at least one observation")
         if x.shape == want:
             sizes.add(None)
             x = x[None]
