@@ -8,9 +8,11 @@ A page asks for a generated part with a line of its own, ``<!-- generated: NAME 
     results      README.md's headline results table
     benchmarks   BENCHMARKS.md, whole
 
+The site also carries the figures kept under results/ (as kept/results/...), so the results page can show them.
 Text taken from the repository's root (README.md, BENCHMARKS.md) has its links made to work from the site: a link
-into docs/ points at the page, one to BENCHMARKS.md at the results page, one to any other file of the repository
-(results/, experiments/, src/) becomes its path as code, since the site does not carry those files.
+into docs/ points at the page, one to BENCHMARKS.md at the results page, one to a figure under results/ at the
+site's copy, one to any other file of the repository (results/*.md, experiments/, src/) becomes its path as code,
+since the site does not carry those files.
 """
 
 from __future__ import annotations
@@ -161,6 +163,8 @@ def relink(text: str) -> str:
             return f"{bang}[{label}](index.md{hash_}{anchor})"
         if path.startswith("docs/"):
             return f"{bang}[{label}]({path[len('docs/'):]}{hash_}{anchor})"
+        if path.startswith("results/") and path.endswith(".png") and (ROOT / path).is_file():
+            return f"{bang}[{label}]({KEPT}/{path})"
         shown = _code(path)
         return shown if label.strip("`") == path else f"{label} ({shown})"
     out, fenced = [], False
@@ -190,6 +194,18 @@ def readme_section(title: str) -> str:
 
 def benchmarks_markdown() -> str:
     return demote(relink((ROOT / "BENCHMARKS.md").read_text()))
+
+
+KEPT = "kept"  # where the site carries the figures of results/
+
+
+def on_files(files, config):
+    """The figures kept under results/ join the site as kept/results/..., for the results page."""
+    from mkdocs.structure.files import File
+
+    for png in sorted((ROOT / "results").rglob("*.png")):
+        files.append(File.generated(config, f"{KEPT}/{png.relative_to(ROOT).as_posix()}", abs_src_path=str(png)))
+    return files
 
 
 GENERATED = {"keys": keys_markdown, "presets": presets_markdown, "cli": cli_markdown,

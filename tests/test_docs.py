@@ -69,7 +69,12 @@ def test_the_site_builds_strictly_with_every_page(site):
     # docs/figures and docs/notes are part of the site; the figures the results page shows are carried.
     assert (site / "figures" / "profile-report000-racing.png").exists()
     results = (site / "results" / "index.html").read_text()
-    assert 'src="../figures/report002-50k-eval.png"' in results or "report002-50k-eval.png" in results
+    assert 'src="../figures/report002-50k-eval.png"' in results
+    # ... and the figures kept under results/, which the results page shows and BENCHMARKS.md links.
+    assert (site / "kept" / "results" / "report001-3d" / "terms.png").read_bytes() == \
+        (ROOT / "results" / "report001-3d" / "terms.png").read_bytes()
+    assert 'src="../kept/results/report000-racing/comparison.png"' in results
+    assert 'href="../kept/results/report001-3d/terms.png"' in results
     # BENCHMARKS.md and README's headline table are on the results page, GitHub's anchors kept.
     assert 'id="intervals-over-seeds"' in results and 'id="parking-highway-env-parking-v0-sac--her"' in results
     assert "Headline results" in results and "333.1 ± 3.4" in results
@@ -117,13 +122,24 @@ def test_the_command_line_page_has_every_command(site):
 
 
 def test_a_broken_link_stops_the_build(tmp_path):
-    # A copy of the site's sources with one link to a page that does not exist; without the slow parts (the API
-    # page, and the hooks that import softac to fill in the generated pages).
+    # A copy of the site's sources without the slow parts: the API page is a title alone, and the hooks (which import
+    # softac for the generated pages) are left out, the results page filled in and its figures carried here instead.
+    sys.path.insert(0, str(ROOT / "docs"))
+    try:
+        import hooks
+    finally:
+        sys.path.remove(str(ROOT / "docs"))
     shutil.copytree(ROOT / "docs", tmp_path / "docs")
-    config = (ROOT / "mkdocs.yml").read_text()
-    config = config.replace("  - API reference: api.md\n", "").replace("hooks:\n  - docs/hooks.py\n", "")
-    (tmp_path / "mkdocs.yml").write_text(config)
-    (tmp_path / "docs" / "api.md").unlink()
+    (tmp_path / "mkdocs.yml").write_text((ROOT / "mkdocs.yml").read_text().replace("hooks:\n  - docs/hooks.py\n", ""))
+    (tmp_path / "docs" / "api.md").write_text("# API reference\n")
+    results = tmp_path / "docs" / "results.md"
+    results.write_text(hooks.MARKER.sub(lambda m: hooks.GENERATED[m.group(1)](), results.read_text()))
+    for png in (ROOT / "results").rglob("*.png"):
+        kept = tmp_path / "docs" / hooks.KEPT / png.relative_to(ROOT)
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(png, kept)
+    done = _build(tmp_path / "mkdocs.yml", tmp_path / "site")
+    assert done.returncode == 0, done.stderr[-3000:]  # so far, the copy builds
     own_env = tmp_path / "docs" / "own-env.md"
     own_env.write_text(own_env.read_text() + "\nSee [the missing page](no-such-page.md).\n")
     done = _build(tmp_path / "mkdocs.yml", tmp_path / "site")
