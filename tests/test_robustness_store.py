@@ -497,3 +497,41 @@ def test_the_runs_of_a_comparison_killed_by_sigkill_die_with_it(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/PID/maps to know torch is loading")
+def test_ctrl_c_while_the_command_starts_is_a_clean_exit(tmp_path):
+    """SIGINT as the command imports torch (it takes seconds): the exit of an interrupted command, no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "softac.cli", "keys"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": SRC})
+    try:
+        maps = Path(f"/proc/{proc.pid}/maps")
+        wait_for(lambda: "libtorch_cpu" in maps.read_text(), proc, timeout=60)  # torch is being imported
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip() == "interrupted while softac was starting; nothing was run"
+
+
+def test_a_second_ctrl_c_while_the_first_is_handled_is_a_clean_exit(monkeypatch, capsys):
+    class Stderr:  # the second Ctrl-C arrives as the first one's message is written
+        calls = 0
+
+        def write(self, text):
+            Stderr.calls += 1
+            if Stderr.calls == 1:
+                raise KeyboardInterrupt
+            return sys.__stderr__.write(text)
+
+        def flush(self):
+            pass
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "cmd_keys", interrupted)
+    monkeypatch.setattr(sys, "stderr", Stderr())
+    assert cli.main(["keys"]) == 130

@@ -11,6 +11,7 @@ import select
 import shlex
 import signal
 import sys
+import threading
 import typing
 from pathlib import Path
 
@@ -775,6 +776,21 @@ PATH_ERRORS = {getattr(errno, name) for name in ("EACCES", "EPERM", "EROFS", "EN
 
 
 def main(argv=None) -> int:
+    """The ``softac`` command (``argv`` None: the process's own arguments, as the console script calls it)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # a second Ctrl-C while the first one's stop was being handled or cleaned up
+        code = 130
+        print("interrupted again: stopped at once; the last checkpoint is intact", file=sys.stderr)
+    finally:
+        if argv is None and threading.current_thread() is threading.main_thread():
+            # The command is over: a further Ctrl-C while the interpreter exits (env workers joined, files closed)
+            # is ignored rather than printed as a traceback from the exit handlers.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
+def _main(argv=None) -> int:
     args = parse_args(argv)
     try:
         given_once(getattr(args, "overrides", None) or [])
