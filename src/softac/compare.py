@@ -532,7 +532,10 @@ def write_report(exp: Experiment) -> dict[str, Path]:
     title = exp.description or exp.path.stem
     plot_runs([d for ds in groups.values() for d in ds], out["png"], title, groups=groups)
     plot_training(groups, out["training_png"], title)
-    over_seeds.plot_profile(scores, out["profile_png"], title)
+    if scores:
+        over_seeds.plot_profile(scores, out["profile_png"], title)
+    else:
+        del out["profile_png"]
     if exp.tests:  # report 003's figures: the training curve of the return as trained, and the test episodes
         from softac.final_tests import plot_tests, plot_training_returns
 

@@ -82,6 +82,8 @@ def markdown(by_label: dict[str, np.ndarray], pair_rows: list[dict] | None = Non
              est: dict[str, dict[str, S.Interval]] | None = None) -> str:
     """The section ``softac compare`` writes below its table (and ``softac report`` adds where a comparison's
     table predates it): each learner's IQM and mean with intervals beside mean ± std, then P(row beats column)."""
+    if not by_label:  # no run with a finite final return
+        return ""
     est = est if est is not None else estimates(by_label)
     pair_rows = pair_rows if pair_rows is not None else pairs(by_label)
     few = min(len(v) for v in by_label.values())
