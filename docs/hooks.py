@@ -212,6 +212,14 @@ GENERATED = {"keys": keys_markdown, "presets": presets_markdown, "cli": cli_mark
              "results": lambda: readme_section("Results"), "benchmarks": benchmarks_markdown}
 
 
+ROLE = re.compile(r":(?:class|func|meth|mod|attr|data|exc|obj):<code>~?")
+
+
+def on_page_content(html_text: str, page, config, files) -> str:
+    """The docstrings' Sphinx roles (:class:`~softac.config.Config`) as the code they name, ``~`` dropped."""
+    return ROLE.sub("<code>", html_text)
+
+
 def on_page_markdown(markdown: str, page, config, files) -> str:
     def fill(m: re.Match) -> str:
         name = m.group(1)

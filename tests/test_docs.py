@@ -81,6 +81,7 @@ def test_the_site_builds_strictly_with_every_page(site):
     # The API reference is read from the docstrings.
     api = _text(site / "api" / "index.html")
     assert "improvement_interval" in api and "StopTrainingOnRewardThreshold" in api and "Interval" in api
+    assert "softac.config.Config" in api and ":class:" not in api  # the docstrings' Sphinx roles read as code
 
 
 def test_the_generated_pages_match_softac_keys_and_presets(site, capsys):
