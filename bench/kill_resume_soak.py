@@ -10,6 +10,14 @@ loop must have checkpointed the step it names. A finished run is exact when its 
 state, replay, step and update counts) equals the reference's and its logs do, but for the clock columns.
 
     .venv/bin/python bench/kill_resume_soak.py --runs 3 --steps 3000
+
+``--compare K`` and ``--sweep K`` fire at the commands that run many trainings instead: ``softac compare`` (two
+learners, two runs at a time) and ``softac sweep --jobs 2`` (journal storage), each SIGKILLed K times at a random
+moment, its parent process or one of its runs / workers, and started again with the same command until it exits 0.
+Then every run must have finished once: each log's steps strictly increasing (episodes.csv's not decreasing), the
+last at the run's total, every sweep trial's settings complete once, and the table naming each run once.
+
+    .venv/bin/python bench/kill_resume_soak.py --runs 0 --compare 3 --sweep 3 --steps 1500
 """
 
 from __future__ import annotations
@@ -107,6 +115,135 @@ def check_after_kill(run_dir: Path, had_step: int | None, stderr: str) -> str | 
     return None
 
 
+def children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def fire(cmd: list[str], log: Path, delay: float | None, rnd: random.Random, pick_child) -> tuple[int, str]:
+    """Start ``cmd``; after ``delay`` seconds SIGKILL the parent or one of the processes ``pick_child(parent)``
+    lists (chosen at random), then wait for the parent. (exit code, what was killed)."""
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=ENV)
+        try:
+            return proc.wait(timeout=delay), "nothing"
+        except subprocess.TimeoutExpired:
+            pass
+        targets = pick_child(proc.pid)
+        if targets and rnd.random() < 0.7:
+            victim = rnd.choice(targets)
+            what = "a child"
+        else:
+            victim, what = proc.pid, "the parent"
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except ProcessLookupError:
+            what = "nothing (it had ended)"
+        try:
+            return proc.wait(timeout=600), what
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            return proc.wait(), what + ", then the parent (it hung)"
+
+
+def check_run_logs(run_dir: Path, total: int) -> str | None:
+    """What is duplicated, missing or out of order in a finished run's logs (None: nothing)."""
+    for name in ("train.csv", "eval.csv", "episodes.csv"):
+        path = run_dir / name
+        if not path.exists():
+            return f"{path} is missing"
+        steps = [float(r["step"]) for r in csv.DictReader(open(path, newline=""))]
+        ordered = all(a < b for a, b in zip(steps, steps[1:])) if name != "episodes.csv" else \
+            all(a <= b for a, b in zip(steps, steps[1:]))
+        if not ordered:
+            return f"{path} has steps duplicated or out of order"
+        if name != "episodes.csv" and (not steps or steps[-1] != total):
+            return f"{path} ends at step {steps[-1] if steps else None}, not {total}"
+    if not (run_dir / "final_eval.txt").exists():
+        return f"{run_dir} has no final_eval.txt"
+    return None
+
+
+def soak_many(kind: str, kills: int, steps: int, root: Path, rnd: random.Random) -> None:
+    """``softac compare`` or ``softac sweep`` SIGKILLed ``kills`` times and rerun until it finishes."""
+    import yaml
+
+    tiny = {"algo.hidden_sizes": [16, 16], "algo.batch_size": 16, "algo.learning_starts": 200, "run.threads": 1,
+            "run.total_steps": steps, "run.checkpoint_every": 250, "run.log_every": 250, "run.eval_every": 500,
+            "run.eval_episodes": 1, "buffer.capacity": 5000, "algo.compile": "off"}
+    out = root / kind
+    if kind == "compare":
+        spec = {"compare": {"seeds": [0], "out_dir": str(out), "overrides": tiny,
+                            "learners": {"sac": {"preset": "pendulum"}, "td3": {"preset": "pendulum-td3"}}}}
+        path = root / "compare.yaml"
+        cmd = [sys.executable, "-m", "softac.cli", "compare", str(path), "--jobs", "2"]
+        pick = children
+    else:
+        nested: dict = {}
+        for key, value in tiny.items():
+            section, name = key.split(".")
+            nested.setdefault(section, {})[name] = value
+        spec = {"extends": "pendulum", **nested, "run": {**nested["run"], "progress": False},
+                "sweep": {"space": {"algo.lr_actor": {"loguniform": [1e-4, 1e-2]}}, "seeds": [0], "n_trials": 4,
+                          "sampler": "random", "pruner": "none", "out_dir": str(out), "storage": "journal"}}
+        path = root / "sweep.yaml"
+        cmd = [sys.executable, "-m", "softac.cli", "sweep", str(path), "--jobs", "2"]
+        pick = lambda pid: [c for c in children(pid) if c != pid]  # its --worker processes
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    t0 = time.perf_counter()
+    notes, attempts = [], 0
+    while True:
+        delay = rnd.uniform(3.0, 25.0) if attempts < kills else None
+        code, what = fire(cmd, root / f"{kind}.attempt{attempts}.log", delay, rnd, pick)
+        attempts += 1
+        if delay is None:
+            break
+        notes.append(f"killed {what} at {delay:.1f}s -> exit {code}")
+        if code == 0 and what == "nothing":
+            break
+    tail = (root / f"{kind}.attempt{attempts - 1}.log").read_text().strip().splitlines()[-1:]
+    if code != 0:
+        print(f"{kind}: BROKEN: the last attempt exited {code}: {tail}; {'; '.join(notes)}")
+        return
+    if kind == "compare":
+        runs = sorted(out.glob("*/seed0"))
+        problems = [p for p in (check_run_logs(d, steps) for d in runs) if p]
+        if len(runs) != 2:
+            problems.append(f"{len(runs)} runs in {out}, not 2")
+        lines = (out / "comparison.md").read_text().splitlines()
+        start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+        table = [line for line in lines[start:] if line.startswith("|")]
+        table = table[:next((i for i, line in enumerate(lines[start:]) if not line.startswith("|")), len(table))]
+        rows = [line for line in table if line.startswith(("| sac |", "| td3 |"))]
+        if len(rows) != 2:
+            problems.append(f"the table of comparison.md names the learners in {len(rows)} rows, not 2")
+    else:
+        import optuna
+
+        storage = optuna.storages.JournalStorage(
+            optuna.storages.journal.JournalFileBackend(str(out / "sweep.journal")))
+        trials = optuna.load_study(study_name="sweep", storage=storage).get_trials()
+        complete = [t for t in trials if t.state.name == "COMPLETE"]
+        roots = [t.user_attrs.get("resumes", t.number) for t in complete]
+        problems = [p for p in (check_run_logs(out / "trials" / f"{r:03d}" / "seed0", steps) for r in roots) if p]
+        if len(complete) != 4 or len(set(roots)) != 4:
+            problems.append(f"{len(complete)} complete trials over {len(set(roots))} run directories, not 4")
+        running = [t.number for t in trials if t.state.name == "RUNNING"]
+        if running:
+            problems.append(f"trials {running} are left running")
+    wall = time.perf_counter() - t0
+    verdict = "nothing duplicated or missing" if not problems else "BROKEN: " + "; ".join(problems)
+    print(f"{kind}: {'; '.join(notes) or 'no kill'}; finished after {attempts} attempts in {wall:.0f}s: {verdict}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", type=int, default=3)
@@ -114,6 +251,8 @@ def main() -> None:
     p.add_argument("--kills", type=int, default=5, help="signals per run at most, then it runs to the end")
     p.add_argument("--seed", type=int, default=0, help="seeds the signal times and kinds")
     p.add_argument("--keep", help="folder for the runs (default: a temporary one)")
+    p.add_argument("--compare", type=int, default=0, metavar="K", help="SIGKILL `softac compare` K times")
+    p.add_argument("--sweep", type=int, default=0, metavar="K", help="SIGKILL `softac sweep --jobs 2` K times")
     args = p.parse_args()
     rnd = random.Random(args.seed)
     from softac.train.checkpoint import load_checkpoint
@@ -121,6 +260,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(args.keep or tmp)
         root.mkdir(parents=True, exist_ok=True)
+        for kind, kills in (("compare", args.compare), ("sweep", args.sweep)):
+            if kills:
+                soak_many(kind, kills, args.steps, root, rnd)
+        if not args.runs:
+            return
         reference = root / "reference"
         t0 = time.perf_counter()
         code, _ = attempt(reference, args.steps, None, None, root / "reference.log")
