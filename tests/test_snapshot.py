@@ -96,6 +96,8 @@ def test_damaged_foreign_and_misused_snapshots_are_one_line(tmp_path, capsys):
     from_policy = capsys.readouterr().out.split(": return")[1]
     assert main(["eval", str(run), "--episodes", "1"]) == 0
     assert capsys.readouterr().out.split(": return")[1] == from_policy
+    assert main(["eval", str(snap), "--episodes", "1"]) == 0  # a snapshot evaluates as its run does
+    assert capsys.readouterr().out.split(": return")[1] == from_policy
     cut = tmp_path / "cut.pt"
     cut.write_bytes(snap.read_bytes()[: snap.stat().st_size // 2])
     foreign = tmp_path / "foreign.pt"

@@ -66,8 +66,8 @@ def load_learner(run_or_file, device="cpu", best: bool = False):
     spec = run_spec(state, cfg)
     algo = make_algo(cfg.algo, spec.observation_space, spec.action_dim, device)
     try:
-        if state.get("policy_only"):  # best.pt: the actor alone
-            algo.actor.load_state_dict(state["algo"]["actor"])
+        if state.get("policy_only") or "snapshot" in state:  # best.pt, a policy file: the actor alone; a
+            algo.actor.load_state_dict(state["algo"]["actor"])  # snapshot: the actor is all that acting needs
         else:
             algo.load_state_dict(state["algo"])
     except (KeyError, RuntimeError) as e:
