@@ -33,7 +33,7 @@ except KeyboardInterrupt:
     print("interrupted while softac was starting; nothing was run", file=sys.stderr)
     raise SystemExit(130) from None
 
-__version__ = "0.1.0"
+from softac.version import __version__  # noqa: E402 (softac.__version__, defined in softac.version)
 __all__ = ["SAC", "TD3", "DDPG", "PPO", "SARSA", "Agent", "load", "evaluate_policy",
            "Callback", "CallbackList", "EveryNSteps", "StopTrainingOnRewardThreshold",
            "Config", "ConfigError", "EnvConfig", "RunConfig", "SACConfig", "BufferConfig",

@@ -742,7 +742,7 @@ def _version() -> str:
     try:
         return version("softac")
     except PackageNotFoundError:
-        from softac import __version__
+        from softac.version import __version__
 
         return __version__
 

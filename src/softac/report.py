@@ -518,7 +518,7 @@ def _version(package: str) -> str:
 def machine(root: Path, outputs=()) -> list[tuple[str, str]]:
     """Where and when the report was written: CPU, system, versions, the git commit of the checkout holding
     ``root`` (and whether ``root`` differs from it, ``outputs`` aside)."""
-    from softac import __version__
+    from softac.version import __version__
 
     facts = [("written", time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())), ("CPU", _cpu()),
              ("system", f"{platform.system()} {platform.release()}, Python {platform.python_version()}, "
