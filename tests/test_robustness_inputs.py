@@ -8,6 +8,8 @@ import contextlib
 import ctypes
 import os
 import shutil
+import sys
+import unittest.mock
 
 import gymnasium as gym
 import numpy as np
@@ -108,8 +110,12 @@ def test_endless_run_length_and_a_key_given_twice_are_one_line(tmp_path, capsys)
     err = refused(capsys, "train", "pendulum", "run.total_steps=1e30", "--run-dir", tmp_path / "run")
     assert "run.total_steps: 1000000000000000019884624838656 is out of range; valid: [1, 10000000000]" in err
     assert not (tmp_path / "run").exists()
-    # A key given twice: the last wins, and a line says so.
-    assert main(["train", "pendulum", *TINY, "run.seed=1", "run.seed=2", "--run-dir", str(tmp_path / "run")]) == 0
+    # A key typed twice: the last wins, and a line says so.
+    from softac import cli
+
+    argv = ["softac", "train", "pendulum", *TINY, "run.seed=1", "run.seed=2", "--run-dir", str(tmp_path / "run")]
+    with unittest.mock.patch.object(sys, "argv", argv):
+        assert cli._main() == 0
     assert ("note: run.seed is given 2 times on the command line (run.seed=1, run.seed=2); the last, run.seed=2, "
             "is used") in capsys.readouterr().err
     assert load_checkpoint(tmp_path / "run")["config"]["run"]["seed"] == 2
@@ -350,7 +356,7 @@ def test_the_network_memory_check_never_refuses_what_fits():
 def test_more_env_processes_than_the_machine_runs_is_one_line(monkeypatch):
     from softac.envs import make
 
-    monkeypatch.setattr("softac.buffers.replay.memory_bytes", lambda device: 2 * 2**30)
+    monkeypatch.setattr("softac.device.memory_bytes", lambda device: 2 * 2**30)
     with pytest.raises(ConfigError, match=r"env.n_envs: 1,000 env processes are more than this machine can run "
                                           r"\(64 MiB each in 2.0 GiB of memory\); valid here: at most 32"):
         make.check_env_processes(1000)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import torch
 
 from softac.config import ConfigError
@@ -51,6 +53,19 @@ def _why_not(kind: str, index: int | None) -> str | None:
         return None
     # meta, lazy, vulkan, ...: torch knows them, but networks and a replay buffer cannot train there.
     return f"{kind} is a torch device type softac does not train on"
+
+
+def memory_bytes(device: torch.device) -> int | None:
+    """The memory a replay, a learner's nets or env workers on ``device`` allocate from: the machine's RAM, or
+    the GPU's; None where unknown."""
+    try:
+        if device.type == "cuda":
+            return torch.cuda.get_device_properties(device).total_memory
+        if device.type == "cpu":
+            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError, RuntimeError):  # no sysconf (Windows), no such GPU
+        pass
+    return None
 
 
 def check_device(name: str) -> None:

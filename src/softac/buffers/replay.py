@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -10,6 +9,7 @@ import numpy as np
 import torch
 
 from softac.config import ConfigError
+from softac.device import memory_bytes  # noqa: F401 (re-exported: it was defined here; env workers use it too)
 
 
 @dataclass
@@ -30,18 +30,6 @@ def torch_dtype(np_dtype) -> torch.dtype:
 def leaf_bytes(obs_space: gym.spaces.Dict, keys) -> int:
     """Bytes of one observation's ``keys`` leaves as the replay stores them (each in its own dtype)."""
     return sum(int(np.prod(obs_space[k].shape, dtype=np.int64)) * np.dtype(obs_space[k].dtype).itemsize for k in keys)
-
-
-def memory_bytes(device: torch.device) -> int | None:
-    """The memory a replay on ``device`` allocates from: the machine's RAM, or the GPU's; None where unknown."""
-    try:
-        if device.type == "cuda":
-            return torch.cuda.get_device_properties(device).total_memory
-        if device.type == "cpu":
-            return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError, RuntimeError):  # no sysconf (Windows), no such GPU
-        pass
-    return None
 
 
 def check_fits(nbytes: int, capacity: int, device: torch.device) -> None:

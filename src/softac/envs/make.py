@@ -228,7 +228,7 @@ def check_env_processes(n: int) -> None:
         return
     import resource
 
-    from softac.buffers.replay import memory_bytes
+    from softac.device import memory_bytes
 
     total = memory_bytes(torch.device("cpu"))
     limits = [(total // ENV_PROCESS_BYTES, f"{ENV_PROCESS_BYTES // 2**20} MiB each in {total / 2**30:,.1f} GiB of "
