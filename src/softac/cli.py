@@ -793,7 +793,8 @@ def main(argv=None) -> int:
 def _main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        given_once(getattr(args, "overrides", None) or [])
+        if argv is None:  # as typed; a program's list of overrides (a base, then changes) means the last, as ever
+            given_once(getattr(args, "overrides", None) or [])
         args.fn(args)
         sys.stdout.flush()  # a closed pipe shows here, not at exit where nothing can catch it
     except BrokenPipeError:
