@@ -25,6 +25,8 @@ import torch
 
 from softac.buffers.replay import ReplayBuffer
 from softac.config import ConfigError
+# (re-exported: what the replay builds for a recurrent encoder is defined by the encoder that reads it)
+from softac.nets.recurrent import SequenceInputs, SequenceView  # noqa: F401
 
 
 @dataclass(frozen=True)
@@ -40,29 +42,6 @@ class SequenceSettings:
     state_source: Callable[[int], torch.Tensor] | None = None
     """``state_source(n_envs)``: the collecting nets' states before the step being stored,
     ``[n_envs, sum(state_sizes)]``."""
-
-
-@dataclass
-class SequenceInputs:
-    """One sampled window batch as the recurrent layers read it (``W`` windows, ``T`` steps)."""
-
-    obs: dict[str, torch.Tensor]  # [W, T + 1, ...]: o_0, then s'_0 .. s'_{T-1}
-    prev_action: torch.Tensor     # [W, T + 1, A]: a_{k-1} (zero at an episode's first step)
-    prev_reward: torch.Tensor     # [W, T + 1]
-    burn_in: int
-    start_state: dict[str, torch.Tensor] | None = None  # name -> [W, state width]; None: zero start
-
-
-@dataclass
-class SequenceView:
-    """The observations of a window batch's steps (``part="obs"``: s_t) or of their next steps (``"next_obs"``:
-    s'_t), for the steps after the burn-in: what a recurrent encoder turns into ``[W * L, F]`` features."""
-
-    inputs: SequenceInputs
-    part: str
-
-    def values(self):
-        return self.inputs.obs.values()
 
 
 @dataclass

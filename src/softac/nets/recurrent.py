@@ -5,8 +5,8 @@ At step k the recurrent layer reads ``x_k = [enc(o_k), a_{k-1}, r_{k-1}]`` (each
 critics' the Q ensemble over ``[h_k, enc(o_k), a_k]``, both unchanged, so the SAC update is the same code for both.
 What the encoder is given says how it runs:
 
-* a :class:`~softac.buffers.sequence.SequenceView` (the update): the whole window batch, ``[W * L, F]`` features
-  of its steps after the burn-in (the burn-in runs without gradients, R2D2);
+* a :class:`SequenceView` (the update; :class:`~softac.buffers.sequence.SequenceReplay` samples it): the whole
+  window batch, ``[W * L, F]`` features of its steps after the burn-in (the burn-in runs without gradients, R2D2);
 * a :class:`MemoryStep` (collection, evaluation, deployment): one step of ``N`` envs from an explicit memory, whose
   next state the encoder writes into the step.
 
@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from softac.buffers.sequence import SequenceView
 from softac.nets.heads import SquashedGaussianActor
 
 
@@ -32,6 +31,29 @@ class MemoryStep:
     obs: dict[str, torch.Tensor]
     memory: dict
     next_state: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+@dataclass
+class SequenceInputs:
+    """One sampled window batch as the recurrent layers read it (``W`` windows, ``T`` steps)."""
+
+    obs: dict[str, torch.Tensor]  # [W, T + 1, ...]: o_0, then s'_0 .. s'_{T-1}
+    prev_action: torch.Tensor     # [W, T + 1, A]: a_{k-1} (zero at an episode's first step)
+    prev_reward: torch.Tensor     # [W, T + 1]
+    burn_in: int
+    start_state: dict[str, torch.Tensor] | None = None  # name -> [W, state width]; None: zero start
+
+
+@dataclass
+class SequenceView:
+    """The observations of a window batch's steps (``part="obs"``: s_t) or of their next steps (``"next_obs"``:
+    s'_t), for the steps after the burn-in: what a recurrent encoder turns into ``[W * L, F]`` features."""
+
+    inputs: SequenceInputs
+    part: str
+
+    def values(self):
+        return self.inputs.obs.values()
 
 
 def new_memory(state_sizes: dict[str, int], n: int, action_dim: int, device="cpu") -> dict:
