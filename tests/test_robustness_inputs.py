@@ -5,6 +5,7 @@ directory or output file left behind. Options refused by argparse print its usag
 """
 
 import contextlib
+import csv
 import ctypes
 import os
 import shutil
@@ -508,3 +509,13 @@ def test_the_python_api_refuses_bad_arguments_in_one_line(runs, tmp_path):
             call()
         assert "\n" not in str(e.value)
     assert agent.run_dir is None  # the refused learn made no run
+
+
+def test_a_loaded_agent_trained_in_a_new_directory_resumes_there(runs, tmp_path):
+    """Its checkpoint carries the evaluations of the run it was loaded from too; only this directory's rows are
+    checked against its logs on resume."""
+    agent = softac.load(runs / "good", run_dir=tmp_path / "b")
+    agent.learn(100)
+    agent.close()
+    assert main(["train", "--resume", str(tmp_path / "b"), "run.total_steps=400"]) == 0
+    assert [r["step"] for r in csv.DictReader(open(tmp_path / "b" / "eval.csv"))] == ["300", "400"]

@@ -272,8 +272,13 @@ def repair_logs(run_dir: Path, state: dict, run_id: str | None) -> list[str]:
     checkpoint says each held are checked where it was taken in this same run directory (the same run id)."""
     saved = state.get("log") or {}
     same = run_id is not None and saved.get("run") == run_id and saved.get("rows") is not None
-    return RunLogger.repair(run_dir, state["step"], saved["rows"] if same else None,
-                            [e[0] for e in state["evals"]] if same else None)
+    if not same:
+        return RunLogger.repair(run_dir, state["step"])
+    # The evaluations of this directory's eval.csv are the checkpoint's last ones (an agent loaded from another
+    # run carries that run's evaluations before them).
+    held = int(saved["rows"].get("eval", 0))
+    steps = [e[0] for e in state["evals"]][-held:] if held else []
+    return RunLogger.repair(run_dir, state["step"], saved["rows"], steps)
 
 
 def _floats(state, prefix: str = ""):
