@@ -250,17 +250,21 @@ LONG = "x" * 300  # over any file system's 255-byte name limit
     (["pretrain", "dino", "arch=tiny", "out_dir={ro}/d"], "cannot make out_dir {ro}/d: Permission denied"),
     (["video", "{run}", "--out", "/proc/v.gif"], "/proc/v.gif"),
     (["train", "pendulum", *TINY, "run.out_dir=/proc/x"], "cannot make run directory /proc/x/"),
+    (["video", "{run}", "--out", "{closed}/v.gif"], "--out {closed}/v.gif: not writable (permission denied"),
+    (["train", "pendulum", *TINY, "--run-dir", "{closed}/run"], "cannot make run directory {closed}/run: Permission"),
+    (["plot", "{run}", "--out", "{closed}/sub/c.png"], "{closed}/sub"),
 ], ids=lambda v: "-".join(v[:1] + v[-2:-1]) if isinstance(v, list) else None)
 def test_a_location_a_user_cannot_write_is_one_line_for_every_command(argv, message, runs, tmp_path, capsys):
-    ro = tmp_path / "ro"
+    ro, closed = tmp_path / "ro", tmp_path / "closed"
     ro.mkdir(mode=0o555)
+    closed.mkdir(mode=0o000)
     (tmp_path / "x.yaml").write_text("compare:\n  seeds: [0]\n  learners:\n    a: {preset: pendulum}\n")
-    fill = lambda s: s.format(run=runs / "good", ro=ro, tmp=tmp_path)
+    fill = lambda s: s.format(run=runs / "good", ro=ro, tmp=tmp_path, closed=closed)
     before = sorted((runs / "good").rglob("*"))
     with as_a_user():
         err = refused(capsys, *map(fill, argv))
     assert fill(message) in err
-    assert list(ro.iterdir()) == [] and sorted((runs / "good").rglob("*")) == before
+    assert list(ro.iterdir()) == [] and list(closed.iterdir()) == [] and sorted((runs / "good").rglob("*")) == before
 
 
 @pytest.mark.parametrize("argv, message", [

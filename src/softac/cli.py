@@ -188,6 +188,11 @@ def check_out(path: Path, what: str = "--out", folder: bool = False, suffixes: t
     too_long = name_problem(path)
     if too_long:
         raise C.ConfigError(f"{what} {path}: {too_long}; give a shorter one")
+    try:
+        path.exists()
+    except PermissionError:  # a folder on the way that this user may not look into (chmod 000)
+        raise C.ConfigError(f"{what} {path}: not writable (permission denied: a folder on its path cannot be "
+                            f"opened); give a path you can write") from None
     if path.is_dir() != folder and path.exists():
         raise C.ConfigError(f"{what} {path}: is a {'file' if folder else 'directory'}; give a "
                             f"{'folder' if folder else 'file path'}")

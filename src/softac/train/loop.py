@@ -223,6 +223,8 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> RunLock:
     except (ConfigError, CheckpointError):
         check_not_in_use(run_dir)  # a run directory that another process trains in says so first
         raise
+    except PermissionError as e:  # a folder on its path this user may not look into (chmod 000)
+        raise ConfigError(f"cannot make run directory {run_dir}: {e.strerror}") from None
     try:
         lock = RunLock(run_dir)
     except OSError as e:
