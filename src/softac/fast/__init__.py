@@ -13,10 +13,10 @@ A learner asks three things:
   (``update(batch)``; TD3's also says whether the delayed actor step is due: ``update(batch, actor_step)``);
 - ``compile_update(update, mode, total_updates)``: ``algo.compile``'s rule, and the compile itself.
 
-Layout: ``mlp`` (the fused kernels), ``adam`` (Adam as a kernel call or as tensor ops), ``compiled``
-(torch.compile with an eager fallback), ``update`` (what a hand-written update is), ``sac``, ``td3``, ``ppo``
-(one learner's update each: pure ``step(spec, params..., batch tensors)`` functions and the class that feeds
-them the learner's tensors).
+Layout: ``mlp`` (the fused kernels, defined in ``softac.nets.fused`` since the nets run them), ``adam`` (Adam as
+a kernel call or as tensor ops), ``compiled`` (torch.compile with an eager fallback), ``update`` (what a
+hand-written update is), ``sac``, ``td3``, ``ppo`` (one learner's update each: pure ``step(spec, params...,
+batch tensors)`` functions and the class that feeds them the learner's tensors).
 """
 
 from __future__ import annotations

@@ -25,6 +25,7 @@ from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
                                normalize_advantage, ratio_diagnostics, value_loss)
+from softac.nets import FlatEncoder
 
 # A compiled minibatch step saves ~0.3 ms (of ~1 ms) here, so ``auto`` compiles runs of at least this many
 # minibatch steps (~330k env steps with SB3's defaults), which pay back a ~15 s compile.
@@ -124,8 +125,6 @@ class HandWrittenPPOUpdate(HandWritten):
     def fits(cls, ppo) -> bool:
         """fp32 fused MLPs over flat leaves, one plain fused Adam over exactly log sigma, the policy's layers and
         the value net's layers, in that order."""
-        from softac.nets import FlatEncoder  # (softac.nets imports the kernels of this package)
-
         policy, value = ppo.actor.policy, ppo.value
         if any(net.fused is None or net.fused.dtype != torch.float32 or not isinstance(net.encoder, FlatEncoder)
                for net in (policy, value)):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from softac.fast.adam import is_plain_fused_adam
 from softac.fast.compiled import COMPILE_MIN_UPDATES, CompiledStep
+from softac.nets import FlatEncoder
 
 
 class HandWritten:
@@ -35,8 +36,6 @@ class HandWritten:
 def fused_nets_fit(nets_and_opts, extra_opts=()) -> bool:
     """Whether every ``(net, optimizer)`` fits a hand-written update: a fused MLP over a flat encoder, whose
     optimizer is a plain fused Adam over exactly its master weights (and ``extra_opts`` plain fused Adams)."""
-    from softac.nets import FlatEncoder  # (softac.nets imports the kernels of this package)
-
     ids = lambda ps: {id(p) for p in ps}
     for net, opt in nets_and_opts:
         if net.fused is None or not isinstance(net.encoder, FlatEncoder):

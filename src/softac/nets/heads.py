@@ -11,7 +11,7 @@ from torch import nn
 from softac.losses.crossq import batch_renorm, update_running_stats
 from softac.losses.sac import squashed_gaussian_log_prob
 from softac.nets.encoders import ACTIVATIONS, frozen, mlp
-from softac.fast.mlp import FusedMLP
+from softac.nets.fused import FusedMLP
 
 
 class SquashedGaussianActor(nn.Module):
