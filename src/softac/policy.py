@@ -8,26 +8,9 @@ from softac.algos import make_algo
 from softac.config import Config, ConfigError, from_dict
 from softac.envs.make import env_spec
 from softac.envs.spec import EnvSpec
+# (re-exported: they were defined here, and evaluation and videos refuse a non-finite policy too)
+from softac.nonfinite import NonFinitePolicy, nonfinite_action, nonfinite_tensors  # noqa: F401
 from softac.train.checkpoint import CheckpointError, find_best, find_checkpoint, load_checkpoint
-
-
-class NonFinitePolicy(CheckpointError):
-    """A policy whose weights (or output) hold NaN or inf: whatever it did would be meaningless, so it is refused."""
-
-
-def nonfinite_tensors(module: torch.nn.Module) -> list[str]:
-    """The names of ``module``'s float parameters and buffers holding NaN or inf (one reduction each)."""
-    named = (*module.named_parameters(), *module.named_buffers())
-    return [name for name, t in named if t.is_floating_point() and not bool(torch.isfinite(t).all())]
-
-
-def nonfinite_action(actor: torch.nn.Module, where: str) -> NonFinitePolicy:
-    """The error for an action holding NaN or inf (a Gymnasium env steps on with it and returns NaN rewards),
-    saying whether the actor's weights or its input caused it."""
-    bad = nonfinite_tensors(actor)
-    why = (f"its weights hold NaN or inf ({', '.join(bad[:3])})" if bad else
-           "its weights are finite, so the observation holds NaN or inf or the network overflows on it")
-    return NonFinitePolicy(f"{where}: the policy's action is NaN or inf: {why}")
 
 
 def actor_encoder(actor: torch.nn.Module) -> torch.nn.Module | None:

@@ -1,12 +1,13 @@
-"""Ray: ``softac sweep --ray [ADDRESS]`` as Ray Tune trials, and ``softac compare --ray [ADDRESS]``'s runs as Ray tasks.
+"""Ray: reaching it (``--ray [ADDRESS]``), and ``softac compare --ray [ADDRESS]``'s runs as Ray tasks.
 
-A sweep on Ray is the same sweep: Optuna's sampler proposes each trial through Ray Tune's ``OptunaSearch``, whose
-study lives in the sweep's own storage (so the trials land in the same table, beside any run here without Ray), and
-ASHA stops the trials that fall behind (FIFO with ``pruner: none``). Each trial runs the same
-:func:`softac.sweep.run_trial` steps, :func:`softac.train.loop.train` per seed, on as many torch threads as Ray
-gives it CPUs, and checkpoints before each report, so a trial ASHA stops keeps its checkpoint. On a cluster the
-run directories are written on the node that ran the trial, at the sweep directory's absolute path (a shared file
-system puts them together); the nodes need softac installed.
+``softac sweep --ray`` runs its trials as Ray Tune trials in :func:`softac.sweep.sweep_on_ray`, the sweep's own
+code, which reaches Ray through this module. A sweep on Ray is the same sweep: Optuna's sampler proposes each
+trial through Ray Tune's ``OptunaSearch``, whose study lives in the sweep's own storage (so the trials land in the
+same table, beside any run here without Ray), and ASHA stops the trials that fall behind (FIFO with ``pruner:
+none``). Each trial runs the same :func:`softac.sweep.run_trial` steps, :func:`softac.train.loop.train` per seed,
+on as many torch threads as Ray gives it CPUs, and checkpoints before each report, so a trial ASHA stops keeps
+its checkpoint. On a cluster the run directories are written on the node that ran the trial, at the sweep
+directory's absolute path (a shared file system puts them together); the nodes need softac installed.
 
 A Ray address that does not answer is a one-line error within seconds: the address is tried with a plain TCP
 connection first, since ``ray.init`` would wait for it much longer.
@@ -14,9 +15,6 @@ connection first, since ``ray.init`` would wait for it much longer.
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import math
 import os
 import socket
 import subprocess
@@ -166,168 +164,3 @@ class RayLauncher:
     def close(self) -> None:
         if self.started:
             require_ray().shutdown()
-
-
-# --------------------------------------------------------------------------- softac sweep --ray
-def _trial(config: dict, sweep) -> None:
-    """A Ray Tune trial: :func:`softac.sweep.run_trial`'s steps, reporting each evaluation to Tune."""
-    import ray
-    import torch
-    from ray import tune
-
-    from softac.callbacks import Callback
-    from softac.sweep import objective_of, run_finished, run_stats, trial_config, trial_dir
-    from softac.train.loop import train
-
-    threads = max(1, int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1)))
-    torch.set_num_threads(threads)
-    settings, root = config["settings"], config["root"]
-    dirs = [trial_dir(sweep, root) / f"seed{s}" for s in sweep.seeds]
-    total = sweep.base_cfg.run.total_steps
-
-    class Report(Callback):
-        """Each evaluation to Tune, after a checkpoint of its step: ASHA may end this process at the report. Where
-        the loop checkpoints at that step anyway, the report waits for its checkpoint instead of writing another."""
-
-        def __init__(self, index: int):
-            from softac.sweep import evals
-
-            self.index, self.pending = index, None
-            self.values = [r[sweep.objective.metric] for r in evals(dirs[index])]
-
-        def on_eval(self, trainer, results):
-            self.values.append(float(results.get(sweep.objective.metric, math.nan)))
-            recent = self.values[-sweep.objective.last_k:]
-            self.pending = {"running": float(sum(recent) / len(recent)), "env_steps": self.index * total + trainer.step}
-            every, step = trainer.cfg.run.checkpoint_every, trainer.step
-            if not (step // every > (step - trainer.collector.n) // every or step >= total):
-                trainer.checkpoint()
-                self.send()
-
-        def on_checkpoint(self, trainer, path):
-            if self.pending is not None:
-                self.send()
-
-        def send(self):
-            metrics, self.pending = {**self.pending, **run_stats(dirs)}, None
-            if self.index == len(dirs) - 1 and metrics["env_steps"] >= len(dirs) * total:
-                value, per_seed = objective_of(sweep, dirs)
-                metrics.update(objective=value, per_seed=json.dumps(dict(zip(map(str, sweep.seeds), per_seed))))
-            tune.report(metrics)
-
-    trained_last = False
-    for i, (seed, run_dir) in enumerate(zip(sweep.seeds, dirs)):
-        cfg = trial_config(sweep, settings, seed, threads)
-        if run_finished(run_dir, cfg):
-            continue  # a trial run again after an interrupt: its finished seeds stand
-        resume = (run_dir / "checkpoint.pt").exists()
-        train(cfg, resume=resume, force=not resume and run_dir.exists(), run_dir=run_dir, callbacks=[Report(i)])
-        trained_last = i == len(dirs) - 1
-    if not trained_last:  # every seed had finished before: the objective is reported here
-        value, per_seed = objective_of(sweep, dirs)
-        tune.report({"running": value, "env_steps": sweep.trial_steps, "objective": value,
-                     "per_seed": json.dumps(dict(zip(map(str, sweep.seeds), per_seed))), **run_stats(dirs)})
-
-
-def _no_space(trial) -> None:
-    """OptunaSearch's define-by-run space; SweepSearch.suggest samples the sweep's space itself."""
-    return None
-
-
-def _searcher(sweep, study, log):
-    """OptunaSearch over the sweep's space and study, telling Optuna the trials' states as softac names them."""
-    from optuna.trial import TrialState
-    from ray.tune.search.optuna import OptunaSearch
-
-    from softac.sweep import make_sampler, trial_line
-
-    class SweepSearch(OptunaSearch):
-        def suggest(self, trial_id):
-            if trial_id not in self._ot_trials:
-                self._ot_trials[trial_id] = self._ot_study.ask()
-            ot = self._ot_trials[trial_id]
-            settings = sweep.space.sample(ot)
-            root = ot.user_attrs.get("resumes", ot.number)
-            ot.set_user_attr("settings", settings)
-            ot.set_user_attr("run_dir", f"trials/{root:03d}")
-            ot.set_user_attr("ray", True)
-            return {"settings": settings, "root": root}
-
-        def on_trial_result(self, trial_id, result):
-            self._ot_trials[trial_id].report(result["running"], int(result["env_steps"]))
-
-        def on_trial_complete(self, trial_id, result=None, error=False):
-            if trial_id in self._completed_trials:
-                return
-            ot = self._ot_trials[trial_id]
-            result = result or {}
-            for key in ("env_steps", "wall_time_s", "steps_per_s"):
-                if key in result:
-                    ot.set_user_attr(key, result[key])
-            if "per_seed" in result:
-                ot.set_user_attr("per_seed", json.loads(result["per_seed"]))
-            if error:
-                ot.set_user_attr("error", "the Ray trial failed (its log is under SWEEP_DIR/ray)")
-                state, value = TrialState.FAIL, None
-            elif "objective" in result and math.isfinite(result["objective"]):
-                state, value = TrialState.COMPLETE, result["objective"]
-            else:  # ASHA stopped it at this report
-                ot.set_user_attr("pruned_at", int(result.get("env_steps", 0)))
-                ot.set_user_attr("last_value", result.get("running", math.nan))
-                state, value = TrialState.PRUNED, None
-            self._ot_study.tell(ot, value, state=state)
-            self._completed_trials.add(trial_id)
-            log(trial_line(self._ot_study._storage.get_trial(ot._trial_id)))
-
-    mode = "max" if sweep.objective.direction == "maximize" else "min"
-    return SweepSearch(space=_no_space, metric="running", mode=mode, sampler=make_sampler(sweep, len(study.trials)),
-                       storage=study._storage, study_name=sweep.study_name), mode
-
-
-def _interrupted_ray_trials(study) -> None:
-    """Trials an earlier Ray driver left running (Ctrl-C, a lost driver) are failed as interrupted, to be queued
-    again."""
-    from optuna.trial import TrialState
-
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        if t.user_attrs.get("ray"):
-            study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)
-            study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
-
-
-def sweep_on_ray(sweep, address: str | None, until: int, concurrent: int | None, cpus_per_trial: int, log=print) -> None:
-    """Run the sweep's trials up to ``until`` (counted as :func:`softac.sweep.counted` does) as Ray Tune trials."""
-    if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
-        raise C.ConfigError(f"--cpus-per-trial: an integer >= 1, got {cpus_per_trial!r}")
-    ray = require_ray()
-    from ray import tune
-    from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
-
-    from softac.sweep import counted, open_study, requeue_interrupted, waiting
-
-    started = connect(address)
-    try:
-        study = open_study(sweep, heartbeat=False)
-        _interrupted_ray_trials(study)
-        requeue_interrupted(study)
-        samples = max(0, until - counted(study)) + waiting(study)
-        if samples == 0:
-            return
-        searcher, mode = _searcher(sweep, study, log)
-        p = sweep.pruner
-        scheduler = FIFOScheduler() if p["name"] == "none" else ASHAScheduler(
-            time_attr="env_steps", metric="running", mode=mode, max_t=sweep.trial_steps,
-            grace_period=p["min_resource"] if isinstance(p.get("min_resource"), int) and p["min_resource"] > 0
-            else p.get("warmup_steps") or sweep.base_cfg.run.eval_every,
-            reduction_factor=p.get("reduction_factor", 4))
-        # Absolute paths: each trial runs in a directory of Ray's, maybe on another machine.
-        remote = dataclasses.replace(sweep, out_dir=sweep.out_dir.resolve())
-        trainable = tune.with_resources(tune.with_parameters(_trial, sweep=remote), {"cpu": cpus_per_trial})
-        tuner = tune.Tuner(trainable, tune_config=tune.TuneConfig(
-            search_alg=searcher, scheduler=scheduler, num_samples=samples, max_concurrent_trials=concurrent),
-            run_config=tune.RunConfig(name=sweep.study_name, storage_path=str((sweep.out_dir / "ray").resolve()),
-                                      verbose=0))
-        tuner.fit()
-    finally:
-        if started:
-            ray.shutdown()

@@ -36,6 +36,11 @@ class WriteError(RuntimeError):
     """A file of the run could not be written; its previous version is kept. Worded as one line."""
 
 
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used, worded as one line. (Defined here, below :mod:`softac.train.checkpoint`,
+    which re-exports it, so that what refuses a policy (:mod:`softac.nonfinite`) need not import training.)"""
+
+
 def os_error(e: BaseException) -> OSError | None:
     """The OSError behind a failed write: ``e`` itself, or the one a writer (torch's zip writer, TensorBoard's
     writer thread) raised as it failed and then wrapped in an error of its own."""

@@ -31,7 +31,8 @@ trial that falls behind (its checkpoint kept, the trial marked pruned). The stor
 the same command goes on, and a trial that was interrupted is run again from its checkpoints. ``--jobs N``
 runs N processes sharing it. The results are ``sweep.md`` and ``sweep.csv`` (every trial's settings, objective,
 status and wall time), ``best.yaml`` (the best trial's config, which ``softac train best.yaml`` runs as is) and
-PNG plots. ``--ray [ADDRESS]`` runs the same sweep as Ray Tune trials (:mod:`softac.ray_cluster`).
+PNG plots. ``--ray [ADDRESS]`` runs the same sweep as Ray Tune trials (:func:`sweep_on_ray`; reaching Ray is
+:mod:`softac.ray_cluster`'s).
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ import subprocess
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -176,7 +177,7 @@ def _read_sweep(path: Path) -> tuple[dict, dict]:
     section = data.pop("sweep")
     for k in section:
         if k not in SWEEP_KEYS:
-            raise C.ConfigError(f"{path}: {C._unknown_key(f'sweep.{k}', SWEEP_KEYS)}")
+            raise C.ConfigError(f"{path}: {C.unknown_key(f'sweep.{k}', SWEEP_KEYS)}")
     return data, section
 
 
@@ -227,7 +228,7 @@ def _objective(spec, base_cfg: C.Config, path: Path) -> Objective:
                             f"got {spec!r}")
     for k in spec:
         if k not in OBJECTIVE_KEYS:
-            raise C.ConfigError(f"{path}: {C._unknown_key(f'sweep.objective.{k}', OBJECTIVE_KEYS)}")
+            raise C.ConfigError(f"{path}: {C.unknown_key(f'sweep.objective.{k}', OBJECTIVE_KEYS)}")
     obj = Objective(**spec)
     from softac.envs.make import env_spec
 
@@ -816,8 +817,6 @@ def sweep(name_or_path: str, overrides=(), jobs: int = 1, n_trials: int | None =
     failed = []
     try:
         if ray is not None:
-            from softac.ray_cluster import sweep_on_ray
-
             sweep_on_ray(sw, ray, until, jobs if jobs > 1 else None, cpus_per_trial, log)
         elif jobs == 1:
             run_worker(sw, until, log=log)
@@ -985,3 +984,163 @@ def write_report(sweep: Sweep, command: str | None = None) -> dict:
     writer.writerows(rows)
     atomic_write(out["csv"], text.getvalue())
     return out
+
+
+# --------------------------------------------------------------------------- softac sweep --ray
+# The sweep's trials as Ray Tune trials; reaching Ray is softac.ray_cluster's (softac compare's tasks use it too).
+def _trial(config: dict, sweep) -> None:
+    """A Ray Tune trial: :func:`run_trial`'s steps, reporting each evaluation to Tune."""
+    import ray
+    import torch
+    from ray import tune
+
+    from softac.train.loop import train
+
+    threads = max(1, int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1)))
+    torch.set_num_threads(threads)
+    settings, root = config["settings"], config["root"]
+    dirs = [trial_dir(sweep, root) / f"seed{s}" for s in sweep.seeds]
+    total = sweep.base_cfg.run.total_steps
+
+    class Report(Callback):
+        """Each evaluation to Tune, after a checkpoint of its step: ASHA may end this process at the report. Where
+        the loop checkpoints at that step anyway, the report waits for its checkpoint instead of writing another."""
+
+        def __init__(self, index: int):
+            self.index, self.pending = index, None
+            self.values = [r[sweep.objective.metric] for r in evals(dirs[index])]
+
+        def on_eval(self, trainer, results):
+            self.values.append(float(results.get(sweep.objective.metric, math.nan)))
+            recent = self.values[-sweep.objective.last_k:]
+            self.pending = {"running": float(sum(recent) / len(recent)), "env_steps": self.index * total + trainer.step}
+            every, step = trainer.cfg.run.checkpoint_every, trainer.step
+            if not (step // every > (step - trainer.collector.n) // every or step >= total):
+                trainer.checkpoint()
+                self.send()
+
+        def on_checkpoint(self, trainer, path):
+            if self.pending is not None:
+                self.send()
+
+        def send(self):
+            metrics, self.pending = {**self.pending, **run_stats(dirs)}, None
+            if self.index == len(dirs) - 1 and metrics["env_steps"] >= len(dirs) * total:
+                value, per_seed = objective_of(sweep, dirs)
+                metrics.update(objective=value, per_seed=json.dumps(dict(zip(map(str, sweep.seeds), per_seed))))
+            tune.report(metrics)
+
+    trained_last = False
+    for i, (seed, run_dir) in enumerate(zip(sweep.seeds, dirs)):
+        cfg = trial_config(sweep, settings, seed, threads)
+        if run_finished(run_dir, cfg):
+            continue  # a trial run again after an interrupt: its finished seeds stand
+        resume = (run_dir / "checkpoint.pt").exists()
+        train(cfg, resume=resume, force=not resume and run_dir.exists(), run_dir=run_dir, callbacks=[Report(i)])
+        trained_last = i == len(dirs) - 1
+    if not trained_last:  # every seed had finished before: the objective is reported here
+        value, per_seed = objective_of(sweep, dirs)
+        tune.report({"running": value, "env_steps": sweep.trial_steps, "objective": value,
+                     "per_seed": json.dumps(dict(zip(map(str, sweep.seeds), per_seed))), **run_stats(dirs)})
+
+
+def _no_space(trial) -> None:
+    """OptunaSearch's define-by-run space; SweepSearch.suggest samples the sweep's space itself."""
+    return None
+
+
+def _searcher(sweep, study, log):
+    """OptunaSearch over the sweep's space and study, telling Optuna the trials' states as softac names them."""
+    from optuna.trial import TrialState
+    from ray.tune.search.optuna import OptunaSearch
+
+    class SweepSearch(OptunaSearch):
+        def suggest(self, trial_id):
+            if trial_id not in self._ot_trials:
+                self._ot_trials[trial_id] = self._ot_study.ask()
+            ot = self._ot_trials[trial_id]
+            settings = sweep.space.sample(ot)
+            root = ot.user_attrs.get("resumes", ot.number)
+            ot.set_user_attr("settings", settings)
+            ot.set_user_attr("run_dir", f"trials/{root:03d}")
+            ot.set_user_attr("ray", True)
+            return {"settings": settings, "root": root}
+
+        def on_trial_result(self, trial_id, result):
+            self._ot_trials[trial_id].report(result["running"], int(result["env_steps"]))
+
+        def on_trial_complete(self, trial_id, result=None, error=False):
+            if trial_id in self._completed_trials:
+                return
+            ot = self._ot_trials[trial_id]
+            result = result or {}
+            for key in ("env_steps", "wall_time_s", "steps_per_s"):
+                if key in result:
+                    ot.set_user_attr(key, result[key])
+            if "per_seed" in result:
+                ot.set_user_attr("per_seed", json.loads(result["per_seed"]))
+            if error:
+                ot.set_user_attr("error", "the Ray trial failed (its log is under SWEEP_DIR/ray)")
+                state, value = TrialState.FAIL, None
+            elif "objective" in result and math.isfinite(result["objective"]):
+                state, value = TrialState.COMPLETE, result["objective"]
+            else:  # ASHA stopped it at this report
+                ot.set_user_attr("pruned_at", int(result.get("env_steps", 0)))
+                ot.set_user_attr("last_value", result.get("running", math.nan))
+                state, value = TrialState.PRUNED, None
+            self._ot_study.tell(ot, value, state=state)
+            self._completed_trials.add(trial_id)
+            log(trial_line(self._ot_study._storage.get_trial(ot._trial_id)))
+
+    mode = "max" if sweep.objective.direction == "maximize" else "min"
+    return SweepSearch(space=_no_space, metric="running", mode=mode, sampler=make_sampler(sweep, len(study.trials)),
+                       storage=study._storage, study_name=sweep.study_name), mode
+
+
+def _interrupted_ray_trials(study) -> None:
+    """Trials an earlier Ray driver left running (Ctrl-C, a lost driver) are failed as interrupted, to be queued
+    again."""
+    from optuna.trial import TrialState
+
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if t.user_attrs.get("ray"):
+            study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)
+            study._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+
+
+def sweep_on_ray(sweep, address: str | None, until: int, concurrent: int | None, cpus_per_trial: int, log=print) -> None:
+    """Run the sweep's trials up to ``until`` (counted as :func:`counted` does) as Ray Tune trials."""
+    if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
+        raise C.ConfigError(f"--cpus-per-trial: an integer >= 1, got {cpus_per_trial!r}")
+    from softac.ray_cluster import connect, require_ray
+
+    ray = require_ray()
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
+
+    started = connect(address)
+    try:
+        study = open_study(sweep, heartbeat=False)
+        _interrupted_ray_trials(study)
+        requeue_interrupted(study)
+        samples = max(0, until - counted(study)) + waiting(study)
+        if samples == 0:
+            return
+        searcher, mode = _searcher(sweep, study, log)
+        p = sweep.pruner
+        scheduler = FIFOScheduler() if p["name"] == "none" else ASHAScheduler(
+            time_attr="env_steps", metric="running", mode=mode, max_t=sweep.trial_steps,
+            grace_period=p["min_resource"] if isinstance(p.get("min_resource"), int) and p["min_resource"] > 0
+            else p.get("warmup_steps") or sweep.base_cfg.run.eval_every,
+            reduction_factor=p.get("reduction_factor", 4))
+        # Absolute paths: each trial runs in a directory of Ray's, maybe on another machine.
+        remote = replace(sweep, out_dir=sweep.out_dir.resolve())
+        trainable = tune.with_resources(tune.with_parameters(_trial, sweep=remote), {"cpu": cpus_per_trial})
+        tuner = tune.Tuner(trainable, tune_config=tune.TuneConfig(
+            search_alg=searcher, scheduler=scheduler, num_samples=samples, max_concurrent_trials=concurrent),
+            run_config=tune.RunConfig(name=sweep.study_name, storage_path=str((sweep.out_dir / "ray").resolve()),
+                                      verbose=0))
+        tuner.fit()
+    finally:
+        if started:
+            ray.shutdown()

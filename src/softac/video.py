@@ -85,7 +85,7 @@ def episode_frames(actor, env, seed: int, frames: list, max_frames: int, device=
         with torch.inference_mode():
             a = actor.act(obs_to_tensor({k: np.asarray(v)[None] for k, v in obs.items()}, device), True)
         if not torch.isfinite(a).all():
-            from softac.policy import nonfinite_action
+            from softac.nonfinite import nonfinite_action
 
             raise nonfinite_action(actor, f"video episode (seed {seed}), step {len(frames) - 1}")
         obs, r, term, trunc, _ = env.step(a[0].cpu().numpy())

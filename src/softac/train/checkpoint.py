@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from softac.store import atomic_write
+from softac.store import CheckpointError, atomic_write  # noqa: F401 (CheckpointError re-exported: its home was here)
 
 CHECKPOINT = "checkpoint.pt"
 # The best policy a run passed through (SB3's EvalCallback ``best_model``): the policy alone, with the step and the
@@ -20,10 +20,6 @@ FORMAT = 1
 # a resumed run needs besides; a file without them is refused in one line naming what is missing.
 POLICY_KEYS = ("config", "algo", "step")
 RESUME_KEYS = POLICY_KEYS + ("updates", "elapsed", "evals", "collector", "rng", "buffer")
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint that cannot be used, worded as one line."""
 
 
 def save_checkpoint(state: dict, path: Path) -> None:

@@ -52,7 +52,7 @@ def evaluate(actor, env_cfg: EnvConfig, episodes: int, seed: int, device="cpu", 
                 with torch.inference_mode():
                     action = actor.act(batch, deterministic)[0].cpu().numpy()
                 if not np.isfinite(action).all():  # the env would step on and report `return nan`
-                    from softac.policy import nonfinite_action
+                    from softac.nonfinite import nonfinite_action
 
                     raise nonfinite_action(actor, f"evaluation episode {ep} (seed {seed + ep}), step {n}")
                 obs, reward, terminated, truncated, info = env.step(action)
