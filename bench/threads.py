@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -190,7 +191,7 @@ def main(argv=None) -> int:
                         print(f"  beside {n_busy}: {label:>7} ({used[label]} threads): {figure:.1f}", flush=True)
             finally:
                 stop_busy(procs)
-            rows.append((n_busy, busy, {k: sorted(v)[len(v) // 2] for k, v in results.items()}, used))
+            rows.append((n_busy, busy, {k: statistics.median(v) for k, v in results.items()}, used))
     labels = [label for _, label, _ in settings]
     head = "| busy processes beside | cores busy at start |" + "".join(
         f" {'run.threads=' + k if k != 'default' else 'default threads'} |" for k in labels)
