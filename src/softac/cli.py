@@ -272,7 +272,7 @@ def cmd_keys(args) -> None:
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
             valid = C.range_text(f.metadata)
-            print(f"  {prefix}.{f.name} = {default!r}  ({C._describe(hints[f.name])}{f'; valid: {valid}' if valid else ''})"
+            print(f"  {prefix}.{f.name} = {default!r}  ({C.describe(hints[f.name])}{f'; valid: {valid}' if valid else ''})"
                   f"\n      {docs.get(f.name, '')}")
 
 

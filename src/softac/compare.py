@@ -127,7 +127,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
             raise C.ConfigError(f"no experiment {name_or_path!r}: give a YAML file with a 'compare:' section "
                                 f"(e.g. experiments/report001-bipedal.yaml)")
         path = presets[name_or_path]
-    data = C._read_yaml(path, empty_ok=True)  # an empty file is "not an experiment", below
+    data = C.read_yaml(path, empty_ok=True)  # an empty file is "not an experiment", below
     if not isinstance(data.get("compare"), dict):
         raise C.ConfigError(f"{path}: not an experiment (no 'compare:' section); `softac train` runs single presets")
     spec = data["compare"]

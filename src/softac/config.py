@@ -1,39 +1,26 @@
-"""Typed configs: frozen dataclasses are the one schema; YAML in, YAML out; ``key=value`` overrides.
+"""The config of a run: its sections assembled into :class:`Config`; presets; overrides; older keys.
 
-Every field carries a docstring (the string literal under it): that is the documentation,
-printed by ``softac keys``. Values are checked against their type, their ``Literal`` choices
-and their range when the config is built, and a bad one stops with one line (:class:`ConfigError`).
+The schema engine (building, checking, documenting, YAML) is :mod:`softac.schema`, re-exported here. Every field
+carries a docstring (the string literal under it): that is the documentation, printed by ``softac keys``.
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import difflib
-import inspect
-import math
-import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal, Optional, Union
+from typing import Any, Literal, Optional, Union
 
 import yaml
 
+from softac.schema import (  # noqa: F401 (the engine's public names, re-exported: softac.config is their old home)
+    ConfigError, DuplicateKeyError, UniqueKeyLoader, add_rules, bounded, build, check_range, coerce, describe,
+    field_docs, flatten, in_file, key_line, load_yaml, merge, own_default, parse_override, range_text, read_yaml,
+    to_dict, unknown_key)
+
 # The presets ship inside the package (a wheel has them too); the repository's experiments/ links here.
 EXPERIMENTS_DIR = Path(__file__).resolve().parent / "presets"
-
-
-class ConfigError(ValueError):
-    """A config problem, worded as one line for the user (key, what was wrong, what is valid)."""
-
-
-def bounded(default, lo=None, hi=None, *, lo_open=False, inf_ok=False):
-    """A field with a numeric range, checked at build time (``lo_open``: ``lo`` itself is invalid); a list field's
-    range holds for each of its numbers. Every float field, bounded or not, refuses nan, and inf unless ``inf_ok``
-    (its docstring then says what inf means)."""
-    return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open, "inf_ok": inf_ok})
-
 
 # Episode seeds come in disjoint ranges, so no episode is both picked on and tested on: the evaluations during
 # training (which pick best.pt) from SELECTION_SEED + run.seed, the final test (`softac eval`) from TEST_SEED.
@@ -228,11 +215,6 @@ class EnvConfig:
 TASK_OPTIONS: dict[str, type] = {"bipedal": BipedalConfig, "parking": ParkingConfig, "racing": RacingConfig,
                                  "biped3d": Biped3DConfig}
 
-
-def own_default(base, name: str, default):
-    """A learner's own default for the setting ``name`` that ``base`` declares: the base's type, range and
-    docstring, only the value changed (the annotation is repeated because dataclasses need it)."""
-    return field(default=default, metadata=base.__dataclass_fields__[name].metadata)
 
 
 @dataclass(frozen=True)
@@ -601,7 +583,7 @@ ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig, "td3": TD3Config, "ppo": PPOC
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     """The task."""
-    algo: Any = field(default_factory=SACConfig)
+    algo: Any = field(default_factory=SACConfig, metadata={"build": lambda data: build_algo(data)})
     """The learner and its hyper-parameters (``algo.name`` picks the learner)."""
     buffer: BufferConfig = field(default_factory=BufferConfig)
     """Replay memory."""
@@ -614,159 +596,10 @@ class Config:
     ``softac compare`` or bench/report000_racing.py; a single run ignores it."""
 
 
-# --------------------------------------------------------------------------- building
-def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass, read from its source and its bases' (where a class and
-    its base both document a field, the class's own docstring wins)."""
-    docs = {}
-    for klass in reversed(cls.__mro__):
-        if "__dataclass_fields__" not in vars(klass):
-            continue
-        body = ast.parse(inspect.getsource(klass)).body[0].body
-        for node, nxt in zip(body, body[1:] + [None]):
-            if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant):
-                docs[node.target.id] = " ".join(str(nxt.value.value).split())
-    return docs
-
-
-def _describe(tp) -> str:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin is typing.Union:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return " or ".join(_describe(a) for a in args) + (" or null" if type(None) in typing.get_args(tp) else "")
-    if origin is tuple:
-        return f"a list of {_describe(typing.get_args(tp)[0])}"
-    return getattr(tp, "__name__", str(tp))
-
-
-def _coerce(value, tp, key):
-    """Check ``value`` against type ``tp``; return it converted (lists to tuples, ints to floats)."""
-    origin = typing.get_origin(tp)
-    bad = ConfigError(f"{key}: expected {_describe(tp)}, got {value!r}")
-    if origin is typing.Union:
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(value, a, key)
-            except ConfigError:
-                pass
-        raise bad
-    if origin is Literal:
-        if isinstance(value, bool) and {"on", "off"} <= set(typing.get_args(tp)):
-            value = "on" if value else "off"  # YAML 1.1 reads a bare on / off (and yes / no) as a bool
-        if value not in typing.get_args(tp):
-            close = difflib.get_close_matches(str(value), [str(a) for a in typing.get_args(tp)], 1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{key}: {value!r} is not valid; expected {_describe(tp)}{hint}")
-        return value
-    if origin is tuple:
-        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-            raise bad
-        (inner, *_) = typing.get_args(tp)
-        return tuple(_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value))
-    if tp in (int, float) and isinstance(value, str):
-        # YAML 1.1 reads 1e-3 (no dot) as a string; users mean a number.
-        try:
-            value = float(value)
-        except ValueError:
-            raise bad from None
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise bad
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        try:
-            return float(value)
-        except OverflowError:  # an integer beyond any float
-            raise bad from None
-    if tp is str:
-        if not isinstance(value, str):
-            raise bad
-        return value
-    if tp is dict:
-        if not isinstance(value, dict):
-            raise bad
-        return dict(value)
-    return value
-
-
-def _unknown_key(key: str, valid) -> ConfigError:
-    name = key.rsplit(".", 1)[-1]
-    close = difflib.get_close_matches(name, list(valid), 1)
-    hint = f"did you mean {close[0]!r}? " if close else ""
-    return ConfigError(f"unknown key {key!r}: {hint}valid keys here: {', '.join(sorted(valid))}")
-
-
-def _build(cls, data: dict, prefix: str):
-    if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping of keys, got {data!r}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    for k in data:
-        if k not in fields:
-            raise _unknown_key(prefix + str(k), fields)
-    kwargs = {}
-    for name, f in fields.items():
-        if name not in data:
-            continue
-        key = prefix + name
-        tp = hints[name]
-        if dataclasses.is_dataclass(tp):
-            kwargs[name] = _build(tp, data[name], key + ".")
-            continue
-        if name == "algo" and cls is Config:
-            kwargs[name] = build_algo(data[name])
-            continue
-        value = _coerce(data[name], tp, key)
-        for i, number in enumerate(value if isinstance(value, tuple) else (value,)):
-            _check_range(number, f"{key}[{i}]" if isinstance(value, tuple) else key, f.metadata)
-        kwargs[name] = value
-    section = cls(**kwargs)
-    for owner, holds, valid in RULES:
-        if isinstance(section, owner) and not holds(section):
-            raise ConfigError(valid.format(p=prefix, **{k: to_dict(getattr(section, k)) for k in fields}))
-    return section
-
-
-def range_text(meta) -> str | None:
-    """A ``bounded`` field's range as ``[lo, hi]`` (``(`` where open, inf where unbounded); None for no range."""
-    lo, hi, lo_open, inf_ok = (meta.get(k) for k in ("lo", "hi", "lo_open", "inf_ok"))
-    if lo is None and hi is None:
-        return None
-    return (f"{'(' if lo_open or lo is None else '['}{'-inf' if lo is None else lo}, "
-            f"{'inf' if hi is None else hi}{']' if hi is not None or inf_ok else ')'}")
-
-
-def _check_range(value, key: str, meta) -> None:
-    """A number within its field's range (``bounded``); a float also finite (inf only where ``inf_ok``)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return
-    lo, hi, lo_open, inf_ok = (meta.get(k) for k in ("lo", "hi", "lo_open", "inf_ok"))
-    rng = range_text(meta) or "(-inf, inf)"
-    if math.isnan(value) or (math.isinf(value) and not inf_ok):
-        valid = rng if (lo, hi) != (None, None) else "a finite number"
-        raise ConfigError(f"{key}: {value!r} is not a finite number; valid: {valid}")
-    if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
-        raise ConfigError(f"{key}: {value!r} is out of range; valid: {rng}")
-
-
-# What one field's range cannot say, as rules over a built section: (section, holds, what is valid), checked by
-# `_build` (a base's rules hold for its subclasses); the message names keys as {p}key and values as {key}.
-RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
+# --------------------------------------------------------------------------- rules
+# What one field's range cannot say (softac.schema.add_rules): (section, holds, what is valid); the message names
+# keys as {p}key and values as {key}.
+RULES = (
     (SACConfig, lambda c: c.memory == "none" or (len(c.memory_inputs) > 0
                                                   and len(set(c.memory_inputs)) == len(c.memory_inputs)),
      "{p}memory_inputs: {memory_inputs} is not valid; expected each of obs, action, reward at most once, at least one"),
@@ -815,9 +648,11 @@ RULES: tuple[tuple[type, Callable[[Any], bool], str], ...] = (
     (NeuralLearnerConfig, lambda c: len(c.cnn_channels) == 3,
      "{p}cnn_channels: {cnn_channels} is not valid; expected 3 widths, one per convolution (8x8/4, 4x4/2, 3x3/1)"),
 )
+add_rules(RULES)
 
 
 def build_algo(data) -> Any:
+    """The ``algo`` section, of the learner's own schema (``algo.name``, default sac)."""
     if isinstance(data, str):
         data = {"name": data}
     if not isinstance(data, dict):
@@ -825,32 +660,9 @@ def build_algo(data) -> Any:
     name = data.get("name", "sac")
     if name not in ALGO_CONFIGS:
         raise ConfigError(f"algo.name: unknown learner {name!r}; valid: {', '.join(sorted(ALGO_CONFIGS))}")
-    return _build(ALGO_CONFIGS[name], data, "algo.")
+    return build(ALGO_CONFIGS[name], data, "algo.")
 
 
-def flatten(data: dict, prefix: str = "") -> dict:
-    """A nested config mapping as ``{dotted.key: value}`` (``env.kwargs`` and empty mappings stay one value)."""
-    out = {}
-    for k, v in data.items():
-        if isinstance(v, dict) and v and k != "kwargs":
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def to_dict(obj) -> Any:
-    """A config as plain YAML-able data (tuples become lists)."""
-    if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (tuple, list)):
-        return [to_dict(v) for v in obj]
-    if isinstance(obj, dict):
-        return {k: to_dict(v) for k, v in obj.items()}
-    return obj
-
-
-# --------------------------------------------------------------------------- env keys of older versions
 # Presets, YAML files, saved run configs and checkpoints of older versions name some env keys otherwise; they
 # keep loading, moved into their sections when the config is built. Keys that moved out of the env section:
 MOVED_ENV_KEYS = {"refined_reward": "bipedal", "terrain": "bipedal", "terrain_seed": "bipedal"}
@@ -888,7 +700,7 @@ def _moved_env(env: dict, env_id: str) -> tuple[dict, Optional[str]]:
     return env, took_kwargs
 
 
-def _moved_keys(data: dict) -> dict:
+def moved_keys(data: dict) -> dict:
     """A raw config with its env keys of older versions in their sections."""
     if not isinstance(data, dict) or not isinstance(data.get("env"), dict):
         return data
@@ -903,9 +715,9 @@ def _extend(base: dict, data: dict) -> dict:
     base's new ones as they overrode its old ones; its ``env.kwargs`` of the racing env replace the base's
     section as a whole, as kwargs did."""
     if not isinstance(data.get("env"), dict):
-        return _merge(base, data)
+        return merge(base, data)
     env, took_kwargs = _moved_env(data["env"], _env_id(data, base))
-    out = _merge(base, {**data, "env": env})
+    out = merge(base, {**data, "env": env})
     if took_kwargs:
         out["env"][took_kwargs] = env[took_kwargs]
     return out
@@ -934,7 +746,7 @@ def _moved_overrides(data: dict, overrides: list) -> list:
 
 
 def from_dict(data: dict) -> Config:
-    return _build(Config, _moved_keys(data), "")
+    return build(Config, moved_keys(data), "")
 
 
 # --------------------------------------------------------------------------- presets, YAML, overrides
@@ -942,73 +754,6 @@ def preset_paths() -> dict[str, Path]:
     """The packaged presets by name, read from the installed package wherever the command runs from."""
     return {p.stem: p for p in sorted(EXPERIMENTS_DIR.glob("*.yaml"), key=lambda p: p.stem)}
 
-
-class DuplicateKeyError(yaml.constructor.ConstructorError):
-    """A key given twice in one YAML mapping."""
-
-
-class UniqueKeyLoader(yaml.SafeLoader):
-    """PyYAML's safe loader, refusing a key given twice in one mapping: plain PyYAML keeps the last value
-    silently, so a setting written twice in a long file would take whichever came later without a word."""
-
-    def construct_mapping(self, node, deep=False):
-        first: dict = {}
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                continue  # `<<: *base` keys are overridden on purpose
-            key = self.construct_object(key_node, deep=True)
-            try:
-                if key in first:
-                    raise DuplicateKeyError(None, None, f"key {key!r} is given twice (first on line "
-                                            f"{first[key] + 1})", key_node.start_mark)
-                first[key] = key_node.start_mark.line
-            except TypeError:  # an unhashable key: the base class says so
-                continue
-        return super().construct_mapping(node, deep)
-
-
-def load_yaml(text: str):
-    """YAML text as data, as ``yaml.safe_load`` reads it but refusing duplicate keys (``UniqueKeyLoader``)."""
-    return yaml.load(text, Loader=UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
-
-
-def _read_yaml(path: Path, empty_ok: bool = False) -> dict:
-    """A YAML file's top-level mapping; any file that is not one (unreadable, invalid, a duplicate key, empty
-    unless ``empty_ok``) is one line."""
-    try:
-        raw = Path(path).read_bytes()
-        text = raw.decode()
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a YAML file") from None
-    except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise ConfigError(f"{path}, line {line}: not a YAML file (not UTF-8 text: byte {e.start})") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot be read ({e.strerror or e})") from None
-    try:
-        data = load_yaml(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark else ""
-        raise ConfigError(f"{path}: not valid YAML{where}: {getattr(e, 'problem', e)}") from None
-    if data is None and not empty_ok:
-        # Training the defaults in its place would run 100k steps of something nobody asked for.
-        raise ConfigError(f"{path}: the file holds no settings (it is empty or only comments); give at least "
-                          f"`extends: PRESET` or one key")
-    data = {} if data is None else data
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
-    return data
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict) and k != "kwargs":
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
 
 
 def load_raw(name_or_path: str, _seen: tuple[Path, ...] = (), _asked_by: Optional[Path] = None) -> dict:
@@ -1021,7 +766,7 @@ def load_raw(name_or_path: str, _seen: tuple[Path, ...] = (), _asked_by: Optiona
     presets = preset_paths()
     is_file = Path(name_or_path).suffix in (".yaml", ".yml")
     path = _asked_by.parent / name_or_path if _asked_by is not None else Path(name_or_path)
-    if not (is_file and path.exists()):  # a directory or unreadable file named .yaml: _read_yaml says which
+    if not (is_file and path.exists()):  # a directory or unreadable file named .yaml: read_yaml says which
         if is_file or name_or_path not in presets:
             close = difflib.get_close_matches(Path(name_or_path).stem, list(presets), 1)
             hint = f"did you mean {close[0]!r}? " if close else ""
@@ -1033,31 +778,19 @@ def load_raw(name_or_path: str, _seen: tuple[Path, ...] = (), _asked_by: Optiona
     here = path.resolve()
     if here in _seen:
         raise ConfigError(f"{_asked_by}: 'extends' loops back to {name_or_path!r}")
-    data = _read_yaml(path)
+    data = read_yaml(path)
     base = data.pop("extends", None)
     if base is not None:
         if not isinstance(base, str) or not base:
             raise ConfigError(f"{path}: extends: expected a preset name or a YAML file, got {base!r}")
         data = _extend(load_raw(base, _seen + (here,), path), data)
-    return _moved_keys(data)
+    return moved_keys(data)
 
-
-def parse_override(text: str) -> tuple[list[str], Any]:
-    if "=" not in text:
-        raise ConfigError(f"override {text!r}: expected key=value, e.g. algo.batch_size=512")
-    key, raw = text.split("=", 1)
-    try:
-        value = load_yaml(raw) if raw.strip() else ""
-    except DuplicateKeyError as e:
-        raise ConfigError(f"override {text!r}: {e.problem}") from None
-    except yaml.YAMLError:
-        value = raw
-    return key.strip().split("."), value
 
 
 def apply_overrides(data: dict, overrides) -> dict:
     """Apply ``key=value`` strings (or ``(dotted_key, value)`` pairs) to a raw config mapping."""
-    data = _merge({}, data)
+    data = merge({}, data)
     for item in _moved_overrides(data, list(overrides)):
         (path, value), text = (parse_override(item), item) if isinstance(item, str) else ((item[0].split("."), item[1]), item[0])
         if path == ["algo"] and isinstance(value, str):
@@ -1086,39 +819,6 @@ def load_config(name_or_path: str, overrides: list[str] = ()) -> Config:
         raise in_file(e, name_or_path, overrides) from None
 
 
-_ERROR_KEY = re.compile(r"^(?:unknown key '([\w.]+)'|([\w.]+)(?:\[\d+\])?(?::| = | is | with ))")
-
-
-def in_file(error: ConfigError, name_or_path: str, overrides=()) -> ConfigError:
-    """``error`` (a config's one line, which begins with the key it is about) prefixed with the YAML file and line
-    that set that key, where the file ``name_or_path`` sets it and no override does; else ``error`` itself."""
-    m = _ERROR_KEY.match(str(error))
-    path = Path(name_or_path)
-    if not m or path.suffix not in (".yaml", ".yml") or not path.is_file():
-        return error
-    key = m.group(1) or m.group(2)
-    given = {(o.split("=", 1)[0] if isinstance(o, str) else o[0]).strip() for o in overrides}
-    if any(g == key or key.startswith(g + ".") or g.startswith(key + ".") for g in given):
-        return error
-    line = key_line(path, key)
-    return type(error)(f"{path}, line {line}: {error}") if line else error
-
-
-def key_line(path: Path, key: str) -> int | None:
-    """The line of ``path`` (a YAML file) where the dotted ``key`` is set (the deepest part of it the file has)."""
-    try:
-        node = yaml.compose(Path(path).read_text(), Loader=yaml.SafeLoader)
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        return None
-    line = None
-    for part in key.split("."):
-        if not isinstance(node, yaml.MappingNode):
-            break
-        found = next(((k, v) for k, v in node.value if getattr(k, "value", None) == part), None)
-        if found is None:
-            break
-        line, node = found[0].start_mark.line + 1, found[1]
-    return line
 
 
 def save_yaml(cfg: Config, path: Path) -> None:

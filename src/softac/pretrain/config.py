@@ -207,13 +207,13 @@ def _check(cfg: DinoConfig) -> DinoConfig:
 
 def from_dict(data: dict) -> DinoConfig:
     if isinstance(data.get("env"), dict):
-        data = C._moved_keys(data)  # env keys of older versions, as a training config takes them
-    return _check(C._build(DinoConfig, data, ""))
+        data = C.moved_keys(data)  # env keys of older versions, as a training config takes them
+    return _check(C.build(DinoConfig, data, ""))
 
 
 def load(path: str | None, overrides=()) -> DinoConfig:
     """A YAML file (or none: the defaults) with ``key=value`` overrides."""
-    data = C._read_yaml(Path(path), empty_ok=True) if path else {}
+    data = C.read_yaml(Path(path), empty_ok=True) if path else {}
     return from_dict(C.apply_overrides(data or {}, list(overrides)))
 
 
@@ -230,5 +230,5 @@ def keys_text() -> str:
         for f in dataclasses.fields(cls):
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
             shown = {"env": "env.* (as `softac keys` lists them)", "data": "data.* (below)"}.get(f.name, repr(default))
-            lines.append(f"  {prefix}{f.name} = {shown}  ({C._describe(hints[f.name])})\n      {docs.get(f.name, '')}")
+            lines.append(f"  {prefix}{f.name} = {shown}  ({C.describe(hints[f.name])})\n      {docs.get(f.name, '')}")
     return "\n".join(lines)
