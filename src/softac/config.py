@@ -14,6 +14,10 @@ from typing import Any, Literal, Optional, Union
 
 import yaml
 
+# The env section and the task families' options are defined beside their envs, re-exported here (their old home).
+from softac.envs.options import (  # noqa: F401
+    Biped3DConfig, BipedalConfig, EnvConfig, ParkingConfig, PomdpConfig, RacingConfig)
+from softac.envs.tasks import FAMILIES
 from softac.schema import (  # noqa: F401 (the engine's public names, re-exported: softac.config is their old home)
     ConfigError, DuplicateKeyError, UniqueKeyLoader, add_rules, bounded, build, check_range, coerce, describe,
     field_docs, flatten, in_file, key_line, load_yaml, merge, own_default, parse_override, range_text, read_yaml,
@@ -27,194 +31,10 @@ EXPERIMENTS_DIR = Path(__file__).resolve().parent / "presets"
 SELECTION_SEED = 1_000_000
 TEST_SEED = 10_000_000
 
-# --------------------------------------------------------------------------- sections
-@dataclass(frozen=True)
-class ParkingConfig:
-    walls: bool = True
-    """Walls around the parking lot (highway-env's default); report 002 trains without them."""
-    parked_vehicles: int = bounded(0, 0, 26)
-    """Parked vehicles placed on random free spots (obstacles the ego car can crash into)."""
-    episode_steps: int = bounded(100, 1)
-    """Time limit in policy steps (report 002 uses 200)."""
-    reward_weights: tuple[float, ...] = (1.0, 0.3, 0.0, 0.0, 0.02, 0.02)
-    """Weights of the goal distance over (x, y, vx, vy, cos h, sin h): r = -(sum_i w_i |achieved_i - desired_i|)^p."""
-    reward_p: float = bounded(0.5, 0.0, lo_open=True)
-    """The exponent p of the weighted goal distance."""
-    success_goal_reward: float = bounded(0.12, 0.0, lo_open=True)
-    """Success (and termination) when the goal reward is above minus this."""
-    collision_reward: float = -5.0
-    """Reward added at a step where the ego car is crashed."""
-    fast_simulation: bool = True
-    """Skip highway-env's closest-lane search after every simulation step, whose result parking never reads:
-    the episodes are identical and a step ~3x cheaper (0.65 -> 0.2 ms here). false: highway-env's own step."""
-
-
-@dataclass(frozen=True)
-class BipedalConfig:
-    """BipedalWalker's options (report 003): ``env.bipedal.*``, for BipedalWalker-v3 and BipedalWalkerHardcore-v3."""
-
-    refined_reward: bool = False
-    """Report 003's refined reward for training: a fall gives -10, every other reward is x10 (evaluations report
-    the env's own reward)."""
-    terrain: Literal["random", "fixed"] = "random"
-    """A new random terrain each episode, or one fixed terrain (report 003)."""
-    terrain_seed: int = bounded(0, 0)
-    """The seed k of the fixed terrain when ``terrain: fixed``."""
-
-
-@dataclass(frozen=True)
-class RacingConfig:
-    """softac/Racing-v0's options (report 000): ``env.racing.*``."""
-
-    size: int = bounded(64, 8)
-    """Side of the agent's square view in pixels: the ``image`` leaf is ``[frame_stack, size, size]`` uint8."""
-    frame_stack: int = bounded(4, 1)
-    """Grayscale frames in the ``image`` leaf, newest last."""
-    view: float = bounded(50.0, 0.0, lo_open=True)
-    """Side of the square of track the view covers, in CarRacing's world units (the car sits 3/4 down it)."""
-    action_repeat: int = bounded(1, 1)
-    """Physics frames (of 1/50 s) each action is held for; report 000's presets use 2."""
-    tile_reward: float = 1.0
-    """Reward per track tile (checkpoint) passed since the previous step."""
-    time_penalty: float = bounded(0.05, 0.0)
-    """Reward subtracted every step."""
-    offroad_penalty: float = bounded(0.5, 0.0)
-    """Reward subtracted at every step with all four wheels off the road."""
-    offroad_limit: int = bounded(50, 1)
-    """The episode ends (a failure) after this many steps off the road in a row."""
-    no_progress_limit: int = bounded(100, 1)
-    """The episode ends (a failure) after this many steps without a new tile, as tmrl ends a stalled one."""
-    max_frames: int = bounded(1000, 1)
-    """Time limit in physics frames (a truncation: CarRacing-v3's 1000)."""
-    map_resolution: float = bounded(2.0, 0.0, lo_open=True)
-    """Pixels per world unit of the track map each view is sampled from."""
-    lap_complete_percent: float = bounded(0.95, 0.0, 1.0, lo_open=True)
-    """Fraction of the track's tiles to visit for a lap (CarRacing-v3's 0.95)."""
-    rules: Literal["softac", "carracing"] = "softac"
-    """``softac``: the reward and endings above. ``carracing``: CarRacing-v3's own score as the reward and only its
-    endings (lap, leaving the playfield, 1000 frames), to score a policy as published results are."""
-    render_size: int = bounded(256, 8)
-    """Side in pixels of the frames rendered for videos."""
-    features: Optional[Literal["vit"]] = None
-    """``vit`` adds the leaf ``features``: each frame's tokens from a frozen ViT (DINO, report 000 §3.5); null: no."""
-    vit_path: Optional[str] = None
-    """A local Hugging Face model directory (``facebook/dino-vits16`` or ``facebook/dinov2-small``) or weights
-    file; null uses a randomly initialised ``vit_arch`` backbone and says so."""
-    vit_arch: Literal["dino-vits16", "dinov2-small", "tiny"] = "dino-vits16"
-    """The backbone's shape: DINO ViT-S/16, DINOv2 ViT-S/14, or a 2-block ViT for tests."""
-    vit_block: int = -1
-    """The block whose output tokens are taken (report 000 hooks one; negative counts from the last)."""
-    vit_pool: int = bounded(2, 1)
-    """The patch tokens are average-pooled to vit_pool x vit_pool, kept with the CLS token (1 + vit_pool^2 tokens)."""
-    vit_size: Optional[int] = bounded(None, 1)
-    """Frames are resized to this before the ViT (at least its patch size); null keeps the frame's size."""
-    vit_dtype: Literal["auto", "bf16", "fp32"] = "auto"
-    """The backbone's weights and compute while collecting: ``auto`` is bf16 where the CPU has native bf16 matmuls
-    (about half the time per frame), else fp32. Export and inspect run it in fp32."""
-
-
-@dataclass(frozen=True)
-class Biped3DConfig:
-    """softac/Biped3D-v0's options (report 001 §3.2, MuJoCo): ``env.biped3d.*``. The reward is the sum of nine
-    weighted terms (each weight below; a penalty's weight is negative), each reported in ``info["reward_terms"]``."""
-
-    frame_skip: int = bounded(5, 1)
-    """Physics steps of 4 ms per action: the control period is 4 ms x frame_skip (5: 50 Hz)."""
-    episode_steps: int = bounded(2500, 1)
-    """Time limit in actions (report 001's fig. 4 shows 2,500-step episodes)."""
-    terminate_on_fall: bool = False
-    """End the episode when the robot falls. false (report 001): a fallen robot may get up again."""
-    fall_height: float = bounded(0.55, 0.0, lo_open=True)
-    """Pelvis height (m) below which the robot is fallen (standing with straight legs: 0.96)."""
-    flag_distance: tuple[float, float] = bounded((5.0, 10.0), 1.0)
-    """The flag's distance (m) from the pelvis is drawn uniformly from this range at each reset and each new flag;
-    at least 1 m, so it never appears inside the robot."""
-    flag_bearing: float = bounded(90.0, 0.0, 180.0)
-    """The flag's bearing is drawn uniformly from +- this many degrees around the pelvis heading (180: anywhere)."""
-    reach_radius: float = bounded(0.5, 0.0, lo_open=True)
-    """The flag is reached when the pelvis is within this horizontal distance (m) of it."""
-    after_reach: Literal["move", "end"] = "move"
-    """What reaching the flag does: ``move`` places a new flag (the episode goes on), ``end`` ends the episode."""
-    target_speed: float = bounded(1.0, 0.0, lo_open=True)
-    """Walking speed (m/s) at which the speed term saturates."""
-    reset_noise: float = bounded(0.02, 0.0)
-    """Uniform noise (rad, rad/s) on the standing pose's joint angles and velocities at reset."""
-    progress_weight: float = 10.0
-    """Per metre the pelvis travelled along its heading in the last step, while upright."""
-    speed_weight: float = 0.1
-    """Per step, times the forward speed over target_speed clipped to [-1, 1], while upright."""
-    fall_weight: float = -20.0
-    """Once, at the step the pelvis drops below fall_height."""
-    fallen_weight: float = -0.1
-    """Per step spent fallen."""
-    get_up_try_weight: float = 5.0
-    """Per metre of new pelvis height gained while fallen (the best height since the fall, up to fall_height)."""
-    get_up_weight: float = 5.0
-    """Once, at the step the pelvis rises back above fall_height."""
-    feet_contact_weight: float = 0.05
-    """Per step, times the share of feet touching the ground (0, 0.5, 1), while upright."""
-    approach_weight: float = 10.0
-    """Per metre the flag came closer in the last step."""
-    reach_weight: float = 100.0
-    """Once per flag reached."""
-
-
-@dataclass(frozen=True)
-class PomdpConfig:
-    """Partial observability as a setting of any Box-observation env (``env.pomdp.*``, softac.envs.pomdp): the
-    velocity- or position-masked tasks of pomdp-baselines and the RL Zoo's NoVel envs, flicker and noise."""
-
-    mask: Literal["none", "velocities", "positions"] = "none"
-    """Observation dims dropped: ``velocities`` (the RL Zoo's NoVel: Pendulum-v1 keeps cos, sin and drops the angular
-    velocity) or ``positions``, from a per-env table (Pendulum, InvertedPendulum, Hopper, Walker2d, HalfCheetah,
-    BipedalWalker); another env is refused."""
-    flicker_p: float = bounded(0.0, 0.0, 1.0)
-    """Probability that a whole observation is zeroed (flickering observations, Hausknecht & Stone 2015)."""
-    noise_std: float = bounded(0.0, 0.0)
-    """Std of Gaussian noise added to every observed dim (after the mask)."""
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    id: str = "Pendulum-v1"
-    """Gymnasium id: any registered env (softac's own tasks included), or ``module:Env-vN``, which imports
-    ``module`` (it registers the env) first, as ``gymnasium.make`` does."""
-    imports: tuple[str, ...] = ()
-    """Modules imported before the env is made, in every process that makes one (train, eval, video, export,
-    inspect, compare's runs, async env workers): where the user's own envs and wrappers are registered.
-    Looked for on sys.path, then in the working directory."""
-    wrappers: tuple[str, ...] = ()
-    """The user's own wrappers, ``module:Name`` each (a ``gymnasium.Wrapper`` class or a function env -> env), applied
-    in order around the task before softac's own (actions to [-1, 1], dict leaves), so they see the env's own spaces."""
-    max_episode_steps: Optional[int] = bounded(None, 1, 10_000_000)
-    """Time limit in env steps; null keeps the env's own limit (at most 10 million: an episode must end)."""
-    n_envs: int = bounded(1, 1, 1024)
-    """Envs stepped in parallel by the collector (async processes when > 1; at most as many as the machine's
-    memory holds, which a run checks as it starts)."""
-    step_beside_update: bool = False
-    """Off-policy learners: step the envs in their own process(es) while the learner's update runs, so
-    an env step costs only its round trip (the update then samples the replay without the step in
-    flight). Pays off only where an env step costs well over the ~0.3 ms round trip (BENCHMARKS.md)."""
-    kwargs: dict = field(default_factory=dict)
-    """Extra keyword arguments passed to ``gymnasium.make`` (e.g. ``{hardcore: true}``); softac's own tasks take
-    their options in their sections below."""
-    bipedal: BipedalConfig = field(default_factory=BipedalConfig)
-    """BipedalWalker options (``env.id: BipedalWalker-v3`` or ``BipedalWalkerHardcore-v3``, report 003)."""
-    parking: ParkingConfig = field(default_factory=ParkingConfig)
-    """highway-env parking options (``env.id: parking-v0``, report 002)."""
-    racing: RacingConfig = field(default_factory=RacingConfig)
-    """Racing options (``env.id: softac/Racing-v0``, report 000)."""
-    biped3d: Biped3DConfig = field(default_factory=Biped3DConfig)
-    """MuJoCo 3D biped options (``env.id: softac/Biped3D-v0``, report 001 §3.2)."""
-    pomdp: PomdpConfig = field(default_factory=PomdpConfig)
-    """Partially observed variants of the task (masked dims, flicker, noise): any env with a Box observation."""
-
-
-# The sections of task options in EnvConfig: each applies to its family of envs only (softac.envs.tasks); set as
-# null in a file, a section takes its defaults (to drop options the preset it extends sets).
-TASK_OPTIONS: dict[str, type] = {"bipedal": BipedalConfig, "parking": ParkingConfig, "racing": RacingConfig,
-                                 "biped3d": Biped3DConfig}
-
+# The sections of task options in EnvConfig, as the task families declare them: each applies to its family of envs
+# only (softac.envs.tasks); set as null in a file, a section takes its defaults (to drop options the preset it
+# extends sets).
+TASK_OPTIONS: dict[str, type] = {f.section: f.options for f in FAMILIES}
 
 
 @dataclass(frozen=True)

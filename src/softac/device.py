@@ -6,7 +6,7 @@ import os
 
 import torch
 
-from softac.config import ConfigError
+from softac.schema import ConfigError
 
 # Accelerators torch reaches through a module with is_available() / device_count().
 _ACCELERATORS = {"cuda": "CUDA GPU", "xpu": "Intel XPU"}

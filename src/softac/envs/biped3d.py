@@ -17,7 +17,7 @@ Observation leaves (report 001: joints, orientation, speeds, the target's relati
 * ``flag`` [3]: horizontal distance to the flag (m), sine and cosine of its bearing from the pelvis heading;
 * ``foot_contact`` [2]: 1 where the left / right sole's touch sensor reads over 1 N, else 0.
 
-Reward: the nine terms of report 001 (``TERMS``), each a weight of :class:`softac.config.Biped3DConfig` times a
+Reward: the nine terms of report 001 (``TERMS``), each a weight of :class:`softac.envs.tasks.Biped3DConfig` times a
 feature of the step; ``info["reward_terms"]`` holds each term's value and they sum to the reward. The robot is
 fallen while its pelvis is below ``fall_height``; the episode ends at a fall only with ``terminate_on_fall``, at a
 reached flag only with ``after_reach: end``, and is otherwise truncated after ``episode_steps``.
@@ -30,12 +30,17 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from softac.config import Biped3DConfig, ConfigError, EnvConfig
+from softac.envs.tasks import Biped3DConfig
+from softac.schema import ConfigError
+
+if TYPE_CHECKING:
+    from softac.envs.options import EnvConfig
 from softac.envs.spec import SUCCESS, EpisodeMetric
 
 # Off-screen rendering without a display: MuJoCo picks its OpenGL backend when first imported, and its default
@@ -80,7 +85,7 @@ def _wrap_angle(x: float) -> float:
 
 
 class Biped3DEnv(gym.Env):
-    """The 3D biped and its flag; options as :class:`softac.config.Biped3DConfig` (``env.biped3d.*``)."""
+    """The 3D biped and its flag; options as :class:`softac.envs.tasks.Biped3DConfig` (``env.biped3d.*``)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
     frame_stacks: tuple[str, ...] = ()
@@ -278,7 +283,7 @@ class Biped3DEnv(gym.Env):
 
 
 DEFAULT_WEIGHTS = {k: getattr(Biped3DConfig(), f"{k}_weight") for k in TERMS}
-"""The weights of :class:`softac.config.Biped3DConfig` (``<term>_weight``) for an env made without a config."""
+"""The weights of :class:`softac.envs.tasks.Biped3DConfig` (``<term>_weight``) for an env made without a config."""
 
 
 def _renderer(model, height: int, width: int):

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from softac.config import ConfigError
+from softac.schema import ConfigError
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 

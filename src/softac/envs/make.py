@@ -8,14 +8,17 @@ import importlib
 import os
 import random
 import sys
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from softac.config import ConfigError, EnvConfig
+from softac.schema import ConfigError
+
+if TYPE_CHECKING:
+    from softac.envs.options import EnvConfig
 from softac.envs import pomdp
 from softac.envs.spec import EnvSpec, RewardTermSums, probe
 from softac.envs.tasks import task_family

@@ -8,13 +8,41 @@ what hindsight relabelling (``softac.buffers.her``) recomputes on a sampled batc
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
 import torch
 
-from softac.config import ConfigError, EnvConfig, ParkingConfig
+from softac.schema import ConfigError, bounded
 from softac.envs.goal import GOAL_KEYS, GoalSpec  # noqa: F401  (GoalSpec re-exported for older imports)
 from softac.envs.spec import SUCCESS, EpisodeMetric
+
+if TYPE_CHECKING:
+    from softac.envs.options import EnvConfig
+
+
+@dataclass(frozen=True)
+class ParkingConfig:
+    walls: bool = True
+    """Walls around the parking lot (highway-env's default); report 002 trains without them."""
+    parked_vehicles: int = bounded(0, 0, 26)
+    """Parked vehicles placed on random free spots (obstacles the ego car can crash into)."""
+    episode_steps: int = bounded(100, 1)
+    """Time limit in policy steps (report 002 uses 200)."""
+    reward_weights: tuple[float, ...] = (1.0, 0.3, 0.0, 0.0, 0.02, 0.02)
+    """Weights of the goal distance over (x, y, vx, vy, cos h, sin h): r = -(sum_i w_i |achieved_i - desired_i|)^p."""
+    reward_p: float = bounded(0.5, 0.0, lo_open=True)
+    """The exponent p of the weighted goal distance."""
+    success_goal_reward: float = bounded(0.12, 0.0, lo_open=True)
+    """Success (and termination) when the goal reward is above minus this."""
+    collision_reward: float = -5.0
+    """Reward added at a step where the ego car is crashed."""
+    fast_simulation: bool = True
+    """Skip highway-env's closest-lane search after every simulation step, whose result parking never reads:
+    the episodes are identical and a step ~3x cheaper (0.65 -> 0.2 ms here). false: highway-env's own step."""
+
 
 POINT_GOAL_ID = "softac/PointGoal-v0"
 # highway-env reports a collision as info["crashed"]: an evaluation gives the share of its episodes that end crashed.

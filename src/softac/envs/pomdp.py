@@ -13,10 +13,30 @@ The random draws come from the env's own generator, so that a replayed episode (
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Literal
+
 import gymnasium as gym
 import numpy as np
 
-from softac.config import ConfigError, PomdpConfig
+from softac.schema import ConfigError, bounded
+
+
+@dataclass(frozen=True)
+class PomdpConfig:
+    """Partial observability as a setting of any Box-observation env (``env.pomdp.*``, softac.envs.pomdp): the
+    velocity- or position-masked tasks of pomdp-baselines and the RL Zoo's NoVel envs, flicker and noise."""
+
+    mask: Literal["none", "velocities", "positions"] = "none"
+    """Observation dims dropped: ``velocities`` (the RL Zoo's NoVel: Pendulum-v1 keeps cos, sin and drops the angular
+    velocity) or ``positions``, from a per-env table (Pendulum, InvertedPendulum, Hopper, Walker2d, HalfCheetah,
+    BipedalWalker); another env is refused."""
+    flicker_p: float = bounded(0.0, 0.0, 1.0)
+    """Probability that a whole observation is zeroed (flickering observations, Hausknecht & Stone 2015)."""
+    noise_std: float = bounded(0.0, 0.0)
+    """Std of Gaussian noise added to every observed dim (after the mask)."""
+
+
 
 # env id -> (observation dims, {part: indices}); -vN versions with the same layout share an entry.
 _PENDULUM = (3, {"positions": (0, 1), "velocities": (2,)})           # cos th, sin th | th-dot

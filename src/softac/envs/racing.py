@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal, Optional
 
 import gymnasium as gym
 import numpy as np
@@ -37,8 +39,11 @@ from gymnasium.envs.box2d import car_dynamics
 from gymnasium.envs.box2d.car_racing import FPS, PLAYFIELD, TRACK_WIDTH, CarRacing
 from PIL import Image, ImageDraw
 
-from softac.config import ConfigError, EnvConfig
 from softac.envs.spec import SUCCESS, EpisodeMetric
+from softac.schema import ConfigError, bounded
+
+if TYPE_CHECKING:
+    from softac.envs.options import EnvConfig
 
 ENV_ID = "softac/Racing-v0"
 # CarRacing-v3's own score of each evaluation episode, under the episode's endings (CarRacing-v3's own ones too
@@ -50,6 +55,58 @@ STATE_NAMES = ("speed", "lateral_speed", "heading_error", "lateral_offset", "pro
 """The privileged ``state`` leaf: forward and sideways speed (/ 100), heading error against the track
 direction (rad), signed offset from the centre line (/ half the road width, + is right), fraction of
 the track's tiles visited, yaw rate (rad/s / 5) and front-wheel steering angle (rad)."""
+
+@dataclass(frozen=True)
+class RacingConfig:
+    """softac/Racing-v0's options (report 000): ``env.racing.*``."""
+
+    size: int = bounded(64, 8)
+    """Side of the agent's square view in pixels: the ``image`` leaf is ``[frame_stack, size, size]`` uint8."""
+    frame_stack: int = bounded(4, 1)
+    """Grayscale frames in the ``image`` leaf, newest last."""
+    view: float = bounded(50.0, 0.0, lo_open=True)
+    """Side of the square of track the view covers, in CarRacing's world units (the car sits 3/4 down it)."""
+    action_repeat: int = bounded(1, 1)
+    """Physics frames (of 1/50 s) each action is held for; report 000's presets use 2."""
+    tile_reward: float = 1.0
+    """Reward per track tile (checkpoint) passed since the previous step."""
+    time_penalty: float = bounded(0.05, 0.0)
+    """Reward subtracted every step."""
+    offroad_penalty: float = bounded(0.5, 0.0)
+    """Reward subtracted at every step with all four wheels off the road."""
+    offroad_limit: int = bounded(50, 1)
+    """The episode ends (a failure) after this many steps off the road in a row."""
+    no_progress_limit: int = bounded(100, 1)
+    """The episode ends (a failure) after this many steps without a new tile, as tmrl ends a stalled one."""
+    max_frames: int = bounded(1000, 1)
+    """Time limit in physics frames (a truncation: CarRacing-v3's 1000)."""
+    map_resolution: float = bounded(2.0, 0.0, lo_open=True)
+    """Pixels per world unit of the track map each view is sampled from."""
+    lap_complete_percent: float = bounded(0.95, 0.0, 1.0, lo_open=True)
+    """Fraction of the track's tiles to visit for a lap (CarRacing-v3's 0.95)."""
+    rules: Literal["softac", "carracing"] = "softac"
+    """``softac``: the reward and endings above. ``carracing``: CarRacing-v3's own score as the reward and only its
+    endings (lap, leaving the playfield, 1000 frames), to score a policy as published results are."""
+    render_size: int = bounded(256, 8)
+    """Side in pixels of the frames rendered for videos."""
+    features: Optional[Literal["vit"]] = None
+    """``vit`` adds the leaf ``features``: each frame's tokens from a frozen ViT (DINO, report 000 §3.5); null: no."""
+    vit_path: Optional[str] = None
+    """A local Hugging Face model directory (``facebook/dino-vits16`` or ``facebook/dinov2-small``) or weights
+    file; null uses a randomly initialised ``vit_arch`` backbone and says so."""
+    vit_arch: Literal["dino-vits16", "dinov2-small", "tiny"] = "dino-vits16"
+    """The backbone's shape: DINO ViT-S/16, DINOv2 ViT-S/14, or a 2-block ViT for tests."""
+    vit_block: int = -1
+    """The block whose output tokens are taken (report 000 hooks one; negative counts from the last)."""
+    vit_pool: int = bounded(2, 1)
+    """The patch tokens are average-pooled to vit_pool x vit_pool, kept with the CLS token (1 + vit_pool^2 tokens)."""
+    vit_size: Optional[int] = bounded(None, 1)
+    """Frames are resized to this before the ViT (at least its patch size); null keeps the frame's size."""
+    vit_dtype: Literal["auto", "bf16", "fp32"] = "auto"
+    """The backbone's weights and compute while collecting: ``auto`` is bf16 where the CPU has native bf16 matmuls
+    (about half the time per frame), else fp32. Export and inspect run it in fp32."""
+
+
 
 # CarRacing-v3's default colours, in grayscale (ITU-R 601 luma): what the frames show.
 _LUMA = np.array([0.299, 0.587, 0.114])
@@ -308,7 +365,7 @@ def make_racing(features: str | None = None, vit_path: str | None = None, vit_ar
         raise ValueError(f"{ENV_ID}: features must be null or 'vit', got {features!r}")
     import torch
 
-    from softac.fast import native_bf16
+    from softac.nets.fused import native_bf16
     from softac.nets.vit import FrozenViT, ViTFeatures
 
     dtypes = {"bf16": torch.bfloat16, "fp32": torch.float32, "auto": torch.bfloat16 if native_bf16("cpu") else torch.float32}
@@ -319,7 +376,7 @@ def make_racing(features: str | None = None, vit_path: str | None = None, vit_ar
 
 
 def frozen_vit(options):
-    """The frozen ViT of ``env.racing.features: vit`` (a :class:`softac.config.RacingConfig`), in fp32 as export
+    """The frozen ViT of ``env.racing.features: vit`` (a :class:`softac.envs.racing.RacingConfig`), in fp32 as export
     and inspect run it; None without features."""
     if options.features != "vit":
         return None

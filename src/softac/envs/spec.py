@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from softac.config import ConfigError
+from softac.schema import ConfigError
 from softac.envs.goal import GOAL_KEYS, GoalSpec, goal_spec_of, has_goal_leaves
 
 

@@ -1,7 +1,7 @@
 """softac's task families: the env ids each covers, its typed options and how its env is made.
 
 A family's options are one section of the env config (``env.bipedal``, ``env.parking``, ``env.racing``;
-:data:`softac.config.TASK_OPTIONS`), and a section set for an env outside its family is a one-line error.
+:attr:`TaskFamily.options`), and a section set for an env outside its family is a one-line error.
 ``make_env`` loops over :data:`FAMILIES` instead of branching on env ids. What a task reports (its episode
 metrics, frame stacks, goal contract) it declares on its own env or wrapper (:mod:`softac.envs.spec`).
 """
@@ -11,22 +11,27 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Literal
 
 import gymnasium as gym
 import yaml
 
-from softac.config import ConfigError, EnvConfig
 from softac.envs import racing
-from softac.envs.parking import CRASHES
+from softac.envs.parking import CRASHES, ParkingConfig
 from softac.envs.spec import SUCCESS, EpisodeMetric
-from softac.envs.wrappers import BipedalWalkerTask
+from softac.envs.wrappers import BipedalConfig, BipedalWalkerTask
+from softac.schema import ConfigError, bounded
+
+if TYPE_CHECKING:
+    from softac.envs.options import EnvConfig
 
 
 @dataclass(frozen=True)
 class TaskFamily:
     section: str
     """The family's options: ``env.<section>`` (a field of EnvConfig)."""
+    options: type
+    """The options' schema, a frozen dataclass (its defaults are the section's)."""
     envs: str
     """The envs it covers, in words (for messages)."""
     covers: Callable[[str], bool]
@@ -53,6 +58,54 @@ def _wrap_bipedal(env: gym.Env, options) -> gym.Env:
 BIPED3D_ID = "softac/Biped3D-v0"
 
 
+# Here, not in softac.envs.biped3d, which imports MuJoCo.
+@dataclass(frozen=True)
+class Biped3DConfig:
+    """softac/Biped3D-v0's options (report 001 §3.2, MuJoCo): ``env.biped3d.*``. The reward is the sum of nine
+    weighted terms (each weight below; a penalty's weight is negative), each reported in ``info["reward_terms"]``."""
+
+    frame_skip: int = bounded(5, 1)
+    """Physics steps of 4 ms per action: the control period is 4 ms x frame_skip (5: 50 Hz)."""
+    episode_steps: int = bounded(2500, 1)
+    """Time limit in actions (report 001's fig. 4 shows 2,500-step episodes)."""
+    terminate_on_fall: bool = False
+    """End the episode when the robot falls. false (report 001): a fallen robot may get up again."""
+    fall_height: float = bounded(0.55, 0.0, lo_open=True)
+    """Pelvis height (m) below which the robot is fallen (standing with straight legs: 0.96)."""
+    flag_distance: tuple[float, float] = bounded((5.0, 10.0), 1.0)
+    """The flag's distance (m) from the pelvis is drawn uniformly from this range at each reset and each new flag;
+    at least 1 m, so it never appears inside the robot."""
+    flag_bearing: float = bounded(90.0, 0.0, 180.0)
+    """The flag's bearing is drawn uniformly from +- this many degrees around the pelvis heading (180: anywhere)."""
+    reach_radius: float = bounded(0.5, 0.0, lo_open=True)
+    """The flag is reached when the pelvis is within this horizontal distance (m) of it."""
+    after_reach: Literal["move", "end"] = "move"
+    """What reaching the flag does: ``move`` places a new flag (the episode goes on), ``end`` ends the episode."""
+    target_speed: float = bounded(1.0, 0.0, lo_open=True)
+    """Walking speed (m/s) at which the speed term saturates."""
+    reset_noise: float = bounded(0.02, 0.0)
+    """Uniform noise (rad, rad/s) on the standing pose's joint angles and velocities at reset."""
+    progress_weight: float = 10.0
+    """Per metre the pelvis travelled along its heading in the last step, while upright."""
+    speed_weight: float = 0.1
+    """Per step, times the forward speed over target_speed clipped to [-1, 1], while upright."""
+    fall_weight: float = -20.0
+    """Once, at the step the pelvis drops below fall_height."""
+    fallen_weight: float = -0.1
+    """Per step spent fallen."""
+    get_up_try_weight: float = 5.0
+    """Per metre of new pelvis height gained while fallen (the best height since the fall, up to fall_height)."""
+    get_up_weight: float = 5.0
+    """Once, at the step the pelvis rises back above fall_height."""
+    feet_contact_weight: float = 0.05
+    """Per step, times the share of feet touching the ground (0, 0.5, 1), while upright."""
+    approach_weight: float = 10.0
+    """Per metre the flag came closer in the last step."""
+    reach_weight: float = 100.0
+    """Once per flag reached."""
+
+
+
 def _make_biped3d(cfg: EnvConfig, render_mode) -> gym.Env:
     from softac.envs.biped3d import make_task  # imports MuJoCo only when the biped is asked for
 
@@ -66,12 +119,12 @@ def register_biped3d() -> None:
 
 
 FAMILIES = (
-    TaskFamily("bipedal", "BipedalWalker", lambda env_id: env_id.split(":")[-1].startswith("BipedalWalker"),
+    TaskFamily("bipedal", BipedalConfig, "BipedalWalker", lambda env_id: env_id.split(":")[-1].startswith("BipedalWalker"),
                wrap=_wrap_bipedal, scored=lambda options: dataclasses.replace(options, refined_reward=False)),
     # Every parking id comes here, so a variant gets make_parking's answer (choose it with env.parking.*).
-    TaskFamily("parking", "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"), make=_make_parking),
-    TaskFamily("racing", racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID, make=racing.make_task),
-    TaskFamily("biped3d", BIPED3D_ID, lambda env_id: env_id == BIPED3D_ID, make=_make_biped3d),
+    TaskFamily("parking", ParkingConfig, "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"), make=_make_parking),
+    TaskFamily("racing", racing.RacingConfig, racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID, make=racing.make_task),
+    TaskFamily("biped3d", Biped3DConfig, BIPED3D_ID, lambda env_id: env_id == BIPED3D_ID, make=_make_biped3d),
 )
 
 

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Literal
+
 import gymnasium as gym
 import numpy as np
 import torch
 
 from softac.envs.spec import SUCCESS
+from softac.schema import bounded
 
 
 UNENDING_STEPS = 100_000
@@ -42,7 +46,7 @@ class UnendingEpisode(gym.Wrapper):
         out = self.env.step(action)
         self.t += 1
         if self.t >= self.limit and not (out[2] or out[3]):
-            from softac.config import ConfigError
+            from softac.schema import ConfigError
 
             raise ConfigError(f"env: an episode of {self.name} has run {self.t:,} steps without ending, and the env "
                               f"has no time limit; set env.max_episode_steps=N (in Python: env={{'max_episode_steps': "
@@ -59,6 +63,20 @@ class DictObs(gym.ObservationWrapper):
 
     def observation(self, observation):
         return {"obs": observation}
+
+
+@dataclass(frozen=True)
+class BipedalConfig:
+    """BipedalWalker's options (report 003): ``env.bipedal.*``, for BipedalWalker-v3 and BipedalWalkerHardcore-v3."""
+
+    refined_reward: bool = False
+    """Report 003's refined reward for training: a fall gives -10, every other reward is x10 (evaluations report
+    the env's own reward)."""
+    terrain: Literal["random", "fixed"] = "random"
+    """A new random terrain each episode, or one fixed terrain (report 003)."""
+    terrain_seed: int = bounded(0, 0)
+    """The seed k of the fixed terrain when ``terrain: fixed``."""
+
 
 
 class BipedalWalkerTask(gym.Wrapper):

@@ -39,7 +39,7 @@ class FlatEncoder(nn.Module):
 
 def resolve_keys(space: gym.spaces.Dict, keys) -> tuple[str, ...]:
     """``None`` means every leaf; otherwise each named leaf must exist."""
-    from softac.config import ConfigError
+    from softac.schema import ConfigError
 
     if keys is None:
         return tuple(space.spaces)
@@ -150,7 +150,7 @@ def privileged_split(space: gym.spaces.Dict, actor_encoder: nn.Module, critic_en
                      critic_keys, option: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """An asymmetric agent's leaves: the image leaves whose encoder the actor shares with the critics, and the vector
     leaves only the critics read (the privileged state); a one-line error naming ``option`` when either is empty."""
-    from softac.config import ConfigError
+    from softac.schema import ConfigError
 
     shared = shared_leaves(actor_encoder, critic_encoder)
     if not shared:

@@ -232,7 +232,7 @@ def memory_encoders(base_actor: nn.Module, base_critic: nn.Module, cfg, action_d
 
 def check_memory_settings(cfg, obs_space) -> None:
     """Refuse, in one line, the settings recurrent SAC cannot honour (before any net is built)."""
-    from softac.config import ConfigError
+    from softac.schema import ConfigError
     from softac.nets.encoders import is_image_leaf, is_token_leaf, resolve_keys
 
     actor_keys, critic_keys = resolve_keys(obs_space, cfg.actor_keys), resolve_keys(obs_space, cfg.critic_keys)
