@@ -553,8 +553,11 @@ def check_policy_name(policy: str, spec: EnvSpec, name: str) -> None:
 
 def check_env_id(cfg: Config) -> None:
     """A registered id's typo fails when the agent is made, not at its first ``learn``."""
-    if cfg.env.id.startswith("parking"):
-        return  # highway-env's, imported only when asked for
+    from softac.envs.tasks import family_of
+
+    family = family_of(cfg.env.id)
+    if family is not None and family.make is not None:
+        return  # a family that makes its own env (highway-env's parking registers its ids only when imported)
     from softac.envs.make import _check_id
 
     import_env_modules(cfg.env.imports)

@@ -16,6 +16,8 @@ import typing
 from pathlib import Path
 
 from softac import config as C
+from softac.envs.tasks import (FAMILIES, LEGACY_METRICS, replays_one_episode, test_example, vision_key,
+                               without_features)
 from softac.store import RunDirInUse, WriteError, name_problem
 from softac.train.checkpoint import CheckpointError, find_checkpoint
 
@@ -152,10 +154,11 @@ def cmd_eval(args) -> None:
     on = (f" on {env.id}" if env.id != cfg.env.id else "") + (f" with {' '.join(args.overrides)}"
                                                                if args.overrides else "")
     print(f"{cfg.env.id} {cfg.algo.name} {which} at {state['step']} env steps{on}: {format_eval(res)}")
-    if env.bipedal.terrain == "fixed" and not args.stochastic and args.episodes > 1 and env.id.startswith("Bipedal"):
-        print(f"(one fixed terrain, env.bipedal.terrain_seed={env.bipedal.terrain_seed}, and the deterministic policy: "
-              f"the {args.episodes} episodes replay one; --stochastic samples the policy, env.bipedal.terrain=random "
-              f"tests it on new terrains)")
+    replays = replays_one_episode(env)
+    if replays and not args.stochastic and args.episodes > 1:
+        why, instead = replays
+        print(f"({why}, and the deterministic policy: the {args.episodes} episodes replay one; --stochastic samples "
+              f"the policy, {instead})")
 
 
 def _tested_env(cfg, state: dict, overrides):
@@ -338,7 +341,7 @@ def cmd_pretrain(args) -> None:
     print(f"step {res.step} of {res.total_steps}: DINO loss {res.first_loss:.4f} -> {res.last_loss:.4f} "
           f"({res.images_per_second:.1f} frames/s)")
     if res.step == res.total_steps:
-        print(f"weights: {res.weights} (env.racing.vit_path={res.weights} env.racing.vit_arch={cfg.arch})")
+        print(f"weights: {res.weights} ({vision_key('vit_path')}={res.weights} {vision_key('vit_arch')}={cfg.arch})")
     else:
         print(f"stopped at step {res.step}; `softac pretrain dino --resume {res.run_dir}` goes on")
 
@@ -371,7 +374,7 @@ def cmd_probe(args) -> None:
 
             env = C.from_dict(load_checkpoint(args.run[0])["config"]).env
             # The frames alone: the run's frozen ViT (if any) is run on them by the probe, not by the env per step.
-            env = dataclasses.replace(env, racing=dataclasses.replace(env.racing, features=None))
+            env = without_features(env)
         fs = collect(env, args.collect, "scripted", args.seed, args.episode_steps)
         if args.data:
             fs.save(check_out(Path(args.data), "--data", suffixes=(".npz",)))
@@ -499,8 +502,8 @@ def _best_option(p: argparse.ArgumentParser, default_out: str | None = None) -> 
 
 
 ENV_OVERRIDES_HELP = ("env.* key=value: test on other env settings than the run trained on, e.g. "
-                      "env.bipedal.terrain=random (only settings that keep the run's observation and action spaces); "
-                      "also run.threads, run.device, run.progress, run.flush_denormal")
+                      "{}={} (only settings that keep the run's observation and action spaces); "
+                      "also run.threads, run.device, run.progress, run.flush_denormal").format(*test_example())
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -557,7 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--labels", nargs="+", help="one legend label per curve, in the order of the runs' groups "
                     "(the seeds of one setting are one curve); default: the config keys that differ")
     pl.add_argument("--metric", action="append", metavar="COLUMN", help="a row of curves of this column of the runs' "
-                    "eval.csv, e.g. success_rate, crash_rate, carracing_score; repeatable (default: return_mean, and "
+                    f"eval.csv, e.g. {', '.join(m.name for m in LEGACY_METRICS)}; repeatable (default: return_mean, and "
                     "success_rate for a goal task)")
     pl.add_argument("--terms", action="store_true", help="instead: every reward term of one run's task over one "
                     "evaluation episode of its policy (report 001's fig. 4a)")
@@ -567,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     cp = sub.add_parser("compare", help="run learners x settings x seeds in parallel; Markdown + CSV table (mean ± "
                         "std, IQM and mean with 95 %% bootstrap intervals, P(one learner beats another)) and PNG figures")
-    cp.add_argument("experiment", help="experiment YAML with a 'compare:' section, e.g. experiments/report001-bipedal.yaml")
+    cp.add_argument("experiment", help="experiment YAML with a 'compare:' section, e.g. experiments/pendulum-novel.yaml")
     cp.add_argument("overrides", nargs="*", help="key=value applied to every run, e.g. run.total_steps=50000")
     cp.add_argument("--jobs", type=int, help="runs at a time, each on one thread (default: the number of cores)")
     cp.add_argument("--out-dir", help="where the runs and the table go (default: the experiment's out_dir)")
@@ -606,13 +609,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "frames of the scripted driver")
     ins.add_argument("--arch", default="dino-vits16", help="with --vit random or a weights file: the backbone's shape")
     ins.add_argument("--vit-size", type=COUNT, help="with --vit: frames resized to this before the ViT "
-                     "(env.racing.vit_size)")
+                     f"({vision_key('vit_size')})")
     ins.set_defaults(fn=cmd_inspect)
 
     pt = sub.add_parser("pretrain", help="self-supervised pretraining of the agent's ViT on the task's frames")
     pts = pt.add_subparsers(dest="method", required=True)
     dn = pts.add_parser("dino", help="DINO self-distillation (Caron et al. 2021): writes OUT_DIR/vit for "
-                        "env.racing.vit_path")
+                        f"{vision_key('vit_path')}")
     dn.add_argument("config", nargs="?", help="YAML file of settings (softac pretrain dino --keys lists them)")
     dn.add_argument("overrides", nargs="*", help="key=value, e.g. arch=tiny epochs=10 data.frames=5000")
     dn.add_argument("--resume", metavar="OUT_DIR", help="go on with the run in OUT_DIR from its last checkpoint")
@@ -642,16 +645,19 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--seed", type=SEED, default=1_000_000, help="seed of the collected tracks (pretraining "
                     "collects on seed 0) and of the held-out split")
     pb.add_argument("--targets", nargs="+", default=["speed", "heading_error", "lateral_offset"],
-                    help="state leaves to predict (softac/Racing-v0: speed, lateral_speed, heading_error, "
-                    "lateral_offset, progress, angular_velocity, steering_angle)")
+                    help="state leaves to predict ({})".format("; ".join(
+                        f"{f.envs}: {', '.join(f.state_names)}" for f in FAMILIES if f.state_names)))
     pb.add_argument("--held-out", type=fraction, default=0.25, help="fraction of the episodes held out for R^2 "
                     "(at least one episode, and at least one fitted)")
     pb.add_argument("--stack", type=COUNT, default=4, help="frames per stack whose ViT tokens are probed "
-                    "(the agent's env.racing.frame_stack)")
+                    f"(the agent's {vision_key('frame_stack')})")
     pb.add_argument("--arch", default="dino-vits16", help="backbone shape for --vit random or a weights file")
-    pb.add_argument("--vit-block", type=int, default=-1, help="block whose tokens are taken (env.racing.vit_block)")
-    pb.add_argument("--vit-pool", type=COUNT, default=2, help="patch tokens pooled to N x N (env.racing.vit_pool)")
-    pb.add_argument("--vit-size", type=COUNT, help="frames resized to this before the ViT (env.racing.vit_size)")
+    pb.add_argument("--vit-block", type=int, default=-1, help="block whose tokens are taken "
+                    f"({vision_key('vit_block')})")
+    pb.add_argument("--vit-pool", type=COUNT, default=2, help="patch tokens pooled to N x N "
+                    f"({vision_key('vit_pool')})")
+    pb.add_argument("--vit-size", type=COUNT, help="frames resized to this before the "
+                    f"ViT ({vision_key('vit_size')})")
     pb.add_argument("--out", help="also write the table to this .md file")
     pb.set_defaults(fn=cmd_probe)
 

@@ -125,7 +125,7 @@ def load_experiment(name_or_path: str, overrides=(), out_dir: str | None = None,
         presets = C.preset_paths()
         if name_or_path not in presets:
             raise C.ConfigError(f"no experiment {name_or_path!r}: give a YAML file with a 'compare:' section "
-                                f"(e.g. experiments/report001-bipedal.yaml)")
+                                f"(e.g. experiments/pendulum-novel.yaml)")
         path = presets[name_or_path]
     data = C.read_yaml(path, empty_ok=True)  # an empty file is "not an experiment", below
     if not isinstance(data.get("compare"), dict):

@@ -14,9 +14,9 @@ from typing import Any, Literal, Optional, Union
 
 import yaml
 
-# The env section and the task families' options are defined beside their envs, re-exported here (their old home).
-from softac.envs.options import (  # noqa: F401
-    Biped3DConfig, BipedalConfig, EnvConfig, ParkingConfig, PomdpConfig, RacingConfig)
+# The env section is defined beside the envs, re-exported here (its old home), as are the task families' options
+# (by their class names, below).
+from softac.envs.options import EnvConfig, PomdpConfig  # noqa: F401
 from softac.envs.tasks import FAMILIES
 from softac.schema import (  # noqa: F401 (the engine's public names, re-exported: softac.config is their old home)
     ConfigError, DuplicateKeyError, UniqueKeyLoader, add_rules, bounded, build, check_range, coerce, describe,
@@ -35,6 +35,14 @@ TEST_SEED = 10_000_000
 # only (softac.envs.tasks); set as null in a file, a section takes its defaults (to drop options the preset it
 # extends sets).
 TASK_OPTIONS: dict[str, type] = {f.section: f.options for f in FAMILIES}
+
+
+def __getattr__(name: str):
+    """A task family's options class by its name (``softac.config.RacingConfig``), as older code imports it."""
+    options = next((f.options for f in FAMILIES if f.options.__name__ == name), None)
+    if options is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return options
 
 
 @dataclass(frozen=True)
@@ -484,10 +492,16 @@ def build_algo(data) -> Any:
 
 
 # Presets, YAML files, saved run configs and checkpoints of older versions name some env keys otherwise; they
-# keep loading, moved into their sections when the config is built. Keys that moved out of the env section:
-MOVED_ENV_KEYS = {"refined_reward": "bipedal", "terrain": "bipedal", "terrain_seed": "bipedal"}
-# The env whose options were gymnasium.make keyword arguments (env.kwargs) and are a typed section now:
-KWARGS_MOVED_TO = {"softac/Racing-v0": "racing"}
+# keep loading, moved into their sections when the config is built, as the task families declare them. Keys that
+# moved out of the env section, -> their section:
+MOVED_ENV_KEYS = {old: f.section for f in FAMILIES for old in f.older_keys}
+
+
+def _kwargs_section(env_id) -> str | None:
+    """The section of the env whose options were gymnasium.make keyword arguments (env.kwargs) in older versions
+    and are a typed section now; None for any other env."""
+    return next((f.section for f in FAMILIES if f.options_were_kwargs and isinstance(env_id, str) and f.covers(env_id)),
+                None)
 
 
 def _env_id(*configs) -> str:
@@ -504,7 +518,7 @@ def _moved_env(env: dict, env_id: str) -> tuple[dict, Optional[str]]:
     ``env.kwargs`` (None if none did). An older key and its new name set to different values is an error."""
     env = dict(env)
     moved = {(section, old): (f"env.{old}", env.pop(old)) for old, section in MOVED_ENV_KEYS.items() if old in env}
-    took_kwargs = KWARGS_MOVED_TO.get(env_id)
+    took_kwargs = _kwargs_section(env_id)
     if took_kwargs and isinstance(env.get("kwargs"), dict) and env["kwargs"]:
         moved.update({(took_kwargs, k): (f"env.kwargs.{k}", v) for k, v in env.pop("kwargs").items()})
     else:
@@ -547,8 +561,8 @@ def _moved_key(path: list, env_id) -> list:
     """The key an override of an older env key sets now (``env.terrain`` -> ``env.bipedal.terrain``)."""
     if len(path) == 2 and path[0] == "env" and path[1] in MOVED_ENV_KEYS:
         return ["env", MOVED_ENV_KEYS[path[1]], path[1]]
-    if path[:2] == ["env", "kwargs"] and isinstance(env_id, str) and env_id in KWARGS_MOVED_TO:
-        return ["env", KWARGS_MOVED_TO[env_id], *path[2:]]
+    if path[:2] == ["env", "kwargs"] and _kwargs_section(env_id):
+        return ["env", _kwargs_section(env_id), *path[2:]]
     return path
 
 

@@ -64,11 +64,12 @@ def deployed_actor(run: str | Path, best: bool = False):
         raise ConfigError(f"{run}: the actor's encoder does not say which leaves it reads")
     vit = None
     if "features" in keys:
-        from softac.envs.racing import frozen_vit
+        from softac.envs.tasks import frozen_features
 
-        vit = frozen_vit(cfg.env.racing)
+        vit = frozen_features(cfg.env)
         if vit is None:
-            raise ConfigError(f"{run}: the actor reads 'features' but env.racing.features is not 'vit'")
+            raise ConfigError(f"{run}: the actor reads 'features' but its env ({cfg.env.id}) computes no frozen "
+                              f"features for it")
     deployed = RecurrentDeployedActor if getattr(actor, "recurrent", False) else DeployedActor
     model = deployed(actor, keys, spec.action_low, spec.action_high, vit).eval()
     # An example observation drawn from the spec's leaves (no env is opened to export a policy).

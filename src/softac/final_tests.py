@@ -38,6 +38,7 @@ import numpy as np
 import yaml
 
 from softac import config as C
+from softac.envs.tasks import replays_one_episode, test_example, training_shaping
 from softac.plot import override_text
 
 TEST_OPTIONS = ("episodes", "seed", "stochastic")
@@ -77,8 +78,9 @@ def parse_tests(spec, where: str) -> list[PolicyTest]:
     if spec is None:
         return []
     if not isinstance(spec, dict) or not spec:
+        key, value = test_example()
         raise C.ConfigError(f"{where}: expected a mapping of test names to env overrides, e.g. {{random-terrain: "
-                            f"{{env.bipedal.terrain: random}}, training-terrain: {{}}}}, got {spec!r}")
+                            f"{{{key}: {value}}}, training-terrain: {{}}}}, got {spec!r}")
     tests = []
     for name, body in spec.items():
         at = f"{where}.{name}"
@@ -109,7 +111,7 @@ def parse_tests(spec, where: str) -> list[PolicyTest]:
             if not isinstance(key, str) or not key.startswith("env."):
                 raise C.ConfigError(f"{at}: {key!r} is neither an option ({', '.join(TEST_OPTIONS)}), a run setting "
                                     f"({', '.join(RUN_SETTINGS)}) nor an env.* setting (dotted, e.g. "
-                                    f"env.bipedal.terrain: random)")
+                                    f"{'{}: {}'.format(*test_example())})")
             overrides.append((key, value))
         try:
             split_run_settings(run)  # checked here, before any run starts
@@ -274,7 +276,7 @@ def header_note(exp) -> str:
     cfg = exp.jobs[0].cfg
     parts = [f"**{t.name}**: {t.describe()}" for t in exp.tests]
     replays = [t.name for t in exp.tests if not t.stochastic and any(
-        _env_of(j.cfg, t).bipedal.terrain == "fixed" for j in exp.jobs)]
+        replays_one_episode(_env_of(j.cfg, t)) for j in exp.jobs)]
     note = (f" On a fixed terrain the deterministic policy replays one episode, so a fixed-terrain run's "
             f"{', '.join(replays)} figures are one episode repeated (a test with stochastic: true samples the "
             f"policy instead)." if replays else "")
@@ -283,6 +285,14 @@ def header_note(exp) -> str:
             f"deterministic mean action; per test the success rate and the mean return of the successful episodes "
             f"over all seeds' episodes pooled, the mean return ± std over seeds; per-episode results in "
             f"RUN/tests/<test>.csv. " + "; ".join(parts) + "." + note)
+
+
+def _training_shaping(config_yaml: Path) -> str | None:
+    """The training-only reward shaping of the run whose config is ``config_yaml`` (None for none, or no config)."""
+    try:
+        return training_shaping(C.from_dict(yaml.safe_load(config_yaml.read_text()) or {}).env)
+    except (OSError, yaml.YAMLError, C.ConfigError):
+        return None
 
 
 def _env_of(cfg: C.Config, test: PolicyTest) -> C.EnvConfig:
@@ -390,19 +400,18 @@ def plot_training_returns(groups: dict[str, list], out: Path, title: str | None 
         ax.axis("off")
     palette = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (label, runs) in zip(axes.flat, series.items()):
-        refined = False
+        shaping = None
         for i, (d, rows) in enumerate(runs):
             ys = np.array([r["return"] for r in rows])
             xs = np.arange(1, len(ys) + 1)
             color = palette[i % len(palette)]
             ax.plot(xs, ys, color=color, alpha=0.25, lw=0.6)
             ax.plot(xs, moving_average(ys, 100), color=color, lw=1.5, label=Path(d).name)
-            cfg = yaml.safe_load((Path(d) / "config.yaml").read_text()) if (Path(d) / "config.yaml").exists() else {}
-            refined |= bool((((cfg or {}).get("env") or {}).get("bipedal") or {}).get("refined_reward"))
+            shaping = shaping or _training_shaping(Path(d) / "config.yaml")
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("training episode")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_ylabel("training return" + (" (refined reward)" if refined else ""))
+        ax.set_ylabel("training return" + (f" ({shaping})" if shaping else ""))
         ax.grid(alpha=0.3)
         if len(runs) > 1:
             ax.legend(fontsize=7)

@@ -16,7 +16,7 @@ import torch
 from softac.algos.common import obs_to_tensor
 from softac.config import ConfigError
 from softac.envs import make_env
-from softac.envs.racing import frozen_vit
+from softac.envs.tasks import frozen_features
 from softac.policy import actor_encoder
 
 CHANNELS = 6  # channels shown per convolution: the most active ones on that frame
@@ -74,7 +74,7 @@ def inspect_run(run: str | Path, frames: int = 8, out: str | Path | None = None,
     if frames < 1:
         raise ConfigError(f"--frames must be >= 1, got {frames}")
     cfg, algo, state = load_learner(run)
-    cnns, vit = _leaf_cnns(algo.actor), frozen_vit(cfg.env.racing)
+    cnns, vit = _leaf_cnns(algo.actor), frozen_features(cfg.env)
     if not cnns and vit is None:
         raise ConfigError(f"{run}: the actor reads no image through a CNN or a ViT (its leaves: "
                           f"{', '.join(getattr(actor_encoder(algo.actor), 'keys', ()))}); nothing to picture")

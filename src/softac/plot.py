@@ -379,7 +379,7 @@ def plot_terms(run, out: Path, seed: int = 0, title: str | None = None) -> Path:
     terms, total = episode_reward_terms(algo.actor, cfg.env, seed)
     if not terms:
         raise ConfigError(f"--terms: {cfg.env.id} reports no reward terms (info['reward_terms']); a task whose "
-                          f"reward is a sum of named terms does, e.g. softac/Biped3D-v0")
+                          f"reward is a sum of named terms does (softac keys: a task's *_weight options)")
     panels = len(terms) + 1
     cols = min(5, panels)
     rows = -(-panels // cols)

@@ -64,15 +64,9 @@ def load_learner(run_or_file, device="cpu", best: bool = False):
     return cfg, algo, state
 
 
-# What a test of a policy may change, per task family: settings that keep the observation and action spaces the
-# networks were built for (every override is still checked against the run's saved spec); named in the refusals.
-TEST_KEYS = {"bipedal": ("env.bipedal.terrain", "env.bipedal.terrain_seed", "env.id (BipedalWalker-v3 <-> "
-                         "BipedalWalkerHardcore-v3)"),
-             "parking": ("env.parking.walls", "env.parking.parked_vehicles", "env.parking.episode_steps"),
-             "racing": ("env.racing.rules", "env.racing.max_frames", "env.racing.offroad_limit",
-                        "env.racing.no_progress_limit"),
-             "biped3d": ("env.biped3d.flag_distance", "env.biped3d.flag_bearing", "env.biped3d.reset_noise",
-                         "env.biped3d.terminate_on_fall", "env.biped3d.episode_steps")}
+# What a test of a policy may change beside its family's keys (softac.envs.tasks.TaskFamily.test_keys): settings
+# that keep the observation and action spaces the networks were built for (every override is still checked
+# against the run's saved spec); named in the refusals.
 TEST_KEYS_ANY = ("env.max_episode_steps", "env.kwargs", "env.pomdp.flicker_p", "env.pomdp.noise_std")
 
 
@@ -123,7 +117,7 @@ def testable_keys(env_cfg) -> str:
         family = task_family(env_cfg)
     except ConfigError:
         family = None
-    return ", ".join((*(TEST_KEYS.get(family.section, ()) if family else ()), *TEST_KEYS_ANY))
+    return ", ".join((*(family.test_keys if family else ()), *TEST_KEYS_ANY))
 
 
 def env_under_test(cfg: Config, spec: EnvSpec, overrides=()):

@@ -156,7 +156,7 @@ def vit_features(path: str | None, fs: FrameSet, idx: np.ndarray, stack: int, ar
 def run_features(run: str | Path, fs: FrameSet, idx: np.ndarray) -> tuple[np.ndarray, str]:
     """The actor's trained image encoders of a run (its CNN over the frame stack, or its head over the stacked
     frozen ViT tokens), concatenated: ``([len(idx), F], what)``."""
-    from softac.envs.racing import frozen_vit
+    from softac.envs.tasks import frame_size, frozen_features
     from softac.nets.encoders import Detached
     from softac.policy import actor_encoder, load_learner, run_spec
 
@@ -174,15 +174,16 @@ def run_features(run: str | Path, fs: FrameSet, idx: np.ndarray) -> tuple[np.nda
         if key == "image":
             stack, h, w = space[key].shape
             if fs.frames.shape[1:] != (h, w):
+                size_key = (frame_size(cfg.env) or (None, "env's frame size"))[1]
                 raise ConfigError(f"--run {run}: its actor reads {h}x{w} frames, the probe's are "
                                   f"{fs.frames.shape[1]}x{fs.frames.shape[2]}; probe it on frames of its task "
-                                  f"(--data collected with its env.racing.size)")
+                                  f"(--data collected with its {size_key})")
             stacks = lambda s: torch.as_tensor(fs.stacks(idx[s], stack))
             with torch.no_grad():
                 parts.append(_batched(lambda s: module(stacks(s)).float().numpy(), len(idx)))
             what.append(f"CNN over {stack} frames")
         elif key == "features":
-            vit = frozen_vit(cfg.env.racing)
+            vit = frozen_features(cfg.env)
             frames = torch.as_tensor(fs.frames)
             tokens = _batched(lambda s: vit(frames[s]).numpy(), len(fs))  # [N, T, D]
             stack = space[key].shape[0]

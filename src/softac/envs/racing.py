@@ -380,10 +380,9 @@ def frozen_vit(options):
     and inspect run it; None without features."""
     if options.features != "vit":
         return None
-    from softac.nets.vit import FrozenViT
+    from softac.nets.vit import frozen_vit as vit
 
-    return FrozenViT.build(options.vit_path, options.vit_arch, options.vit_block, options.vit_pool, options.vit_size,
-                           quiet=True).eval()
+    return vit(options.vit_path, options.vit_arch, options.vit_block, options.vit_pool, options.vit_size)
 
 
 def make_task(cfg: EnvConfig, render_mode: str | None = None) -> gym.Env:

@@ -43,6 +43,33 @@ class TaskFamily:
     scored: Callable[[Any], Any] | None = None
     """``scored(options)``: the options an evaluation runs with, the reward shaping that serves training alone
     taken off, so returns are the task's own score (report 003's refined reward shapes training only)."""
+    shaping: Callable[[Any], str | None] | None = None
+    """``shaping(options)``: the name of the training-only reward shaping the options turn on (a plot's label),
+    None where they turn on none."""
+    test_keys: tuple[str, ...] = ()
+    """The settings a test of a trained policy may change (``softac eval RUN KEY=VALUE``, a comparison's tests):
+    they keep the observation and action spaces its networks were built for (named in the refusals)."""
+    test_example: tuple[str, Any] | None = None
+    """One such override, ``(key, value)``, as the help and the errors show it."""
+    replays: Callable[[Any], tuple[str, str] | None] | None = None
+    """``replays(options)``: ``(why, what tests new episodes instead)`` in words, where the deterministic policy
+    replays one episode whatever the episode's seed (one fixed terrain); None where episodes differ."""
+    features: Callable[[Any], Any] | None = None
+    """``features(options)``: the frozen feature extractor of the env's ``features`` leaf (the ViT, in fp32, as
+    export, inspect and probe run it beside the actor), None where the options compute none."""
+    without_features: Callable[[Any], Any] | None = None
+    """``without_features(options)``: the options with no ``features`` leaf (the frames alone)."""
+    frame_size: str | None = None
+    """The option giving the side of the square frames of its ``image`` leaf."""
+    state_names: tuple[str, ...] = ()
+    """The names of the numbers of its ``state`` leaf, in order."""
+    pretraining_env: Callable[[], Any] | None = None
+    """The env (an EnvConfig) whose frames a backbone's pretraining (``softac pretrain dino``) learns from by
+    default."""
+    older_keys: tuple[str, ...] = ()
+    """Env keys of older versions that are the section's keys now (``env.terrain`` -> ``env.bipedal.terrain``)."""
+    options_were_kwargs: bool = False
+    """Older versions took the options as ``env.kwargs`` (they keep loading into the section)."""
 
 
 def _make_parking(cfg: EnvConfig, render_mode) -> gym.Env:
@@ -53,6 +80,20 @@ def _make_parking(cfg: EnvConfig, render_mode) -> gym.Env:
 
 def _wrap_bipedal(env: gym.Env, options) -> gym.Env:
     return BipedalWalkerTask(env, options.refined_reward, options.terrain, options.terrain_seed)
+
+
+def _bipedal_replays(options) -> tuple[str, str] | None:
+    if options.terrain != "fixed":
+        return None
+    return (f"one fixed terrain, env.bipedal.terrain_seed={options.terrain_seed}",
+            "env.bipedal.terrain=random tests it on new terrains")
+
+
+def _racing_pretraining_env():
+    from softac.envs.options import EnvConfig
+
+    # Report 000's view: 64x64 grey frames, 2 physics frames per action (racing-asymmetric's settings).
+    return EnvConfig(id=racing.ENV_ID, racing=racing.RacingConfig(size=64, frame_stack=4, action_repeat=2))
 
 
 BIPED3D_ID = "softac/Biped3D-v0"
@@ -120,12 +161,97 @@ def register_biped3d() -> None:
 
 FAMILIES = (
     TaskFamily("bipedal", BipedalConfig, "BipedalWalker", lambda env_id: env_id.split(":")[-1].startswith("BipedalWalker"),
-               wrap=_wrap_bipedal, scored=lambda options: dataclasses.replace(options, refined_reward=False)),
+               wrap=_wrap_bipedal, scored=lambda options: dataclasses.replace(options, refined_reward=False),
+               shaping=lambda options: "refined reward" if options.refined_reward else None,
+               test_keys=("env.bipedal.terrain", "env.bipedal.terrain_seed",
+                          "env.id (BipedalWalker-v3 <-> BipedalWalkerHardcore-v3)"),
+               test_example=("env.bipedal.terrain", "random"), replays=_bipedal_replays,
+               older_keys=("refined_reward", "terrain", "terrain_seed")),
     # Every parking id comes here, so a variant gets make_parking's answer (choose it with env.parking.*).
-    TaskFamily("parking", ParkingConfig, "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"), make=_make_parking),
-    TaskFamily("racing", racing.RacingConfig, racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID, make=racing.make_task),
-    TaskFamily("biped3d", Biped3DConfig, BIPED3D_ID, lambda env_id: env_id == BIPED3D_ID, make=_make_biped3d),
+    TaskFamily("parking", ParkingConfig, "highway-env's parking-v0", lambda env_id: env_id.startswith("parking"),
+               make=_make_parking,
+               test_keys=("env.parking.walls", "env.parking.parked_vehicles", "env.parking.episode_steps")),
+    TaskFamily("racing", racing.RacingConfig, racing.ENV_ID, lambda env_id: env_id == racing.ENV_ID,
+               make=racing.make_task,
+               test_keys=("env.racing.rules", "env.racing.max_frames", "env.racing.offroad_limit",
+                          "env.racing.no_progress_limit"),
+               features=racing.frozen_vit, without_features=lambda options: dataclasses.replace(options, features=None),
+               frame_size="size", state_names=racing.STATE_NAMES,
+               pretraining_env=_racing_pretraining_env, options_were_kwargs=True),
+    TaskFamily("biped3d", Biped3DConfig, BIPED3D_ID, lambda env_id: env_id == BIPED3D_ID, make=_make_biped3d,
+               test_keys=("env.biped3d.flag_distance", "env.biped3d.flag_bearing", "env.biped3d.reset_noise",
+                          "env.biped3d.terminate_on_fall", "env.biped3d.episode_steps")),
 )
+
+
+def family_of(env_id: str) -> TaskFamily | None:
+    """The family covering ``env_id``, None for a generic env (nothing else checked)."""
+    return next((f for f in FAMILIES if f.covers(env_id)), None)
+
+
+def _options(cfg: EnvConfig) -> tuple[TaskFamily | None, Any]:
+    family = family_of(cfg.id)
+    return family, (getattr(cfg, family.section) if family else None)
+
+
+def training_shaping(cfg: EnvConfig) -> str | None:
+    """The name of the training-only reward shaping ``cfg`` turns on, None for none."""
+    family, options = _options(cfg)
+    return family.shaping(options) if family and family.shaping else None
+
+
+def replays_one_episode(cfg: EnvConfig) -> tuple[str, str] | None:
+    """``(why, what tests new episodes instead)`` where the deterministic policy replays one episode on ``cfg``
+    whatever the episode's seed (BipedalWalker's fixed terrain), else None."""
+    family, options = _options(cfg)
+    return family.replays(options) if family and family.replays else None
+
+
+def test_example() -> tuple[str, Any]:
+    """An override a test of a policy may give, ``(key, value)``, for the help and the errors."""
+    return next(f.test_example for f in FAMILIES if f.test_example)
+
+
+def frozen_features(cfg: EnvConfig):
+    """The frozen extractor of ``cfg``'s ``features`` leaf (fp32, eval mode), None where it has none."""
+    family, options = _options(cfg)
+    return family.features(options) if family and family.features else None
+
+
+def without_features(cfg: EnvConfig) -> EnvConfig:
+    """``cfg`` with no ``features`` leaf: its frames alone."""
+    family, options = _options(cfg)
+    if not (family and family.without_features):
+        return cfg
+    return dataclasses.replace(cfg, **{family.section: family.without_features(options)})
+
+
+def vision_key(name: str) -> str:
+    """The dotted key of the option ``name`` of the task whose frames the vision tools (``softac pretrain``,
+    ``probe``, ``inspect``) read by default (:func:`pretraining_env`): ``vit_path`` -> ``env.racing.vit_path``."""
+    family = next(f for f in FAMILIES if f.pretraining_env)
+    return f"env.{family.section}.{name}"
+
+
+def frame_size(cfg: EnvConfig) -> tuple[int, str] | None:
+    """``(side, its dotted key)`` of the square frames of ``cfg``'s ``image`` leaf where its options set it."""
+    family, options = _options(cfg)
+    if not (family and family.frame_size):
+        return None
+    return getattr(options, family.frame_size), f"env.{family.section}.{family.frame_size}"
+
+
+def state_names(cfg: EnvConfig, k: int) -> tuple[str, ...]:
+    """The names of the ``k`` numbers of ``cfg``'s ``state`` leaf: its family's, else ``state[j]``."""
+    family = family_of(cfg.id)
+    if family and len(family.state_names) == k:
+        return family.state_names
+    return tuple(f"state[{j}]" for j in range(k))
+
+
+def pretraining_env() -> EnvConfig:
+    """The env whose frames a backbone's pretraining learns from by default."""
+    return next(f.pretraining_env for f in FAMILIES if f.pretraining_env)()
 
 
 def task_family(cfg: EnvConfig, env_id: str | None = None) -> TaskFamily | None:

@@ -73,7 +73,7 @@ def normalise(x: torch.Tensor) -> torch.Tensor:
 def _where(arch: str, fallback: bool = True) -> str:
     hub = HUB_NAMES.get(arch, "facebook/dino-vits16")
     return (f"put the files of {hub} (config.json and {WEIGHT_FILES[0]}) in one directory, or pretrain them with "
-            f"`softac pretrain dino arch={arch} out_dir=D` (D/vit), and set env.racing.vit_path to it"
+            f"`softac pretrain dino arch={arch} out_dir=D` (D/vit), and set the env's vit_path to it (softac keys)"
             + (", or set vit_path: null for a random-init backbone" if fallback else ""))
 
 
@@ -305,3 +305,10 @@ class ViTFeatures(gym.Wrapper):
         self._features[:-1] = self._features[1:]
         self._features[-1] = self._encode(obs[self.image_key][-1])
         return self._out(obs), reward, terminated, truncated, info
+
+
+def frozen_vit(path: str | None, arch: str = "dino-vits16", block: int = -1, pool: int = 2,
+               image_size: int | None = None) -> FrozenViT:
+    """The frozen ViT an env's ``features`` leaf comes from, in fp32 and eval mode, as export, inspect and probe run
+    it beside the actor (the env itself may run it in bf16)."""
+    return FrozenViT.build(path, arch, block, pool, image_size, quiet=True).eval()

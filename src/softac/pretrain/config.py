@@ -15,12 +15,8 @@ from pathlib import Path
 from typing import Literal, Optional
 
 from softac import config as C
-from softac.config import ConfigError, EnvConfig, RacingConfig, bounded
-
-
-def _racing_env() -> EnvConfig:
-    # Report 000's view: 64x64 grey frames, 2 physics frames per action (racing-asymmetric's settings).
-    return EnvConfig(id="softac/Racing-v0", racing=RacingConfig(size=64, frame_stack=4, action_repeat=2))
+from softac.config import ConfigError, EnvConfig, bounded
+from softac.envs.tasks import pretraining_env
 
 
 @dataclass(frozen=True)
@@ -54,7 +50,7 @@ class DinoConfig:
     """Free text, kept with the run."""
     out_dir: str = "runs/dino"
     """The run directory: config.yaml, checkpoint.pt, pretrain.csv, frames.npz and the weights directory ``vit``."""
-    env: EnvConfig = field(default_factory=_racing_env)
+    env: EnvConfig = field(default_factory=pretraining_env)
     """The task whose frames are learned from (its ``image`` leaf, newest frame): ``env.racing.*`` as in training."""
     data: FramesConfig = field(default_factory=FramesConfig)
     """Where the frames come from."""

@@ -154,12 +154,10 @@ def collect(env_cfg: EnvConfig, n: int, policy: str = "scripted", seed: int = 0,
 
 
 def _state_names(env_cfg: EnvConfig, k: int) -> tuple[str, ...]:
-    """The names of the ``k`` numbers of the ``state`` leaf: the racing task's, else ``state[j]``."""
-    from softac.envs.racing import ENV_ID, STATE_NAMES
+    """The names of the ``k`` numbers of the ``state`` leaf: its task family's, else ``state[j]``."""
+    from softac.envs.tasks import state_names
 
-    if env_cfg.id == ENV_ID and k == len(STATE_NAMES):
-        return STATE_NAMES
-    return tuple(f"state[{j}]" for j in range(k))
+    return state_names(env_cfg, k)
 
 
 def _bar(total: int, label: str, enabled: bool):
@@ -235,10 +233,12 @@ def load_or_collect(data, env_cfg: EnvConfig, cache: Path, progress: bool = Fals
         else:
             fs = collect(env_cfg, data.frames, data.source, data.seed, data.episode_steps, progress)
         fs.save(cache)
-    size = env_cfg.racing.size if env_cfg.id == "softac/Racing-v0" else None
+    from softac.envs.tasks import frame_size
+
+    size, key = frame_size(env_cfg) or (None, None)
     if size is not None and fs.frames.shape[1:] != (size, size):
         raise ConfigError(f"{cache}: its frames are {fs.frames.shape[1]}x{fs.frames.shape[2]}, the task's are "
-                          f"{size}x{size} (env.racing.size); give another data.cache or the matching size")
+                          f"{size}x{size} ({key}); give another data.cache or the matching size")
     return fs
 
 
