@@ -21,8 +21,11 @@ try:
     from softac.config import Config, ConfigError, EnvConfig, RunConfig, SACConfig, BufferConfig, load_config
     from softac.train import Results, train
 
-    if _as_command():
-        import softac.cli  # noqa: F401 (imported here, under this Ctrl-C handling, before the command runs)
+    if _as_command() and "-m" not in getattr(__import__("sys"), "orig_argv", [])[1:2]:
+        # The console script: its module is imported here, under this Ctrl-C handling, before the command runs.
+        # (Not under ``python -m softac.cli``, which runs the module itself next: importing it here too would
+        # have runpy warn that it is already in sys.modules.)
+        import softac.cli  # noqa: F401
 except KeyboardInterrupt:
     # Ctrl-C while the command starts (torch takes seconds to import): an interrupted command's exit, no traceback.
     # A program that imports softac gets its KeyboardInterrupt as usual.
