@@ -170,5 +170,6 @@ def test_compare_tables_give_final_and_best(tmp_path):
     assert float(row["best_return_std"]) == 20.0 and float(row["best_step_mean"]) == 100.0
     md = out["md"].read_text()
     assert "final eval return (mean ± std over seeds)" in md and "best policy's eval return (best.pt" in md
-    assert "| -300.0 ± 0.0 | -190.0 ± 10.0 | -80.0 ± 20.0 | 100 |" in md
+    # final mean ± std, its IQM and mean with their intervals over seeds, the last 5 evals, best.pt, its step
+    assert "| -300.0 ± 0.0 | -300.0 [-300.0, -300.0] | -300.0 [-300.0, -300.0] | -190.0 ± 10.0 | -80.0 ± 20.0 | 100 |" in md
     assert "`softac eval RUN --best` tests it on other seeds" in md
