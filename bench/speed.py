@@ -12,6 +12,10 @@ loop (``softac.train.train`` with a ``Config``), SB3 its ``learn``. Only the ste
 warm-up (random actions, no updates) are timed, and for softac not its first 200 steps with updates either:
 they hold the one-off compile of the update (``algo.compile``), printed on its own line.
 
+``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
+step (``softac.algos.sac_step`` / ``td3_step``: autograd over ``softac.losses``, compiled whole) and softac with the
+hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc or td3, and prints the ratio.
+
 It then times softac's update alone (``SAC.update`` on replayed batches) against the floor: the
 same networks' forward + backward + Adam steps of one update with the SAC arithmetic (sampling,
 log-probs, losses, temperature, Polyak) left out. The load average is printed with every run: on
@@ -35,7 +39,8 @@ import torch
 from softac.algos.common import frozen, gradient_step
 from softac.algos.sac import SAC
 from softac.buffers import ReplayBuffer
-from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig
+from softac import fast
+from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig, TD3Config
 from softac.log import RunLogger, read_csv
 from softac.train import train
 
@@ -49,13 +54,22 @@ def load() -> str:
     return "load %.1f/%.1f/%.1f" % os.getloadavg()
 
 
+def algo_config(args, precision: str):
+    """softac's learner for ``--algo``: SAC, TQC (SAC with 25 quantiles a critic, 2 dropped) or TD3, at HYPER."""
+    h = HYPER
+    shared = dict(gamma=h["gamma"], tau=h["tau"], lr_actor=h["lr"], lr_critic=h["lr"], batch_size=h["batch_size"],
+                  hidden_sizes=h["hidden"], learning_starts=args.warmup, precision=precision, compile=args.compile)
+    if args.algo == "td3":
+        return TD3Config(**shared)
+    tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if args.algo == "tqc" else {}
+    return SACConfig(lr_alpha=h["lr"], learn_alpha=True, alpha=1.0, **tqc, **shared)
+
+
 def softac_config(args, precision: str, run_dir: Path, beside: bool = False) -> Config:
     h = HYPER
     return Config(
         env=EnvConfig(id=args.env, step_beside_update=beside),
-        algo=SACConfig(gamma=h["gamma"], tau=h["tau"], lr_actor=h["lr"], lr_critic=h["lr"], lr_alpha=h["lr"],
-                       batch_size=h["batch_size"], hidden_sizes=h["hidden"], learn_alpha=True, alpha=1.0,
-                       learning_starts=args.warmup, precision=precision, compile=args.compile),
+        algo=algo_config(args, precision),
         buffer=BufferConfig(capacity=h["buffer"]),
         run=RunConfig(total_steps=args.warmup + args.steps, seed=args.seed, eval_every=10 ** 9, eval_episodes=1,
                       checkpoint_every=10 ** 9, log_every=SETTLE, out_dir=str(run_dir.parent),
@@ -156,17 +170,42 @@ def time_updates(args, precision: str, repeats: int = 7, n: int = 50) -> tuple[f
 
 
 def run_side(args, who: str) -> tuple[float, float]:
-    """(wall, CPU) rates of one run of ``who`` (sb3, softac or beside): in a fresh process unless --same-process."""
+    """(wall, CPU) rates of one run of ``who`` (sb3, softac, beside, or the gate's single-source / hand-written):
+    in a fresh process unless --same-process."""
     if args.same_process or args.one:
-        return run_sb3(args) if who == "sb3" else run_softac(args, args.precision, who == "beside")
+        if who == "sb3":
+            return run_sb3(args)
+        fast.HAND_WRITTEN.discard("td3" if args.algo == "td3" else "sac")
+        if who == "hand-written":
+            fast.HAND_WRITTEN.add("td3" if args.algo == "td3" else "sac")
+        return run_softac(args, args.precision, who == "beside")
     argv = [sys.executable, __file__, "--one", who, "--steps", str(args.steps), "--warmup", str(args.warmup),
             "--threads", str(args.threads), "--env", args.env, "--seed", str(args.seed), "--precision", args.precision,
-            "--compile", args.compile]
+            "--compile", args.compile, "--algo", args.algo]
     out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.strip().splitlines()
     for line in out[:-1]:
         print(line, flush=True)
     wall, cpu = out[-1].split()
     return float(wall), float(cpu)
+
+
+def gate(args) -> int:
+    """The single-source step against the hand-written update, whole-loop steps/s, alternating fresh processes."""
+    sides = ["single-source", "hand-written"]
+    rates: dict[str, list[tuple[float, float]]] = {who: [] for who in sides}
+    for i in range(args.pairs):
+        for who in sides if i % 2 == 0 else sides[::-1]:
+            before = load()
+            wall, cpu = run_side(args, who)
+            rates[who].append((wall, cpu))
+            print(f"pair {i + 1}  {who:13s} {wall:7.1f} env steps/s wall, {cpu:7.1f} per CPU-second   "
+                  f"({before} -> {load()})", flush=True)
+    med = {who: (statistics.median(r[0] for r in v), statistics.median(r[1] for r in v)) for who, v in rates.items()}
+    for who in sides:
+        print(f"{args.algo} {who:13s}: median {med[who][0]:.1f} env steps/s wall, {med[who][1]:.1f} per CPU-second")
+    print(f"gate {args.algo} {args.threads} threads: single-source / hand-written = "
+          f"{med[sides[0]][0] / med[sides[1]][0]:.3f} wall, {med[sides[0]][1] / med[sides[1]][1]:.3f} CPU time")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -186,14 +225,21 @@ def main(argv=None) -> int:
     p.add_argument("--compile", default="on", choices=["auto", "on", "off"],
                    help="softac's SACConfig.compile (on: what a long run gets; the bench's runs are short)")
     p.add_argument("--same-process", action="store_true", help="run every side in this process (the old way)")
-    p.add_argument("--one", choices=["sb3", "softac", "beside"], help=argparse.SUPPRESS)  # internal: one run here
+    p.add_argument("--algo", default="sac", choices=["sac", "tqc", "td3"], help="softac's learner (SB3's is SAC)")
+    p.add_argument("--gate", action="store_true",
+                   help="alternate softac's single-source step and its hand-written update instead of SB3")
+    p.add_argument("--one", choices=["sb3", "softac", "beside", "single-source", "hand-written"],
+                   help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.one:
         print(*run_side(args, args.one))
         return 0
     print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
-          f"{args.warmup}-step warm-up, softac precision={args.precision} compile={args.compile}; {load()}", flush=True)
+          f"{args.warmup}-step warm-up, softac {args.algo} precision={args.precision} compile={args.compile}; "
+          f"{load()}", flush=True)
+    if args.gate:
+        return gate(args)
 
     if not args.updates_only:
         # Wall-clock rate is what a user sees; the CPU-time rate (steps per CPU second of this process)

@@ -155,8 +155,8 @@ def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update
     """Both fused updates (hand-written gradients, and autograd through the fused nodes, which image
     encoders use) take the reference path's step, in either order of the critic and actor steps."""
     ref, fast = _pair("fp32-fused", actor_update=actor_update, **variant)
-    assert fast.hand_written_gradients and not ref.hand_written_gradients
-    fast.hand_written_gradients = hand_written
+    assert fast.pure_step and not ref.pure_step
+    fast.pure_step = hand_written
     _assert_same_steps(ref, fast, 3)
 
 
@@ -169,9 +169,9 @@ def test_compiled_update_matches_reference(variant):
     """torch.compile of the hand-written update (Inductor's kernels, Adam written as tensor ops) takes the
     reference path's steps; the optimizer state it writes is the one a checkpoint and ``opt.step()`` read."""
     ref, fast = _pair("fp32-fused", compile="on", **variant)
-    assert fast.compile_update() and fast._hand_written.compiled
+    assert fast.compile_update() and fast._step.compiled
     _assert_same_steps(ref, fast, 3)
-    assert fast._hand_written.compiled  # it did not fall back to eager
+    assert fast._step.compiled  # it did not fall back to eager
 
 
 def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
@@ -181,14 +181,14 @@ def test_failed_compile_falls_back_to_the_eager_step(monkeypatch):
 
     monkeypatch.setattr(compiled, "COMPILE_OPTIONS", ({"_raise_error_for_testing": True},))
     ref, fast = _pair("fp32-fused")
-    fast._hand_written.compile(strict=False)
+    fast._step.compile(strict=False)
     buf = _buffer()
     with pytest.warns(UserWarning, match="running it eagerly"):
         m_fast = _updates(fast, buf, 2)
-    assert not fast._hand_written.compiled
+    assert not fast._step.compiled
     torch.testing.assert_close(m_fast[-1]["loss_q"], _updates(ref, buf, 2)[-1]["loss_q"], rtol=1e-4, atol=1e-5)
     _, strict = _pair("fp32-fused")
-    strict._hand_written.compile(strict=True)
+    strict._step.compile(strict=True)
     with pytest.raises(ConfigError, match="algo.compile=on: torch.compile failed"):
         strict.update(buf.sample())
 
@@ -199,9 +199,9 @@ def test_compile_policy():
     from softac.fast import COMPILE_MIN_UPDATES
 
     auto = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
-    assert not auto.compile_update(COMPILE_MIN_UPDATES - 1) and not auto._hand_written.compiled
+    assert not auto.compile_update(COMPILE_MIN_UPDATES - 1) and not auto._step.compiled
     assert not auto.compile_update(None)
-    assert auto.compile_update(COMPILE_MIN_UPDATES) and auto._hand_written.compiled
+    assert auto.compile_update(COMPILE_MIN_UPDATES) and auto._step.compiled
     off = SAC(SACConfig(hidden_sizes=(8,), compile="off"), SPACE, ACT)
     assert not off.compile_update(10 ** 9)
     ref = SAC(SACConfig(hidden_sizes=(8,), precision="fp32", compile="on"), SPACE, ACT)
@@ -243,11 +243,11 @@ def test_the_actor_update_order_matters():
 
 def test_hand_written_update_only_for_flat_fused_nets():
     for precision in ("auto", "fp32-fused"):  # auto is bf16 or fp32-fused: fused either way
-        assert SAC(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).hand_written_gradients
-    assert not SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).hand_written_gradients
+        assert SAC(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).pure_step
+    assert not SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).pure_step
     images = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)})
     assert not SAC(SACConfig(hidden_sizes=(8,), cnn_channels=(4, 4, 4), encoder_features=8), images,
-                   ACT).hand_written_gradients  # an image encoder keeps autograd
+                   ACT).pure_step  # an image encoder keeps autograd
 
 
 def test_bf16_update_keeps_fp32_and_tracks_reference():

@@ -75,7 +75,7 @@ def _sac_pair(**kw):
     torch.manual_seed(0)
     fast = make_algo(SACConfig(precision="fp32-fused", **cfg), SPACE, 2)
     fast.load_state_dict(ref.state_dict())
-    assert fast.hand_written_gradients and not ref.hand_written_gradients
+    assert fast.pure_step and not ref.pure_step
     return ref, fast
 
 
@@ -122,14 +122,14 @@ def test_a_schedule_compiles_the_hand_written_update_once():
         return gm.forward
 
     torch._dynamo.reset()
-    step = fast._hand_written.step
+    step = fast._step.step
     step.step = torch.compile(step.fn, fullgraph=True, dynamic=False, backend=counting_backend)
     before = [p.clone() for p in fast.actor.parameters()]
     for i, batch in enumerate(_batches(4)):
         fast.schedules.at(0.25 * i)
         fast.update(batch)
     assert len(graphs) == 1
-    assert fast._hand_written.scheduled.tensors[0].item() == pytest.approx(1e-3 * 0.25)  # the last lr reached it
+    assert fast._step.scheduled.tensors[0].item() == pytest.approx(1e-3 * 0.25)  # the last lr reached it
     assert any(not torch.equal(a, b) for a, b in zip(before, fast.actor.parameters()))
     torch._dynamo.reset()
 

@@ -144,7 +144,7 @@ def _td3_pair(variant, precision="fp32-fused", **extra):
     torch.manual_seed(0)
     fast = TD3(load_config("pendulum", [*over, f"algo.precision={precision}"]).algo, space, 1)
     fast.load_state_dict(ref.state_dict())
-    assert fast.hand_written_gradients and not ref.hand_written_gradients
+    assert fast.pure_step and not ref.pure_step
     return ref, fast
 
 
@@ -180,9 +180,9 @@ def test_hand_written_update_matches_the_reference(variant):
                     reason="torch.compile needs a C++ compiler")
 def test_compiled_update_matches_the_reference():
     ref, fast = _td3_pair("td3", compile="on")
-    assert fast.compile_update() and fast._hand_written.compiled
+    assert fast.compile_update() and fast._step.compiled
     _assert_same_td3_steps(ref, fast)
-    assert fast._hand_written.compiled  # it did not fall back to eager
+    assert fast._step.compiled  # it did not fall back to eager
 
 
 def test_the_loop_restarts_ou_noise_at_every_episode_end_truncations_included(tmp_path, monkeypatch):

@@ -66,9 +66,9 @@ def test_fused_tqc_update_matches_reference(variant, hand_written):
     """TQC on the fused path (hand-written gradients, and autograd through the fused nodes) takes the plain
     autograd update's steps: metrics, weights, targets, alpha and both Adams' state."""
     ref, fast = _pair("fp32-fused", critic="quantile", n_quantiles=5, **variant)
-    assert fast.hand_written_gradients
+    assert fast.pure_step
     assert ref.critic(_obs(4), torch.zeros(4, ACT)).shape == (variant.get("n_critics", 2), 4, 5)  # [N, B, M]
-    fast.hand_written_gradients = hand_written
+    fast.pure_step = hand_written
     _assert_same_steps(ref, fast, 3)
 
 
@@ -92,7 +92,7 @@ def test_layer_norm_critics_by_hand_and_on_the_autograd_path():
         expected.append((h @ q.net[6].weight[i] + q.net[6].bias[i]).squeeze(-1))
     torch.testing.assert_close(q(obs, action), torch.stack(expected))
     ref, fast = _pair("fp32-fused", critic_layer_norm=True, critic="quantile", n_quantiles=3)
-    assert fast.critic.fused is None and fast.actor.fused is not None and not fast.hand_written_gradients
+    assert fast.critic.fused is None and fast.actor.fused is not None and not fast.pure_step
     _assert_same_steps(ref, fast, 2)
 
 

@@ -10,6 +10,7 @@ import gymnasium as gym
 import torch
 
 from softac import fast
+from softac.algos.sac_step import SACUpdate
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
@@ -166,9 +167,10 @@ class SAC:
             self.replay_sequences = SequenceSettings(cfg.sequence_length, cfg.burn_in, self.memory.state_sizes or None,
                                                      self.memory.stored_state if self.memory.stored else None)
             self.observe = self.memory.observe  # the loop hands each env step to observe(): resets at episode ends
-        # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
-        self._hand_written = fast.hand_written_update(self)
-        self.hand_written_gradients = self._hand_written is not None
+        # State-vector tasks on the fused path take the pure step (softac.algos.sac_step), eager or compiled.
+        self._step = (fast.hand_written_update(self) if "sac" in fast.HAND_WRITTEN
+                              else SACUpdate(self) if SACUpdate.fits(self) else None)
+        self.pure_step = self._step is not None  # whether update() goes through it
 
     def _auxiliary_critics(self) -> list[QEnsemble]:
         return [self.observation_critic] if self.observation_critic is not None else []
@@ -181,9 +183,9 @@ class SAC:
         return [p for net in nets for p in net.parameters() if id(p) not in critic_params]
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written update as ``algo.compile`` says (auto: when the run makes enough updates to
-        pay back the one-off compile, ``softac.fast.compile_update``); returns whether it is compiled."""
-        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
+        """Compile the pure step as ``algo.compile`` says (auto: when the run makes enough updates to pay back the
+        one-off compile, ``softac.fast.compile_update``); returns whether it is compiled."""
+        return fast.compile_update(self._step, self.cfg.compile, total_updates)
 
     @torch.inference_mode()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -197,11 +199,12 @@ class SAC:
         ``algo.actor_update``: after_critic (the default) steps the critics first and J_pi reads the stepped
         critics; simultaneous takes every loss at the same parameters, then every step, as in the original
         SAC code (one graph per iteration), which lets the critic's Q(s, a) and the actor's Q(s, a~) be one
-        pass of the critic ensemble on the fused path. On state-vector tasks the hand-written update
-        (``softac.fast.sac``) also makes pi(.|s) and pi(.|s') one actor pass.
+        pass of the critic ensemble on the fused path. On state-vector tasks the pure step
+        (``softac.algos.sac_step``: the same losses, eager or compiled whole) also makes pi(.|s) and pi(.|s') one
+        actor pass.
         """
-        if self.hand_written_gradients:
-            return self._hand_written(batch)
+        if self.pure_step:
+            return self._step(batch)
         if self.cfg.image_shift:
             batch = _shifted(batch, self.cfg.image_shift)
         batch = _frames_as_float(batch, self._frame_dtype)  # once, not in each of the CNN's 4-5 passes
@@ -211,7 +214,7 @@ class SAC:
         # fp32 outputs, so every loss below is computed in fp32.)
         simultaneous = cfg.actor_update == "simultaneous"
         mask = getattr(batch, "mask", None)  # recurrent SAC's windows: padding and burn-in steps carry no loss
-        # a~'s noise first, so that every path (the hand-written one included) draws the same numbers; under
+        # a~'s noise first, so that every path (the pure step included) draws the same numbers; under
         # after_critic a~ itself is drawn after the critics' step (a shared encoder the actor trains moves in it).
         noise = torch.randn(batch.action.shape, device=batch.action.device)
         self.critic_steps += 1

@@ -9,6 +9,7 @@ import gymnasium as gym
 import torch
 
 from softac import fast
+from softac.algos.td3_step import TD3Update
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
@@ -49,13 +50,14 @@ class TD3:
         self._loss_pi = torch.zeros((), device=self.device)  # reported between delayed actor steps
         self._online = [*self.actor.parameters(), *self.critic.parameters()]
         self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
-        # State-vector tasks on the fused path take the update with hand-written gradients (no autograd).
-        self._hand_written = fast.hand_written_update(self)
-        self.hand_written_gradients = self._hand_written is not None
+        # State-vector tasks on the fused path take the pure steps (softac.algos.td3_step), eager or compiled.
+        self._step = (fast.hand_written_update(self) if "td3" in fast.HAND_WRITTEN
+                              else TD3Update(self) if TD3Update.fits(self) else None)
+        self.pure_step = self._step is not None  # whether update() goes through it
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written steps as ``algo.compile`` says (``softac.fast.compile_update``)."""
-        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
+        """Compile the pure steps as ``algo.compile`` says (``softac.fast.compile_update``)."""
+        return fast.compile_update(self._step, self.cfg.compile, total_updates)
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], deterministic: bool = False) -> torch.Tensor:
@@ -74,14 +76,15 @@ class TD3:
         """One critic step; every ``policy_delay`` critic steps also an actor step and the Polyak step."""
         self.critic_updates += 1
         actor_step = self.critic_updates % self.cfg.policy_delay == 0
-        metrics = (self._hand_written if self.hand_written_gradients else self._update)(batch, actor_step)
+        metrics = (self._step if self.pure_step else self._update)(batch, actor_step)
         if actor_step:
             self._loss_pi = metrics.pop("loss_pi")
             self.actor_updates += 1
         return {**metrics, "loss_pi": self._loss_pi}
 
     def _update(self, batch, actor_step: bool) -> dict[str, torch.Tensor]:
-        """The algorithm box through autograd (the reference the hand-written update is tested against)."""
+        """The algorithm box through the nets' modules and autograd (image encoders; the reference the pure steps
+        are tested against)."""
         cfg = self.cfg
         # (bf16 lives inside the fused MLP kernels, as in SAC: every loss below is computed in fp32.)
         # Critics: minimise J_Q toward y = r + gamma (1 - d) min_i Q_targ,i(s', clip(mu_targ(s') + clip(eps)))

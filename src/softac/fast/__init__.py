@@ -41,6 +41,11 @@ AUTO_FP32 = frozenset({"ppo"})
 UPDATES: dict[str, type[HandWritten]] = {"sac": HandWrittenSACUpdate, "td3": HandWrittenTD3Update,
                                          "ppo": HandWrittenPPOUpdate}
 
+# Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``,
+# ``td3_step``: autograd over ``softac.losses``); bench/speed.py --gate measures one against the other. TD3's stays
+# until its learning check agrees (tests/test_td3.py's DDPG run lands on either side of its bound with rounding).
+HAND_WRITTEN: set[str] = {"td3"}
+
 
 def resolve_precision(learner: str, precision: str, device) -> str:
     """``algo.precision`` with ``auto`` resolved for ``learner`` on ``device``: bf16 where the device has native

@@ -47,10 +47,13 @@ def should_compile(mode: str, total_updates: int | None, eligible: bool, min_upd
 
 class CompiledStep:
     """A pure update function ``fn``, run eagerly until ``compile()``; then compiled at its first call, falling
-    back to eager with a warning if that fails (``strict``: a one-line error instead)."""
+    back to eager with a warning if that fails (``strict``: a one-line error instead). ``autograd``: ``fn`` takes
+    its own gradients (``torch.autograd.grad``), which the compiled graph then holds too (Dynamo's
+    ``trace_autograd_ops``: forward, backward and the optimiser step in one graph)."""
 
-    def __init__(self, fn, name: str):
+    def __init__(self, fn, name: str, autograd: bool = False):
         self.fn, self.name, self.step = fn, name, fn
+        self._config = torch._dynamo.config.patch(trace_autograd_ops=True) if autograd else None
         self.compiled, self._strict, self._first = False, False, False
         self.compile_seconds: float | None = None
 
@@ -58,7 +61,12 @@ class CompiledStep:
         self.compiled, self._strict, self._first = True, strict, True
 
     def __call__(self, *args):
-        return self._first_compiled_call(args) if self._first else self.step(*args)
+        if self._first:
+            return self._first_compiled_call(args)
+        if self._config is not None and self.step is not self.fn:  # a compiled step (~10 us a call)
+            with self._config:
+                return self.step(*args)
+        return self.step(*args)
 
     def _first_compiled_call(self, args):
         self._first, why = False, ""
@@ -66,7 +74,11 @@ class CompiledStep:
         for options in COMPILE_OPTIONS:
             try:
                 step = torch.compile(self.fn, fullgraph=True, dynamic=False, options=options)
-                out = step(*args)
+                if self._config is not None:
+                    with self._config:
+                        out = step(*args)
+                else:
+                    out = step(*args)
             except Exception as e:  # noqa: BLE001 - any compiler failure: the eager step computes the same
                 why = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"[:200]
                 continue

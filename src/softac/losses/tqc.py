@@ -9,6 +9,7 @@ critic). Critic ``n`` outputs the quantiles theta_n^m(s, a) at the fractions tau
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 from softac.losses.sac import masked_mean
 
@@ -36,8 +37,9 @@ def quantile_huber(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     """rho_tau(u) = |tau - 1{u < 0}| L(u), with the Huber loss L(u) = u^2 / 2 for |u| <= 1, |u| - 1/2 beyond
     (QR-DQN's quantile Huber loss with kappa = 1, as TQC takes it); ``u = y - theta`` (target minus estimate),
     ``tau`` broadcast to it."""
-    huber = torch.where(u.abs() <= 1.0, 0.5 * u * u, u.abs() - 0.5)
-    return (tau - (u < 0).to(u.dtype)).abs() * huber
+    # (torch's huber_loss and a pick of tau or 1 - tau, which carries no gradient: its backward is one fused pass
+    # under torch.compile, where abs, where and the indicator's product were several)
+    return torch.where(u < 0, 1.0 - tau, tau) * F.huber_loss(u, torch.zeros_like(u), reduction="none", delta=1.0)
 
 
 def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None

@@ -188,6 +188,18 @@ class _FusedMLPFunction(torch.autograd.Function):
         return (None, None, dx, *([None] * 2 * n), *dws, *dbs)
 
 
+def fused_mlp(activation: str, x: torch.Tensor, masters, dtype: torch.dtype, weight_grad_rows: int | None = None,
+              train: bool = True) -> torch.Tensor:
+    """The MLP of ``masters`` (fp32 weights then biases, as ``FusedMLP`` holds them) on ``x`` as one autograd node,
+    its matmuls in ``dtype`` from copies made here: the functional form, for a step that takes the weights as
+    arguments (``softac.algos.sac_step``). ``weight_grad_rows``: as ``FusedMLP``'s; ``train`` False: the weights
+    get no gradient (gradients still reach ``x``)."""
+    with torch.no_grad():
+        compute = [m.detach() if dtype == m.dtype else m.to(dtype) for m in masters]
+    return _FusedMLPFunction.apply(activation, weight_grad_rows, x, *compute,
+                                   *(masters if train else [m.detach() for m in masters]))
+
+
 def native_bf16(device) -> bool:
     """Whether ``device`` has native bfloat16 matmuls (AMX or AVX-512-BF16 on a CPU, bf16 support on a GPU);
     elsewhere bf16 is emulated and slower than float32."""
