@@ -104,8 +104,8 @@ class Agent:
         """The raw config this learner starts from: the preset's (switched to this learner if it names another,
         keeping the settings both learners have) or the defaults."""
         data = load_raw(preset) if preset is not None else {}
-        algo = data.get("algo")
-        if not isinstance(algo, dict) or algo.get("name", "sac") != self.algo_name:
+        section = data.get("algo")
+        if not isinstance(section, dict) or section.get("name", "sac") != self.algo_name:
             data = apply_overrides(data, [("algo", self.algo_name)])
         return data
 

@@ -13,6 +13,7 @@ from torch import nn
 
 from softac import fast
 from softac.algos.common import adam, check_frames_centred, gradient_step
+from softac.algos.contract import LearnerBase
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
 from softac.losses.ppo import (clipped_surrogate_loss, diagonal_gaussian_entropy, diagonal_gaussian_log_prob,
@@ -181,7 +182,7 @@ class ValueFunction(_Fusable):
         return self._net(self.encoder(obs), fused).squeeze(-1)
 
 
-class PPO:
+class PPO(LearnerBase):
     """On-policy: ``act`` samples and remembers; ``observe`` stores the step and, once the rollout is full,
     runs ``n_epochs`` of minibatch updates and returns their metrics."""
 
@@ -320,6 +321,12 @@ class PPO:
         with torch.no_grad():
             return {"loss_pi": loss_pi.detach(), "loss_v": loss_v.detach(), "entropy": entropy.detach(),
                     **ratio_diagnostics(log_prob - mb.old_log_prob, cfg.clip_range)}
+
+    @staticmethod
+    def planned_updates(cfg) -> int:
+        """Its minibatch steps: n_epochs passes of ceil(rollout / batch_size) minibatches per whole rollout."""
+        a, per_rollout = cfg.algo, cfg.algo.n_steps * cfg.env.n_envs
+        return cfg.run.total_steps // per_rollout * a.n_epochs * -(-per_rollout // a.batch_size)
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the hand-written minibatch step as ``algo.compile`` says (``softac.fast.compile_update``)."""

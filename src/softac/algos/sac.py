@@ -12,6 +12,7 @@ import torch
 from softac import fast
 from softac.algos.sac_step import SACUpdate
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
+from softac.algos.contract import LearnerBase, encoder_keys
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
 from softac.losses.crossq import joint_q
@@ -70,10 +71,8 @@ def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
     return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
 
-class SAC:
+class SAC(LearnerBase):
     """SAC with N critics, Polyak targets, and a fixed (v1) or learned (v2) temperature."""
-
-    off_policy = True
 
     def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
@@ -181,6 +180,13 @@ class SAC:
         critic_params = {id(p) for p in self.critic.parameters()}
         nets = [*([self.state_decoder] if self.state_decoder is not None else []), *self._auxiliary_critics()]
         return [p for net in nets for p in net.parameters() if id(p) not in critic_params]
+
+    @property
+    def reset_every(self) -> int:
+        return self.cfg.reset_every
+
+    def read_keys(self) -> tuple[str, ...] | None:
+        return encoder_keys(self.actor, self.critic)
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the pure step as ``algo.compile`` says (auto: when the run makes enough updates to pay back the

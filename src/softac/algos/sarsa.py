@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from softac.algos.contract import LearnerBase
 from softac.config import ConfigError, SARSAConfig
 from softac.nets.encoders import FlatEncoder, resolve_keys
 
@@ -99,7 +100,7 @@ class LinearQActor(nn.Module):
         return self.controls[a]
 
 
-class SARSA:
+class SARSA(LearnerBase):
     """On-policy, one step at a time: ``observe`` updates w with the action the policy takes next."""
 
     off_policy = False
@@ -123,6 +124,11 @@ class SARSA:
         self.steps = 0
         self._taken: tuple | None = None      # (index(S), A) of the step in flight
         self._next: tuple | None = None       # (A', keep): A' chosen in the update, kept where the episode goes on
+
+    @staticmethod
+    def planned_updates(cfg) -> int:
+        """One update of w per vector env step."""
+        return -(-cfg.run.total_steps // cfg.env.n_envs)
 
     def summary(self) -> str:
         return (f"sarsa: {self.cfg.bins} bins ^ {self.dims} state dims = {self.cfg.bins ** self.dims} one-hot features "

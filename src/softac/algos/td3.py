@@ -11,6 +11,7 @@ import torch
 from softac import fast
 from softac.algos.td3_step import TD3Update
 from softac.algos.common import adam, check_frames_centred, frozen, gradient_step
+from softac.algos.contract import LearnerBase, encoder_keys
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
 from softac.losses.td3 import clipped_double_q_target, deterministic_policy_loss, target_policy_smoothing
@@ -19,10 +20,8 @@ from softac.nets import DeterministicActor, QEnsemble, make_encoder
 from softac.schedules import LearnerSchedules
 
 
-class TD3:
+class TD3(LearnerBase):
     """Deterministic actor mu, N critics, targets for both, delayed actor updates, exploration noise."""
-
-    off_policy = True
 
     def __init__(self, cfg: TD3Config, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
@@ -54,6 +53,9 @@ class TD3:
         self._step = (fast.hand_written_update(self) if "td3" in fast.HAND_WRITTEN
                               else TD3Update(self) if TD3Update.fits(self) else None)
         self.pure_step = self._step is not None  # whether update() goes through it
+
+    def read_keys(self) -> tuple[str, ...] | None:
+        return encoder_keys(self.actor, self.critic)
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the pure steps as ``algo.compile`` says (``softac.fast.compile_update``)."""

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softac.algos import make_algo
+from softac.algos import ALGOS, make_algo
+from softac.algos.contract import Learner
 from softac.algos.common import obs_to_tensor
 from softac.algos.memory import check_learner_fits
 from softac.buffers import make_replay
@@ -104,24 +105,14 @@ def _loss_total(metrics: dict):
 
 
 def planned_updates(cfg: Config) -> int:
-    """The gradient steps a run of ``cfg.run.total_steps`` env steps makes (PPO: its minibatch steps)."""
-    a, total = cfg.algo, cfg.run.total_steps
-    if a.name == "ppo":
-        per_rollout = a.n_steps * cfg.env.n_envs
-        return total // per_rollout * a.n_epochs * -(-per_rollout // a.batch_size)
-    # Every update_every vector steps the loop runs update_every * gradient_steps * n_envs updates:
-    # gradient_steps per env step, whatever update_every and n_envs are.
-    return max(0, total - a.learning_starts) * a.gradient_steps
+    """The gradient steps a run of ``cfg.run.total_steps`` env steps makes (PPO: its minibatch steps), as its
+    learner counts them (``Learner.planned_updates``)."""
+    return ALGOS[cfg.algo.name].planned_updates(cfg)
 
 
-def read_keys(algo) -> tuple[str, ...] | None:
-    """The observation leaves the learner's actor and critic read (None where a net does not say: all)."""
-    keys: set = set()
-    for net in (getattr(algo, "actor", None), getattr(algo, "critic", None)):
-        if not hasattr(getattr(net, "encoder", None), "keys"):
-            return None
-        keys |= set(net.encoder.keys)
-    return tuple(sorted(keys))
+def read_keys(algo: Learner) -> tuple[str, ...] | None:
+    """The observation leaves the learner's nets read, which are all its replay stores (None: every leaf)."""
+    return algo.read_keys()
 
 
 def config_diff(a: dict, b: dict) -> list[str]:
@@ -334,8 +325,9 @@ class Trainer:
         except BaseException:
             self.envs.close()  # a refused learner or replay (its size, its keys) leaves no env processes behind
             raise
-        if hasattr(self.algo, "summary"):
-            print(self.algo.summary())  # e.g. SARSA states the size of its table before it runs
+        summary = self.algo.summary()
+        if summary is not None:
+            print(summary)  # e.g. SARSA states the size of its table before it runs
         self.collector = Collector(self.envs, self.buffer)
         # Report 002 VII: a clip every video_every training episodes, compiled at the end.
         self.videos = TrainingVideos(cfg.env, cfg.run.video_every, run_dir, factory=factory) \
@@ -356,15 +348,14 @@ class Trainer:
     def _build_learner(self, cfg: Config) -> None:
         self.action_dim = self.spec.action_dim
         check_learner_fits(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
-        self.algo = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
-        self.off_policy = getattr(self.algo, "off_policy", True)
+        self.algo: Learner = make_algo(cfg.algo, self.spec.observation_space, self.action_dim, self.device)
+        self.off_policy = self.algo.off_policy
         self._set_threads(cfg)  # before the update is compiled: Inductor's kernels take the thread count then
-        if hasattr(self.algo, "compile_update"):  # algo.compile: auto compiles where the run pays it back
-            self.algo.compile_update(planned_updates(cfg))
+        self.algo.compile_update(planned_updates(cfg))  # algo.compile: auto compiles where the run pays it back
         b = cfg.buffer
         self.buffer = make_replay(self.spec, b.capacity, cfg.algo.gamma, cfg.algo.batch_size, self.device,
                                   cfg.run.seed, self.envs.num_envs, b.her_strategy, b.her_k,
-                                  read_keys(self.algo), getattr(self.algo, "replay_sequences", None)
+                                  read_keys(self.algo), self.algo.replay_sequences
                                   ) if self.off_policy else None
 
     def _set_threads(self, cfg: Config) -> None:
@@ -499,12 +490,11 @@ class Trainer:
         learning_starts = cfg.algo.learning_starts if self.off_policy else 0
         updates_from = max(learning_starts, self.updates_from)
         updates_per_call = cfg.algo.gradient_steps * cfg.algo.update_every * n if self.off_policy else 0
-        observe = getattr(algo, "observe", None)
+        observe = algo.observe
         beside = self.off_policy and cfg.env.step_beside_update
         # Learning rates and exploration that move over the run: set from the step alone, once per env step.
-        schedules = getattr(algo, "schedules", None)
-        schedules = schedules if schedules is not None and schedules.active else None
-        reset_every = getattr(cfg.algo, "reset_every", 0)
+        schedules = algo.schedules if algo.schedules is not None and algo.schedules.active else None
+        reset_every = algo.reset_every
         self._metrics = {}
         stop = _StopSignals()
         cb.on_training_start(self)
@@ -536,12 +526,11 @@ class Trainer:
                                                     **({"success": float(ep.success)} if ep.success is not None else {}),
                                                     **term_columns([ep])})
                     go_on = cb.on_episode_end(self, ep) is not False and go_on
-                if observe is not None:
-                    observed = observe(self.collector.transition)
-                    if observed is not None:
-                        metrics = dict(observed)
-                        self.updates += int(metrics.pop("updates", 1))
-                        self.loss_sum += _loss_total(metrics)
+                observed = observe(self.collector.transition)
+                if observed is not None:
+                    metrics = dict(observed)
+                    self.updates += int(metrics.pop("updates", 1))
+                    self.loss_sum += _loss_total(metrics)
                 if not beside and self._update_due(self.step, updates_from):
                     self._run_updates(updates_per_call)
                 metrics = self._row_metrics = self._metrics or metrics
