@@ -27,6 +27,7 @@ import torch
 from softac.config import ALGO_CONFIGS, Config, ConfigError, apply_overrides, flatten, from_dict, load_raw, to_dict
 from softac.envs.make import env_factory, env_spec, import_env_modules
 from softac.envs.spec import EnvSpec
+from softac.learners import LEARNERS, ByName, learner_entry
 from softac.policy import actor_encoder, load_learner, run_spec
 from softac.sb3 import SB3_POLICIES, check_callbacks, constructor_settings, learn_settings
 from softac.train.checkpoint import FORMAT, find_checkpoint, save_checkpoint
@@ -427,7 +428,7 @@ class SARSA(Agent):
     algo_name = "sarsa"
 
 
-AGENTS = {"sac": SAC, "td3": TD3, "ppo": PPO, "sarsa": SARSA}
+AGENTS = ByName("agent_class")  # algo.name -> agent class, a view of the registry (softac.learners)
 
 
 def agent_class(cfg: Config) -> type[Agent]:
@@ -435,7 +436,7 @@ def agent_class(cfg: Config) -> type[Agent]:
     a = cfg.algo
     if a.name == "td3" and (a.n_critics, a.policy_delay, a.target_noise) == (1, 1, 0.0):
         return DDPG
-    return AGENTS[a.name]
+    return learner_entry(a.name).agent_class
 
 
 def load(path: str | Path, env=None, device: str = "cpu", run_dir: str | Path | None = None) -> Agent:
@@ -524,8 +525,9 @@ def settings_overrides(settings: dict, learner: str) -> list[tuple[str, object]]
             out.append((_other_section(key, learner), value))
     for key, value in out:
         if key == "algo.name" and value != learner:
+            other = LEARNERS[value].agent if isinstance(value, str) and value in LEARNERS else str(value).upper()
             raise ConfigError(f"algo.name: this agent's learner is {learner!r}; for {value!r} use its class "
-                              f"(softac.{value.upper()}) or softac.load")
+                              f"(softac.{other}) or softac.load")
     return out
 
 

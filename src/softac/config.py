@@ -18,6 +18,7 @@ import yaml
 # (by their class names, below).
 from softac.envs.options import EnvConfig, PomdpConfig  # noqa: F401
 from softac.envs.tasks import FAMILIES
+from softac.learners import ByName, learner_entry
 from softac.schema import (  # noqa: F401 (the engine's public names, re-exported: softac.config is their old home)
     ConfigError, DuplicateKeyError, UniqueKeyLoader, add_rules, bounded, build, check_range, coerce, describe,
     field_docs, flatten, in_file, key_line, load_yaml, merge, own_default, parse_override, range_text, read_yaml,
@@ -404,7 +405,8 @@ class SARSAConfig(LearnerConfig):
     """Refuse settings whose weight table (bins^dims x actions x 4 bytes) would exceed this."""
 
 
-ALGO_CONFIGS: dict[str, type] = {"sac": SACConfig, "td3": TD3Config, "ppo": PPOConfig, "sarsa": SARSAConfig}
+# algo.name -> its schema, read from the learner registry (softac.learners), whose entries name these classes.
+ALGO_CONFIGS = ByName("schema_class")
 
 
 @dataclass(frozen=True)
@@ -485,10 +487,7 @@ def build_algo(data) -> Any:
         data = {"name": data}
     if not isinstance(data, dict):
         raise ConfigError(f"algo: expected a learner name or a mapping, got {data!r}")
-    name = data.get("name", "sac")
-    if name not in ALGO_CONFIGS:
-        raise ConfigError(f"algo.name: unknown learner {name!r}; valid: {', '.join(sorted(ALGO_CONFIGS))}")
-    return build(ALGO_CONFIGS[name], data, "algo.")
+    return build(learner_entry(data.get("name", "sac")).schema_class, data, "algo.")
 
 
 # Presets, YAML files, saved run configs and checkpoints of older versions name some env keys otherwise; they

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 from softac.config import ConfigError
+from softac.learners import LEARNERS
 from softac.schedules import lr_factor
 
 SB3_POLICIES = ("MlpPolicy", "CnnPolicy", "MultiInputPolicy")
@@ -189,10 +190,8 @@ def constructor_settings(learner: str, settings: dict) -> tuple[list[tuple[str, 
     settings = dict(settings)
     out: list[tuple[str, object]] = []
     pop = settings.pop
-    lr_keys = {"sac": ("algo.lr_actor", "algo.lr_critic", "algo.lr_alpha"), "td3": ("algo.lr_actor", "algo.lr_critic"),
-               "ppo": ("algo.lr",), "sarsa": ("algo.lr",)}[learner]
     if "learning_rate" in settings:
-        out += learning_rate(pop("learning_rate"), lr_keys)
+        out += learning_rate(pop("learning_rate"), LEARNERS[learner].learning_rates)
     if "buffer_size" in settings:
         out.append(("buffer.capacity", pop("buffer_size")))
     if "train_freq" in settings:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from softac import fast
 from softac.config import ConfigError
 from softac.fast.adam import adam_hyper, fused_adam_, is_plain_fused_adam
+from softac.learners import LEARNERS
 from softac.nets.encoders import frozen, is_image_leaf, resolve_keys  # (frozen re-exported: learners freeze critics)
 
 
@@ -91,6 +93,18 @@ def simultaneous_gradient_steps(steps: list[tuple]) -> None:
             p.grad = g
         for o in opts:
             optimizer_step(o)
+
+
+def fast_update(learner):
+    """The update ``learner`` runs on the fast path, as its registry entry (softac.learners) says: its pure step
+    over ``softac.losses``, or its hand-written update where that is the default (``softac.fast.HAND_WRITTEN``) or
+    all it has; None where neither fits its nets and optimisers (an image encoder, the plain fp32 modules), and
+    its update then runs through the nets' modules."""
+    entry = LEARNERS[learner.cfg.name]
+    if entry.hand_written is not None and (entry.step is None or entry.name in fast.HAND_WRITTEN):
+        return fast.hand_written_update(learner)
+    step = entry.step_class
+    return step(learner) if step is not None and step.fits(learner) else None
 
 
 def check_frames_centred(cfg, obs_space) -> None:

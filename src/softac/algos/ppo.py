@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from softac import fast
-from softac.algos.common import adam, check_frames_centred, gradient_step
+from softac.algos.common import adam, check_frames_centred, fast_update, gradient_step
 from softac.algos.contract import LearnerBase
 from softac.buffers.rollout import RolloutBuffer
 from softac.config import PPOConfig
@@ -204,7 +204,7 @@ class PPO(LearnerBase):
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         self.schedules = LearnerSchedules(cfg.lr_schedule, cfg.lr_floor, {"lr": (self.opt, cfg.lr)})  # (the loop's)
         # State-vector tasks on the fp32 fused path take the minibatch step with hand-written gradients.
-        self._hand_written = fast.hand_written_update(self)
+        self._hand_written = fast_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64
         self.rollout: RolloutBuffer | None = None             # sized on the first step (n_envs)

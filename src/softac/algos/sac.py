@@ -10,8 +10,8 @@ import gymnasium as gym
 import torch
 
 from softac import fast
-from softac.algos.sac_step import SACUpdate
-from softac.algos.common import adam, check_frames_centred, frozen, gradient_step, simultaneous_gradient_steps
+from softac.algos.common import (adam, check_frames_centred, fast_update, frozen, gradient_step,
+                                 simultaneous_gradient_steps)
 from softac.algos.contract import LearnerBase, encoder_keys
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
@@ -167,8 +167,7 @@ class SAC(LearnerBase):
                                                      self.memory.stored_state if self.memory.stored else None)
             self.observe = self.memory.observe  # the loop hands each env step to observe(): resets at episode ends
         # State-vector tasks on the fused path take the pure step (softac.algos.sac_step), eager or compiled.
-        self._step = (fast.hand_written_update(self) if "sac" in fast.HAND_WRITTEN
-                              else SACUpdate(self) if SACUpdate.fits(self) else None)
+        self._step = fast_update(self)
         self.pure_step = self._step is not None  # whether update() goes through it
 
     def _auxiliary_critics(self) -> list[QEnsemble]:

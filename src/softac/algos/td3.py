@@ -9,8 +9,7 @@ import gymnasium as gym
 import torch
 
 from softac import fast
-from softac.algos.td3_step import TD3Update
-from softac.algos.common import adam, check_frames_centred, frozen, gradient_step
+from softac.algos.common import adam, check_frames_centred, fast_update, frozen, gradient_step
 from softac.algos.contract import LearnerBase, encoder_keys
 from softac.config import TD3Config
 from softac.losses.sac import aggregate, critic_loss, polyak_
@@ -50,8 +49,7 @@ class TD3(LearnerBase):
         self._online = [*self.actor.parameters(), *self.critic.parameters()]
         self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         # State-vector tasks on the fused path take the pure steps (softac.algos.td3_step), eager or compiled.
-        self._step = (fast.hand_written_update(self) if "td3" in fast.HAND_WRITTEN
-                              else TD3Update(self) if TD3Update.fits(self) else None)
+        self._step = fast_update(self)
         self.pure_step = self._step is not None  # whether update() goes through it
 
     def read_keys(self) -> tuple[str, ...] | None:

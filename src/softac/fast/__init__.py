@@ -25,26 +25,20 @@ import torch
 
 from softac.fast.compiled import COMPILE_MIN_UPDATES, compiler_available, should_compile
 from softac.fast.mlp import FusedMLP, native_bf16
-from softac.fast.ppo import PPO_COMPILE_MIN_UPDATES, HandWrittenPPOUpdate
-from softac.fast.sac import HandWrittenSACUpdate
-from softac.fast.td3 import HandWrittenTD3Update
+from softac.fast.ppo import PPO_COMPILE_MIN_UPDATES
 from softac.fast.update import HandWritten
+from softac.learners import LEARNERS
 
 # The matmul dtype of the fused MLP kernels for each resolved ``precision``; None is the plain autograd reference.
 FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None}
 
-# Learners whose ``auto`` is fp32-fused wherever they run: PPO's rollout computes the stored log pi_old(a|s) with
-# the plain fp32 layers, and its update's log pi(a|s) must agree with it to fp32 rounding (so that the first
-# epoch's ratios are 1), which bf16 matmuls would not.
-AUTO_FP32 = frozenset({"ppo"})
-
-UPDATES: dict[str, type[HandWritten]] = {"sac": HandWrittenSACUpdate, "td3": HandWrittenTD3Update,
-                                         "ppo": HandWrittenPPOUpdate}
+# Learners whose ``auto`` is fp32-fused wherever they run (PPO; why: its registry entry, softac.learners).
+AUTO_FP32 = frozenset(name for name, e in LEARNERS.items() if e.auto_fp32)
 
 # Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``,
-# ``td3_step``: autograd over ``softac.losses``); bench/speed.py --gate measures one against the other. TD3's stays
-# until its learning check agrees (tests/test_td3.py's DDPG run lands on either side of its bound with rounding).
-HAND_WRITTEN: set[str] = {"td3"}
+# ``td3_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (TD3's), a set that
+# bench/speed.py --gate changes to measure one against the other.
+HAND_WRITTEN: set[str] = {name for name, e in LEARNERS.items() if e.hand_written_default}
 
 
 def resolve_precision(learner: str, precision: str, device) -> str:
@@ -64,7 +58,7 @@ def fused_dtype(cfg, device) -> torch.dtype | None:
 def hand_written_update(learner) -> HandWritten | None:
     """``learner``'s update with hand-written gradients (its ``cfg.name``'s), or None where its nets or optimizers
     are not ones that update computes (an image encoder, plain autograd modules, another optimizer)."""
-    update = UPDATES.get(learner.cfg.name)
+    update = LEARNERS[learner.cfg.name].hand_written_class
     return update(learner) if update is not None and update.fits(learner) else None
 
 
