@@ -71,14 +71,14 @@ def flops(name: str, shapes: tuple) -> int:
 
 
 def bipedal_learner(critic: str, compile_mode: str, precision: str = "auto"):
-    from softac.algos.sac import SAC
+    from softac.algos.sac import SACLearner
     from softac.config import SACConfig
 
     space = gym.spaces.Dict({"state": gym.spaces.Box(-1, 1, (24,), np.float32)})
     extra = {"critic": "quantile"} if critic == "quantile" else {}
     cfg = SACConfig(hidden_sizes=(256, 256), batch_size=256, compile=compile_mode, precision=precision,
                     **extra)
-    return SAC(cfg, space, 4)
+    return SACLearner(cfg, space, 4)
 
 
 def random_batch(b: int = 256):

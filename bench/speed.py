@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from softac.algos.common import frozen, gradient_step
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.buffers import ReplayBuffer
 from softac import fast
 from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig, TD3Config
@@ -134,7 +134,7 @@ def _filled_buffer(algo_cfg: SACConfig, n: int = 5000, obs_dim: int = 24, action
     return space, buf
 
 
-def floor_step(algo: SAC, batch) -> None:
+def floor_step(algo: SACLearner, batch) -> None:
     """The networks' work in one SAC update, nothing else: the target's actor and critic forwards, the
     critic's forward + backward + Adam, the actor's forward + backward through the frozen critics + Adam."""
     with torch.no_grad():
@@ -151,7 +151,7 @@ def time_updates(args, precision: str, repeats: int = 7, n: int = 50) -> tuple[f
     """(updates/s of SAC.update, updates/s of the floor), medians of interleaved blocks."""
     cfg = SACConfig(lr_actor=1e-5, lr_critic=1e-5, precision=precision, compile=args.compile)
     space, buf = _filled_buffer(cfg)
-    algo = SAC(cfg, space, 4)
+    algo = SACLearner(cfg, space, 4)
     algo.compile_update(10 ** 9)  # as a long run would
     upd, flo = [], []
     for _ in range(5):

@@ -115,7 +115,7 @@ def updates(widths: list[int], rounds: int, n: int) -> None:
     import torch
     from types import SimpleNamespace
 
-    from softac.algos.sac import SAC
+    from softac.algos.sac import SACLearner
     from softac.config import SACConfig
     from softac.threads import MACS_PER_EXTRA_THREAD, update_macs
 
@@ -127,7 +127,7 @@ def updates(widths: list[int], rounds: int, n: int) -> None:
           f"2 threads, ms | 2 / 1 speed |\n|---|---|---|---|---|")
     for w in widths:
         cfg = SACConfig(hidden_sizes=(w, w), batch_size=b)
-        agent = SAC(cfg, space, 4)
+        agent = SACLearner(cfg, space, 4)
         times = {1: [], 2: []}
         for r in range(rounds):
             for t in ((1, 2) if r % 2 == 0 else (2, 1)):

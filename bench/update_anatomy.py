@@ -19,13 +19,13 @@ import numpy as np
 import torch
 
 from softac.algos.common import obs_to_tensor
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.config import SACConfig, load_config
 
 
-def bipedal_sac() -> SAC:
+def bipedal_sac() -> SACLearner:
     space = gym.spaces.Dict({"state": gym.spaces.Box(-1, 1, (24,), np.float32)})
-    return SAC(SACConfig(hidden_sizes=(256, 256), batch_size=256), space, 4)
+    return SACLearner(SACConfig(hidden_sizes=(256, 256), batch_size=256), space, 4)
 
 
 def batch(b: int = 256):

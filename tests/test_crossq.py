@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.config import ConfigError, SACConfig, load_config
 from softac.losses.crossq import batch_renorm, joint_q, update_running_stats
 from softac.losses.sac import critic_loss, soft_target
@@ -67,7 +67,7 @@ def test_the_joint_pass_normalises_the_mixture_of_s_and_s_next():
 def _crossq(**kw):
     cfg = dict(hidden_sizes=(16, 16), batch_size=32, crossq=True, batch_renorm_warmup=2, **kw)
     torch.manual_seed(0)
-    return SAC(SACConfig(**cfg), SPACE, ACT)
+    return SACLearner(SACConfig(**cfg), SPACE, ACT)
 
 
 def test_crossq_update_reads_the_online_critics_and_keeps_no_target():

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from softac.algos.common import adam, frozen, gradient_step, optimizer_step
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.buffers import ReplayBuffer
 from softac.config import SACConfig
 from softac.nets import FlatEncoder, QEnsemble, SquashedGaussianActor
@@ -111,9 +111,9 @@ def test_fused_frozen_critic_gives_input_gradients_only():
 def _pair(precision, **kw):
     cfg = dict(hidden_sizes=(32, 32), batch_size=32, lr_actor=1e-3, lr_critic=1e-3, lr_alpha=1e-3, **kw)
     torch.manual_seed(0)
-    ref = SAC(SACConfig(precision="fp32", **cfg), SPACE, ACT)
+    ref = SACLearner(SACConfig(precision="fp32", **cfg), SPACE, ACT)
     torch.manual_seed(0)
-    fast = SAC(SACConfig(precision=precision, **cfg), SPACE, ACT)
+    fast = SACLearner(SACConfig(precision=precision, **cfg), SPACE, ACT)
     fast.load_state_dict(ref.state_dict())
     return ref, fast
 
@@ -198,13 +198,13 @@ def test_compile_policy():
     """auto compiles only runs long enough to pay the compile back; off never; the eager default elsewhere."""
     from softac.fast import COMPILE_MIN_UPDATES
 
-    auto = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
+    auto = SACLearner(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
     assert not auto.compile_update(COMPILE_MIN_UPDATES - 1) and not auto._step.compiled
     assert not auto.compile_update(None)
     assert auto.compile_update(COMPILE_MIN_UPDATES) and auto._step.compiled
-    off = SAC(SACConfig(hidden_sizes=(8,), compile="off"), SPACE, ACT)
+    off = SACLearner(SACConfig(hidden_sizes=(8,), compile="off"), SPACE, ACT)
     assert not off.compile_update(10 ** 9)
-    ref = SAC(SACConfig(hidden_sizes=(8,), precision="fp32", compile="on"), SPACE, ACT)
+    ref = SACLearner(SACConfig(hidden_sizes=(8,), precision="fp32", compile="on"), SPACE, ACT)
     assert not ref.compile_update(10 ** 9)  # the autograd reference path is never compiled
 
 
@@ -243,11 +243,11 @@ def test_the_actor_update_order_matters():
 
 def test_hand_written_update_only_for_flat_fused_nets():
     for precision in ("auto", "fp32-fused"):  # auto is bf16 or fp32-fused: fused either way
-        assert SAC(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).pure_step
-    assert not SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).pure_step
+        assert SACLearner(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).pure_step
+    assert not SACLearner(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).pure_step
     images = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)})
-    assert not SAC(SACConfig(hidden_sizes=(8,), cnn_channels=(4, 4, 4), encoder_features=8), images,
-                   ACT).pure_step  # an image encoder keeps autograd
+    assert not SACLearner(SACConfig(hidden_sizes=(8,), cnn_channels=(4, 4, 4), encoder_features=8), images,
+                          ACT).pure_step  # an image encoder keeps autograd
 
 
 def test_bf16_update_keeps_fp32_and_tracks_reference():
@@ -333,14 +333,14 @@ def test_fused_rejects_unknown_activation():
 
 
 def test_auto_precision_is_the_fast_path_for_this_device(monkeypatch):
-    algo = SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
+    algo = SACLearner(SACConfig(hidden_sizes=(8,)), SPACE, ACT)
     expected = torch.bfloat16 if native_bf16("cpu") else torch.float32
     assert algo.actor.fused.dtype == expected and algo.critic.fused.dtype == expected
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False, raising=False)
     assert not native_bf16("cpu")
-    assert SAC(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused.dtype == torch.float32
-    assert SAC(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).critic.fused is None
+    assert SACLearner(SACConfig(hidden_sizes=(8,)), SPACE, ACT).critic.fused.dtype == torch.float32
+    assert SACLearner(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).critic.fused is None
 
 
 def test_planned_updates_counts_gradient_steps_per_env_step():

@@ -25,7 +25,7 @@ import pytest
 import torch
 
 import softac.algos
-from softac.algos import PPO, SAC, TD3
+from softac.algos import PPOLearner, SACLearner, TD3Learner
 from softac.config import (ALGO_CONFIGS, ConfigError, LearnerConfig, NeuralLearnerConfig, OffPolicyConfig, PPOConfig,
                            SACConfig, SARSAConfig, TD3Config, field_docs, load_config)
 from softac.nets.cnn import NatureCNN
@@ -96,7 +96,7 @@ def test_switching_learner_keeps_the_shared_settings():
 
 
 def _fused_dtypes(algo):
-    nets = (algo.actor, algo.critic) if not isinstance(algo, PPO) else (algo.actor.policy, algo.value)
+    nets = (algo.actor, algo.critic) if not isinstance(algo, PPOLearner) else (algo.actor.policy, algo.value)
     return {n.fused.dtype for n in nets}
 
 
@@ -106,9 +106,9 @@ def test_auto_precision_resolves_per_learner(monkeypatch, native):
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native, raising=False)
     monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: True)
     fast = torch.bfloat16 if native else torch.float32
-    assert _fused_dtypes(SAC(SACConfig(hidden_sizes=(8,)), STATE, 1)) == {fast}
-    assert _fused_dtypes(TD3(TD3Config(hidden_sizes=(8,)), STATE, 1)) == {fast}
-    ppo = PPO(PPOConfig(hidden_sizes=(8,)), STATE, 1)
+    assert _fused_dtypes(SACLearner(SACConfig(hidden_sizes=(8,)), STATE, 1)) == {fast}
+    assert _fused_dtypes(TD3Learner(TD3Config(hidden_sizes=(8,)), STATE, 1)) == {fast}
+    ppo = PPOLearner(PPOConfig(hidden_sizes=(8,)), STATE, 1)
     assert _fused_dtypes(ppo) == {torch.float32} and ppo._hand_written is not None  # always PPO's fp32 step
 
 

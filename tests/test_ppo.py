@@ -161,14 +161,14 @@ def test_learns_inverted_pendulum(tmp_path):
 def _ppo_pair(*extra):
     """(reference, hand-written) PPOs with the same weights: plain fp32 autograd, and the hand-written step."""
     import gymnasium as gym
-    from softac.algos.ppo import PPO
+    from softac.algos.ppo import PPOLearner
 
     space = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
     over = ["algo.hidden_sizes=[16,16]", "algo.n_steps=32", "algo.batch_size=16", "algo.n_epochs=2", "algo.lr=3e-3", *extra]
     torch.manual_seed(0)
-    ref = PPO(_tiny(*over, "algo.precision=fp32").algo, space, 2)
+    ref = PPOLearner(_tiny(*over, "algo.precision=fp32").algo, space, 2)
     torch.manual_seed(0)
-    fast = PPO(_tiny(*over).algo, space, 2)
+    fast = PPOLearner(_tiny(*over).algo, space, 2)
     fast.actor.load_state_dict(ref.actor.state_dict())
     fast.value.load_state_dict(ref.value.state_dict())
     assert fast._hand_written is not None and ref._hand_written is None
@@ -238,12 +238,12 @@ def test_ppo_from_frames_acts_in_the_rollout_as_the_deployed_actor_does():
     policy step, the minibatch update and the deployed (deterministic) actor."""
     import gymnasium as gym
 
-    from softac.algos import PPO
+    from softac.algos import PPOLearner
 
     space = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (4, 40, 40), np.uint8),
                              "state": gym.spaces.Box(-1.0, 1.0, (3,), np.float32)})
     cfg = load_config("inverted-pendulum-ppo", ["algo.precision=fp32", "algo.n_steps=8"]).algo
-    ppo = PPO(cfg, space, 2, "cpu")
+    ppo = PPOLearner(cfg, space, 2, "cpu")
     rng = np.random.default_rng(0)
     obs = {"image": torch.as_tensor(rng.integers(0, 256, (1, 4, 40, 40), dtype=np.uint8)),
            "state": torch.as_tensor(rng.uniform(-1, 1, (1, 3)).astype(np.float32))}

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import softac  # noqa: F401
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.buffers.frames import FrameReplayBuffer
 from softac.config import SACConfig, load_config
 from softac.envs import make_env
@@ -37,7 +37,7 @@ def _batch(space, n=8, seed=0):
 def _sac(space, **kw):
     torch.manual_seed(0)
     cfg = SACConfig(hidden_sizes=(32,), encoder_features=16, cnn_channels=(4, 8, 8), precision="fp32", **kw)
-    return SAC(cfg, space, 3)
+    return SACLearner(cfg, space, 3)
 
 
 def test_asymmetric_routing_is_keys_only(space):
@@ -123,7 +123,8 @@ def test_bf16_precision_runs_the_cnn_in_bf16_with_fp32_masters(space):
     parameter, gradient and optimizer state still float32; fp32 keeps the CNN in float32."""
     ref = _sac(space)
     torch.manual_seed(0)
-    fast = SAC(SACConfig(hidden_sizes=(32,), encoder_features=16, cnn_channels=(4, 8, 8), precision="bf16"), space, 3)
+    fast = SACLearner(SACConfig(hidden_sizes=(32,), encoder_features=16, cnn_channels=(4, 8, 8), precision="bf16"),
+                      space, 3)
     fast.load_state_dict(ref.state_dict())
     cnns = [m for m in fast.critic.modules() if isinstance(m, NatureCNN)]
     assert cnns and all(m.compute_dtype == torch.bfloat16 for m in cnns)
@@ -184,7 +185,7 @@ def test_image_shift_moves_each_stack_by_its_own_offset_with_edges_repeated():
 
 
 def test_a_sac_update_with_image_shift_trains_from_shifted_frames():
-    from softac.algos.sac import SAC, _shifted
+    from softac.algos.sac import SACLearner, _shifted
     from softac.buffers import Batch
     from softac.config import SACConfig
 
@@ -196,8 +197,8 @@ def test_a_sac_update_with_image_shift_trains_from_shifted_frames():
     shifted = _shifted(batch, 4)
     assert torch.equal(shifted.obs["state"], batch.obs["state"]) and not torch.equal(shifted.obs["image"], batch.obs["image"])
     assert not torch.equal(shifted.next_obs["image"], batch.next_obs["image"])
-    algo = SAC(SACConfig(actor_keys=("image",), critic_keys=("image", "state"), hidden_sizes=(16,), encoder_features=8,
-                         cnn_channels=(4, 8, 8), precision="fp32", image_shift=4), space, 3)
+    algo = SACLearner(SACConfig(actor_keys=("image",), critic_keys=("image", "state"), hidden_sizes=(16,),
+                                encoder_features=8, cnn_channels=(4, 8, 8), precision="fp32", image_shift=4), space, 3)
     before = [p.clone() for p in algo.critic.parameters()]
     metrics = algo.update(batch)
     assert torch.isfinite(metrics["loss_q"]) and any(not torch.equal(a, b) for a, b in zip(before, algo.critic.parameters()))
@@ -209,9 +210,10 @@ def test_image_shift_or_centring_without_image_leaves_is_refused_in_one_line():
     space = gym.spaces.Dict({"features": gym.spaces.Box(-np.inf, np.inf, (4, 5, 8), np.float16),
                              "state": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
     with pytest.raises(ConfigError, match="image_shift=4 shifts image frame stacks, and the critics read none"):
-        SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), image_shift=4), space, 3)
+        SACLearner(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), image_shift=4), space, 3)
     with pytest.raises(ConfigError, match="frames_centred=true centres the frames a CNN reads, and no network reads"):
-        SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), frames_centred=True), space, 3)
+        SACLearner(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), frames_centred=True), space,
+                   3)
 
 
 def test_a_refused_new_run_leaves_no_folder_behind(tmp_path):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.config import ConfigError, SACConfig, load_config
 
 from test_fast_path import ACT, SPACE, _buffer, _updates
@@ -14,8 +14,8 @@ from test_fast_path import ACT, SPACE, _buffer, _updates
 
 def _built(seed=0, **kw):
     torch.manual_seed(seed)
-    return SAC(SACConfig(hidden_sizes=(16, 16), batch_size=32, lr_actor=1e-3, lr_critic=1e-3, lr_alpha=1e-2,
-                         reset_every=1000, **kw), SPACE, ACT)
+    return SACLearner(SACConfig(hidden_sizes=(16, 16), batch_size=32, lr_actor=1e-3, lr_critic=1e-3, lr_alpha=1e-2,
+                                reset_every=1000, **kw), SPACE, ACT)
 
 
 def _same(a, b) -> bool:
@@ -84,8 +84,8 @@ def test_the_loop_resets_after_each_multiple_and_a_resumed_run_alike(tmp_path, t
             self.step = trainer.step
 
     last = LastStep()
-    reset = SAC.reset_networks
-    monkeypatch.setattr(SAC, "reset_networks", lambda self: (at.append(last.step), reset(self)))
+    reset = SACLearner.reset_networks
+    monkeypatch.setattr(SACLearner, "reset_networks", lambda self: (at.append(last.step), reset(self)))
     make = lambda *o: tiny_cfg("algo.reset_every=150", "algo.learning_starts=100", "buffer.save_with_checkpoint=true",
                                "run.checkpoint_every=150", "run.total_steps=450", *o)
     straight = train(make(), run_dir=tmp_path / "straight", callbacks=last)

@@ -202,9 +202,9 @@ def test_resume_uses_the_checkpoints_config_where_config_yaml_is_damaged(tmp_pat
 def test_nan_weights_stop_the_run_and_the_last_good_checkpoint_stays(tmp_path, monkeypatch):
     """An update that writes NaN after computing finite losses (what lr=inf does): the loss check cannot see it at
     the step it happens, the check of the weights at the checkpoint does."""
-    from softac.algos.sac import SAC
+    from softac.algos.sac import SACLearner
 
-    real, calls = SAC.update, []
+    real, calls = SACLearner.update, []
 
     def update(self, batch):
         metrics = real(self, batch)
@@ -214,7 +214,7 @@ def test_nan_weights_stop_the_run_and_the_last_good_checkpoint_stays(tmp_path, m
                 next(self.actor.parameters()).view(-1)[0] = float("nan")
         return metrics
 
-    monkeypatch.setattr(SAC, "update", update)
+    monkeypatch.setattr(SACLearner, "update", update)
     run = tmp_path / "nan"
     with pytest.raises(SystemExit) as stopped:
         cli.main(["train", "pendulum", *TINY, "run.checkpoint_every=100", "--run-dir", str(run)])

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.algos.sac_step import SACUpdate
 from softac.buffers.replay import Batch
 from softac.config import SACConfig
@@ -28,10 +28,10 @@ OBS = torch.tensor([[0.0], [0.0]])  # zero observations: no weight of the obs fe
 ACTION, REWARD, DISCOUNT = torch.tensor([[0.5], [-0.25]]), torch.tensor([1.0, -1.0]), torch.tensor([0.9, 0.0])
 
 
-def _sac(**kw) -> SAC:
+def _sac(**kw) -> SACLearner:
     cfg = SACConfig(**{**dict(hidden_sizes=(), n_critics=2, batch_size=2, precision="fp32-fused", lr_actor=LR,
                               lr_critic=LR, lr_alpha=LR, tau=TAU, alpha=ALPHA, learn_alpha=True, compile="off"), **kw})
-    sac = SAC(cfg, SPACE, 1)
+    sac = SACLearner(cfg, SPACE, 1)
     assert isinstance(sac._step, SACUpdate)
     with torch.no_grad():
         for net, biases in ((sac.critic, Q), (sac.critic_target, Q_TARG)):
@@ -50,7 +50,7 @@ def _log_prob(u: torch.Tensor) -> torch.Tensor:
             - torch.log(1 - torch.tanh(u) ** 2))
 
 
-def _one_update(sac: SAC, seed: int = 0):
+def _one_update(sac: SACLearner, seed: int = 0):
     torch.manual_seed(seed)
     eps = torch.randn(4, 1, dtype=torch.float64)  # the step draws pi(.|s)'s then pi(.|s')'s noise, [2B, A]
     torch.manual_seed(seed)

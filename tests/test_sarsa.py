@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from softac import cli
-from softac.algos.sarsa import SARSA, sarsa_td_error
+from softac.algos.sarsa import SARSALearner, sarsa_td_error
 from softac.config import ConfigError, load_config
 from softac.train import train
 from softac.train.collector import Transition
@@ -17,7 +17,7 @@ def _chain_sarsa(**over):
                                    "algo.action_bins=2", "algo.lr=0.5", "algo.gamma=0.9", "algo.epsilon_start=0.0",
                                    "algo.epsilon_end=0.0", *[f"algo.{k}={v}" for k, v in over.items()]]).algo
     space = gym.spaces.Dict({"obs": gym.spaces.Box(0.0, 3.0, (1,), np.float32)})
-    return SARSA(cfg, space, action_dim=1)
+    return SARSALearner(cfg, space, action_dim=1)
 
 
 def _step(algo, s, r, s_next, terminated=False):
@@ -68,11 +68,11 @@ def test_memory_is_stated_and_a_too_large_table_is_refused_in_one_line(capsys, t
     space = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)})
     cfg = load_config("pendulum", ["algo=sarsa"]).algo
     with pytest.raises(ConfigError, match="unbounded.*give algo.obs_low and algo.obs_high"):
-        SARSA(cfg, space, 1)
+        SARSALearner(cfg, space, 1)
     # A frame stack's 16k pixels: bins^dims has ~7,800 digits, past Python's int-to-str limit.
     pixels = gym.spaces.Dict({"obs": gym.spaces.Box(0, 255, (4, 64, 64), np.uint8)})
     with pytest.raises(ConfigError, match=r"3\^16384 = 1\.42e\+7817 features .* over algo.max_memory_mb"):
-        SARSA(load_config("pendulum", ["algo=sarsa", "algo.bins=3"]).algo, pixels, 3)
+        SARSALearner(load_config("pendulum", ["algo=sarsa", "algo.bins=3"]).algo, pixels, 3)
 
 
 def _tiny(*extra):

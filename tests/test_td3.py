@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from softac.algos.td3 import TD3
+from softac.algos.td3 import TD3Learner
 from softac.buffers.replay import Batch
 from softac.config import load_config
 from softac.envs import make_env
@@ -52,7 +52,7 @@ def _flat(module):
 def test_actor_and_targets_update_every_d_critic_steps():
     cfg = load_config("pendulum", ["algo=td3", "algo.policy_delay=3", "algo.hidden_sizes=[16,16]"]).algo
     env = make_env(load_config("pendulum").env)
-    algo = TD3(cfg, env.observation_space, 1)
+    algo = TD3Learner(cfg, env.observation_space, 1)
     batch = _batch()
     changed_actor, changed_target, changed_critic = [], [], []
     for _ in range(7):
@@ -140,9 +140,9 @@ def _td3_pair(variant, precision="fp32-fused", **extra):
             *(f"algo.{k}={v}" for k, v in extra.items())]
     space = make_env(load_config("pendulum").env).observation_space
     torch.manual_seed(0)
-    ref = TD3(load_config("pendulum", [*over, "algo.precision=fp32"]).algo, space, 1)
+    ref = TD3Learner(load_config("pendulum", [*over, "algo.precision=fp32"]).algo, space, 1)
     torch.manual_seed(0)
-    fast = TD3(load_config("pendulum", [*over, f"algo.precision={precision}"]).algo, space, 1)
+    fast = TD3Learner(load_config("pendulum", [*over, f"algo.precision={precision}"]).algo, space, 1)
     fast.load_state_dict(ref.state_dict())
     assert fast.pure_step and not ref.pure_step
     return ref, fast

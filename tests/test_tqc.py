@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from softac.algos.sac import SAC
+from softac.algos.sac import SACLearner
 from softac.config import ConfigError, SACConfig, load_config
 from softac.losses.tqc import (mean_quantile, quantile_critic_loss, quantile_critic_loss_and_grad, quantile_fractions,
                                truncated_quantile_target)

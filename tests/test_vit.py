@@ -126,13 +126,13 @@ def test_env_features_leaf_encodes_each_frame_once(tiny):
 
 
 def test_dino_asymmetric_agent_reads_stored_features_through_a_trainable_head():
-    from softac.algos.sac import SAC
+    from softac.algos.sac import SACLearner
     from softac.config import SACConfig
 
     env = gym.make("softac/Racing-v0", features="vit", vit_arch="tiny", vit_block=-1)
     space = env.observation_space
-    algo = SAC(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), hidden_sizes=(16,),
-                         encoder_features=8, precision="fp32"), space, 3)
+    algo = SACLearner(SACConfig(actor_keys=("features",), critic_keys=("features", "state"), hidden_sizes=(16,),
+                                encoder_features=8, precision="fp32"), space, 3)
     head = algo.critic.encoder.leaf["features"]
     assert isinstance(head, FeatureHead) and algo.actor.encoder.leaf["features"].module is head
     obs, _ = env.reset(seed=0)

@@ -74,20 +74,20 @@ class LearnerEntry:
 
 
 LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
-    LearnerEntry("sac", "softac.config:SACConfig", "softac.algos.sac:SAC", "SAC",
+    LearnerEntry("sac", "softac.config:SACConfig", "softac.algos.sac:SACLearner", "SAC",
                  ("algo.lr_actor", "algo.lr_critic", "algo.lr_alpha"),
                  step="softac.algos.sac_step:SACUpdate", hand_written="softac.fast.sac:HandWrittenSACUpdate"),
     # TD3's hand-written update stays its default until its learning check agrees (tests/test_td3.py's DDPG run
     # lands on either side of its bound with rounding).
-    LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3", "TD3",
+    LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3Learner", "TD3",
                  ("algo.lr_actor", "algo.lr_critic"),
                  step="softac.algos.td3_step:TD3Update", hand_written="softac.fast.td3:HandWrittenTD3Update",
                  hand_written_default=True),
     # PPO's rollout computes the stored log pi_old(a|s) with the plain fp32 layers, and its update's log pi(a|s)
     # must agree with it to fp32 rounding (so that the first epoch's ratios are 1), which bf16 matmuls would not.
-    LearnerEntry("ppo", "softac.config:PPOConfig", "softac.algos.ppo:PPO", "PPO", ("algo.lr",),
+    LearnerEntry("ppo", "softac.config:PPOConfig", "softac.algos.ppo:PPOLearner", "PPO", ("algo.lr",),
                  hand_written="softac.fast.ppo:HandWrittenPPOUpdate", auto_fp32=True),
-    LearnerEntry("sarsa", "softac.config:SARSAConfig", "softac.algos.sarsa:SARSA", "SARSA", ("algo.lr",)),
+    LearnerEntry("sarsa", "softac.config:SARSAConfig", "softac.algos.sarsa:SARSALearner", "SARSA", ("algo.lr",)),
 )}
 
 

@@ -182,7 +182,7 @@ class ValueFunction(_Fusable):
         return self._net(self.encoder(obs), fused).squeeze(-1)
 
 
-class PPO(LearnerBase):
+class PPOLearner(LearnerBase):
     """On-policy: ``act`` samples and remembers; ``observe`` stores the step and, once the rollout is full,
     runs ``n_epochs`` of minibatch updates and returns their metrics."""
 

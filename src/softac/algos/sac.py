@@ -71,7 +71,7 @@ def _frames_as_float(batch, frame_dtype: torch.dtype = torch.float32):
     return dataclasses.replace(batch, obs=leaves(batch.obs), next_obs=leaves(batch.next_obs))
 
 
-class SAC(LearnerBase):
+class SACLearner(LearnerBase):
     """SAC with N critics, Polyak targets, and a fixed (v1) or learned (v2) temperature."""
 
     def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):

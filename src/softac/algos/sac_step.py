@@ -14,7 +14,7 @@ critic pass under ``actor_update: simultaneous``.
 
 It runs where both nets are fused MLPs over flat encoders and every optimiser is a plain fused Adam over exactly its
 net's weights (every state-vector task); image encoders, recurrent SAC, CrossQ's batch-renormalised critics and the
-auxiliary losses take ``SAC.update`` through the nets' modules.
+auxiliary losses take ``SACLearner.update`` through the nets' modules.
 """
 
 from __future__ import annotations
@@ -144,8 +144,8 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
 
 
 class SACUpdate(HandWritten):
-    """``SAC.update`` through ``sac_step``, eager or compiled (``compile()``: Inductor turns the step's ~200 small ops
-    around the matmuls, its backward and Adam into a few C++ kernels)."""
+    """``SACLearner.update`` through ``sac_step``, eager or compiled (``compile()``: Inductor turns the step's ~200
+    small ops around the matmuls, its backward and Adam into a few C++ kernels)."""
 
     @classmethod
     def fits(cls, sac) -> bool:

@@ -100,7 +100,7 @@ class LinearQActor(nn.Module):
         return self.controls[a]
 
 
-class SARSA(LearnerBase):
+class SARSALearner(LearnerBase):
     """On-policy, one step at a time: ``observe`` updates w with the action the policy takes next."""
 
     off_policy = False

@@ -19,7 +19,7 @@ from softac.nets import DeterministicActor, QEnsemble, make_encoder
 from softac.schedules import LearnerSchedules
 
 
-class TD3(LearnerBase):
+class TD3Learner(LearnerBase):
     """Deterministic actor mu, N critics, targets for both, delayed actor updates, exploration noise."""
 
     def __init__(self, cfg: TD3Config, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):

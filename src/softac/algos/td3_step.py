@@ -3,7 +3,7 @@
 actor's is delayed (``algo.policy_delay``): the critics' step, and the actor's step with the targets' Polyak step.
 
 It runs where both nets are fused MLPs over flat encoders with plain fused Adams over exactly their weights (every
-state-vector task); image encoders take ``TD3._update`` through the nets' modules.
+state-vector task); image encoders take ``TD3Learner._update`` through the nets' modules.
 """
 
 from __future__ import annotations

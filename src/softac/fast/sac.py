@@ -61,7 +61,7 @@ def _critic_output(spec, out: torch.Tensor) -> torch.Tensor:
 
 
 def _td_target(spec, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
-    """y as ``SAC.soft_target`` makes it: aggregated Q ``[B]``, or TQC's truncated atoms ``[B, K]``."""
+    """y as ``SACLearner.soft_target`` makes it: aggregated Q ``[B]``, or TQC's truncated atoms ``[B, K]``."""
     if spec.drop_quantiles is not None:
         return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha, spec.drop_quantiles)
     return soft_target(reward, discount, aggregate(next_q, spec.aggregation), next_log_prob, alpha)
