@@ -44,6 +44,16 @@ def test_each_entry_builds_its_config_learner_and_agent(name):
     assert (name in HAND_WRITTEN) == entry.hand_written_default and (name in AUTO_FP32) == entry.auto_fp32
 
 
+def test_learners_and_agents_have_names_of_their_own():
+    """``softac.SAC`` is the agent and ``softac.algos.SACLearner`` the learner it drives: no class name is both."""
+    learners = {e.learner_class.__name__ for e in LEARNERS.values()}
+    agents = {e.agent for e in LEARNERS.values()} | {c.__name__ for c in vars(softac).values() if isinstance(c, type)}
+    assert not learners & agents, learners & agents
+    import softac.algos as algos
+
+    assert not {n for n in vars(algos) if n in agents}, "softac.algos holds an agent's name"
+
+
 def test_every_learner_schema_is_registered():
     """A schema with its own ``algo.name`` that no entry names could never be built from a config."""
     schemas = {cls for cls in vars(C).values() if dataclasses.is_dataclass(cls) and isinstance(cls, type)
