@@ -25,14 +25,15 @@ def joint_q(critic, obs: dict[str, torch.Tensor], action: torch.Tensor, next_obs
 
 
 def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor, training: bool,
-                 renorm: bool, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3) -> torch.Tensor:
+                 renorm: bool | torch.Tensor, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3) -> torch.Tensor:
     """Batch renormalisation (Ioffe 2017) over the rows of ``x: [..., B, F]`` (per leading index: a member of a
     critic ensemble normalises over its own rows), before the learned gain and bias.
 
     Training: x_hat = (x - mu_B) / sigma_B * r + d, with sigma_B = sqrt(var_B + eps) (biased variance) and, held
     constant for the gradient, r = clip(sigma_B / sigma, 1/r_max, r_max), d = clip((mu_B - mu) / sigma, -d_max, d_max)
     from the running mu and sigma = sqrt(var + eps); ``renorm`` False (the warm-up, while the running statistics
-    are not yet trusted) is plain batch normalisation (r = 1, d = 0). Evaluation: (x - mu) / sigma, so one row's
+    are not yet trusted) is plain batch normalisation (r = 1, d = 0); a 0-dim bool tensor chooses between the two
+    inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma, so one row's
     output does not depend on the others. ``running_*: [..., 1, F]``."""
     if not training:
         return (x - running_mean) * torch.rsqrt(running_var + eps)
@@ -40,12 +41,14 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
     var = x.var(-2, unbiased=False, keepdim=True)
     std = torch.sqrt(var + eps)
     x_hat = (x - mean) / std
-    if renorm:
-        running_std = torch.sqrt(running_var + eps)
-        r = (std / running_std).detach().clamp(1.0 / r_max, r_max)
-        d = ((mean - running_mean) / running_std).detach().clamp(-d_max, d_max)
-        x_hat = x_hat * r + d
-    return x_hat
+    if renorm is False:
+        return x_hat
+    running_std = torch.sqrt(running_var + eps)
+    r = (std / running_std).detach().clamp(1.0 / r_max, r_max)
+    d = ((mean - running_mean) / running_std).detach().clamp(-d_max, d_max)
+    if isinstance(renorm, torch.Tensor):  # r = 1, d = 0 leave x_hat exactly as it is
+        r, d = torch.where(renorm, r, 1.0), torch.where(renorm, d, 0.0)
+    return x_hat * r + d
 
 
 @torch.no_grad()
@@ -55,3 +58,22 @@ def update_running_stats(x: torch.Tensor, running_mean: torch.Tensor, running_va
     ``x: [..., B, F]`` (the biased batch variance that normalised it, as sb3-contrib's and the authors' layers keep)."""
     running_mean.lerp_(x.mean(-2, keepdim=True), momentum)
     running_var.lerp_(x.var(-2, unbiased=False, keepdim=True), momentum)
+
+
+def batch_renorm_layer(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, running_mean: torch.Tensor,
+                       running_var: torch.Tensor, steps: torch.Tensor, training: bool, momentum: float, warmup: int,
+                       eps: float = 1e-3) -> torch.Tensor:
+    """One batch-renormalisation layer of a critic ensemble, ``x: [N, B, F]`` (or a ``[B, F]`` input every member
+    sees), with its gain and bias ``[N, 1, F]``: training, it normalises with the batch's statistics (renormalised
+    once ``steps``, the training passes so far, reaches ``warmup``), then moves the running statistics by
+    ``momentum`` and counts the pass, all in place; evaluation reads the running statistics alone. ``steps`` is a
+    0-dim tensor and the warm-up test a tensor too, so the layer runs in a compiled step without a host sync."""
+    if x.dim() == 2:
+        x = x.expand(weight.shape[0], *x.shape)
+    renorm = training and (warmup <= 0 or steps >= warmup)
+    x_hat = batch_renorm(x, running_mean, running_var, training, renorm, eps=eps)
+    if training:
+        update_running_stats(x.detach(), running_mean, running_var, momentum)
+        with torch.no_grad():
+            steps.add_(1)
+    return x_hat * weight + bias

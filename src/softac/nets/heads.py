@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from softac.losses.crossq import batch_renorm, update_running_stats
+from softac.losses.crossq import batch_renorm_layer
 from softac.losses.sac import squashed_gaussian_log_prob
 from softac.nets.encoders import ACTIVATIONS, frozen, mlp
 from softac.nets.fused import FusedMLP
@@ -143,14 +143,29 @@ class EnsembleBatchRenorm(nn.Module):
         self.momentum, self.warmup, self.eps = momentum, warmup, eps
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() == 2:
-            x = x.expand(self.weight.shape[0], *x.shape)
-        x_hat = batch_renorm(x, self.running_mean, self.running_var, self.training,
-                             renorm=self.training and int(self.steps) >= self.warmup, eps=self.eps)
-        if self.training:
-            update_running_stats(x.detach(), self.running_mean, self.running_var, self.momentum)
-            self.steps += 1
-        return x_hat * self.weight + self.bias
+        return batch_renorm_layer(x, self.weight, self.bias, self.running_mean, self.running_var, self.steps,
+                                  self.training, self.momentum, self.warmup, self.eps)
+
+
+_ACTIVATION_FNS = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu, "gelu": F.gelu, "silu": F.silu}
+
+
+def batch_renorm_mlp(activation: str, x: torch.Tensor, params, stats, training: bool, momentum: float, warmup: int,
+                     eps: float = 1e-3) -> torch.Tensor:
+    """CrossQ's critic ensemble as a pure function of its tensors: per layer l, batch renormalisation
+    (``softac.losses.crossq.batch_renorm_layer``), then the N members' linear layer, then the activation (not after
+    the last). ``params``: per layer its renormalisation's gain and bias then the linear weight ``[N, in, out]`` and
+    bias ``[N, 1, out]`` (``QEnsemble.batch_renorm_tensors``); ``stats``: per layer its running mean, running
+    variance and training-pass count, moved in place in training mode. ``x: [B, in]`` -> ``[N, B, outputs]``."""
+    n_layers = len(params) // 4
+    h = x
+    for j in range(n_layers):
+        gain, shift, w, b = params[4 * j:4 * j + 4]
+        h = batch_renorm_layer(h, gain, shift, *stats[3 * j:3 * j + 3], training, momentum, warmup, eps)
+        h = torch.baddbmm(b, h, w)
+        if j < n_layers - 1:
+            h = _ACTIVATION_FNS[activation](h)
+    return h
 
 
 class QEnsemble(nn.Module):
@@ -196,6 +211,24 @@ class QEnsemble(nn.Module):
             [m.weight for m in linears], [m.bias for m in linears], self.activation, dtype)
         return self
 
+    def batch_renorm_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """CrossQ's critics as ``batch_renorm_mlp`` reads them: ``(params, stats)``, per layer the renormalisation's
+        gain and bias and the linear weight and bias, and the renormalisation's running mean, variance and count
+        (the modules' own parameters and buffers, so a step that writes them writes the module)."""
+        norms = [m for m in self.net if isinstance(m, EnsembleBatchRenorm)]
+        linears = [m for m in self.net if isinstance(m, EnsembleLinear)]
+        params = [t for n, lin in zip(norms, linears) for t in (n.weight, n.bias, lin.weight, lin.bias)]
+        return params, [t for n in norms for t in (n.running_mean, n.running_var, n.steps)]
+
+    def _plain(self, x: torch.Tensor) -> torch.Tensor:
+        """The member MLPs on ``x`` through the modules' weights: batch-renormalised critics through the same pure
+        function as the single-source step (in the module's train/eval mode), else the ``nn.Sequential``."""
+        if self.batch_renorm is None:
+            return self.net(x).float()
+        norm = next(m for m in self.net if isinstance(m, EnsembleBatchRenorm))
+        return batch_renorm_mlp(self.activation, x, *self.batch_renorm_tensors(), self.training, norm.momentum,
+                                norm.warmup, norm.eps)
+
     def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
                 features: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
         """``q: [N, B]`` or quantiles ``[N, B, M]`` (``features``: leaves of ``obs`` already encoded by the critics'
@@ -203,7 +236,7 @@ class QEnsemble(nn.Module):
         x = torch.cat([self.encoder(obs, features), action], dim=-1)
         if self.fused is not None:
             return self._out(self.fused(x))
-        return self._out(self.net(x).float())
+        return self._out(self._plain(x))
 
     def q_and_policy_q(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
                        policy_action: torch.Tensor,
@@ -217,9 +250,9 @@ class QEnsemble(nn.Module):
         """
         features = self.encoder(obs, features)
         if self.fused is None:
-            q = self._out(self.net(torch.cat([features, action], dim=-1)).float())
+            q = self._out(self._plain(torch.cat([features, action], dim=-1)))
             with frozen(self):
-                q_pi = self._out(self.net(torch.cat([features.detach(), policy_action], dim=-1)).float())
+                q_pi = self._out(self._plain(torch.cat([features.detach(), policy_action], dim=-1)))
             return q, q_pi
         x = torch.cat([torch.cat([features, action], dim=-1), torch.cat([features.detach(), policy_action], dim=-1)])
         q_both = self._out(self.fused(x, weight_grad_rows=action.shape[0]))
