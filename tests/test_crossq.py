@@ -72,9 +72,10 @@ def _crossq(**kw):
 
 def test_crossq_update_reads_the_online_critics_and_keeps_no_target():
     """y = r + gamma (1 - d)(min_i Q_i(s', a') - alpha log pi(a'|s')) from the online critics' joint pass; the
-    critics' step is that of J_Q at this y; no target critics are kept or saved; the update is autograd's."""
+    critics' step is that of J_Q at this y; no target critics are kept or saved; the update is the single-source
+    step's (the critics' modules unfused, their batch-renormalised forward a pure function it shares)."""
     sac = _crossq(aggregation="min")
-    assert sac.critic_target is None and not sac.pure_step and sac.critic.fused is None
+    assert sac.critic_target is None and sac.pure_step and sac.critic.fused is None
     assert "critic_target" not in sac.state_dict()
     batch = _buffer().sample()
     ref = _crossq(aggregation="min")

@@ -12,25 +12,33 @@ its ``weight_grad_rows`` lets one pass over stacked rows serve a loss that train
 differentiates through the net, which is how pi(.|s) and pi(.|s') are one actor pass, and Q(s, a) and Q(s, a~) one
 critic pass under ``actor_update: simultaneous``.
 
-It runs where both nets are fused MLPs over flat encoders and every optimiser is a plain fused Adam over exactly its
-net's weights (every state-vector task); image encoders, recurrent SAC, CrossQ's batch-renormalised critics and the
-auxiliary losses take ``SACLearner.update`` through the nets' modules.
+CrossQ (``SACSpec.crossq``) is the same update with batch-renormalised critics and no target critics: Q(s, a) and
+Q(s', a') are one training-mode pass of ``softac.nets.heads.batch_renorm_mlp`` (the critic module's own forward),
+which moves the running statistics in place, and Q(s, a~) reads them in eval mode. ``algo.policy_delay`` > 1 is the
+step with ``SACSpec.actor_step`` False (the critics' step alone) between full ones.
+
+It runs where the actor is a fused MLP, the critics a fused MLP or CrossQ's batch-renormalised ensemble, both over
+flat encoders, and every optimiser is a plain fused Adam over exactly its net's weights (every state-vector task);
+image encoders, recurrent SAC and the auxiliary losses take ``SACLearner.update`` through the nets' modules.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
 import torch
 
-from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors
+from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors, is_plain_fused_adam
 from softac.fast.compiled import CompiledStep
 from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
     squashed_gaussian_log_prob
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
+from softac.nets.encoders import FlatEncoder
 from softac.nets.fused import fused_mlp
+from softac.nets.heads import EnsembleBatchRenorm, batch_renorm_mlp
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,10 @@ class SACSpec:
     learn_alpha: bool
     adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
     drop_quantiles: int | None = None  # TQC: quantiles dropped per critic from the target; None: expected critics
+    # CrossQ: (momentum, warmup, eps) of the critics' batch renormalisation, no target critics; None: SAC's critics
+    crossq: tuple | None = None
+    # False: one of algo.policy_delay's critic-only updates (the critics' step alone, then Polyak)
+    actor_step: bool = True
 
 
 def _net(spec: SACSpec, masters, x: torch.Tensor, weight_grad_rows: int | None = None,
@@ -56,6 +68,12 @@ def _net(spec: SACSpec, masters, x: torch.Tensor, weight_grad_rows: int | None =
     """A fused MLP (weights then biases in ``masters``) on ``x``: fp32 outputs, matmuls in ``spec.dtype``;
     ``train`` False: gradients reach ``x`` only (the frozen critics of the actor's loss)."""
     return fused_mlp(spec.activation, x, masters, spec.dtype, weight_grad_rows, train)
+
+
+def _renormalised_critics(spec: SACSpec, masters, stats, x: torch.Tensor, training: bool) -> torch.Tensor:
+    """CrossQ's batch-renormalised critics (``softac.nets.heads.batch_renorm_mlp``, the module's own forward) on
+    ``x``: training mode normalises with the batch and moves ``stats`` in place; eval mode reads them."""
+    return batch_renorm_mlp(spec.activation, x, masters, stats, training, *spec.crossq)
 
 
 def _critic(spec: SACSpec, out: torch.Tensor) -> torch.Tensor:
@@ -78,39 +96,71 @@ def _policy_value(spec: SACSpec, q_pi: torch.Tensor) -> torch.Tensor:
     return mean_quantile(q_pi) if spec.drop_quantiles is not None else aggregate(q_pi, spec.aggregation)
 
 
+def _squashed_sample(spec: SACSpec, out: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """a = tanh(mu + sigma eps) and log pi(a|s) from the actor's ``[rows, 2A]`` output."""
+    mean, log_std = out[:, :spec.n_act], out[:, spec.n_act:].clamp(spec.log_std_min, spec.log_std_max)
+    u = mean + log_std.exp() * eps
+    return torch.tanh(u), squashed_gaussian_log_prob(mean, log_std, u)
+
+
 def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
              action, reward, discount, eps, scheduled) -> dict[str, torch.Tensor]:
     """One SAC update, written in place into the tensors.
 
     ``actor`` / ``critic``: ``(masters, exp_avgs, exp_avg_sqs, steps)``, masters being a fused MLP's weights then
-    biases (fp32, requiring grad); ``target``: the target critics' masters; ``alpha_state``: ``(log_alpha,
-    exp_avg, exp_avg_sq, step)``; ``x_*``: encoded observations; ``eps``: the noise of pi(.|s) and pi(.|s'),
-    ``[2B, A]``; ``scheduled``: the actor's, the critics' and alpha's learning rates and the target entropy.
-    Returns the metrics (tensors, no host sync)."""
-    b, n_act = action.shape[0], spec.n_act
+    biases (fp32, requiring grad; CrossQ's critics: ``QEnsemble.batch_renorm_tensors``' params); ``target``: the
+    target critics' masters (CrossQ: the critics' running statistics, which its joint pass moves); ``alpha_state``:
+    ``(log_alpha, exp_avg, exp_avg_sq, step)``; ``x_*``: encoded observations (CrossQ: ``x_target_next`` is the
+    critics' encoding of s'); ``eps``: the noise of pi(.|s) and pi(.|s'), ``[2B, A]``; ``scheduled``: the actor's,
+    the critics' and alpha's learning rates and the target entropy. ``spec.actor_step`` False: the critics' step
+    alone (``algo.policy_delay``). Returns the metrics (tensors, no host sync)."""
+    b = action.shape[0]
     log_alpha = alpha_state[0]
     alpha = log_alpha.detach().exp()
     lr_actor, lr_critic, lr_alpha = [(lr, *(constants or ())) for lr, constants in zip(scheduled[:3], spec.adam)]
     target_entropy = scheduled[3]
+    crossq, simultaneous = spec.crossq is not None, spec.actor_update == "simultaneous" and spec.actor_step
     with torch.enable_grad():
-        # a~ ~ pi(.|s) and a' ~ pi(.|s') from one actor pass; only rows :B train the actor.
-        out = _net(spec, actor[0], torch.cat([x_actor, x_actor_next]), weight_grad_rows=b)
-        mean, log_std = out[:, :n_act], out[:, n_act:].clamp(spec.log_std_min, spec.log_std_max)
-        u = mean + log_std.exp() * eps
-        a = torch.tanh(u)
-        log_prob_both = squashed_gaussian_log_prob(mean, log_std, u)
-        log_prob, next_log_prob = log_prob_both[:b], log_prob_both[b:].detach()
-        # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms.
-        with torch.no_grad():
-            next_q = _critic(spec, _net(spec, target, torch.cat([x_target_next, a[b:]], -1)))
-            y = _target(spec, spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
-        x_q, x_pi = torch.cat([x_critic, action], -1), torch.cat([x_critic, a[:b]], -1)
-        if spec.actor_update == "simultaneous":
-            # Every loss at the same parameters: Q(s, a) and Q(s, a~) in one critic pass, whose rows B: reach
-            # a~ only; one backward of J_Q + J_pi + J(alpha), each loss reaching only its own parameters.
-            q_both = _critic(spec, _net(spec, critic[0], torch.cat([x_q, x_pi]), weight_grad_rows=b))
-            q, q_pi = q_both[:, :b], q_both[:, b:]
-            loss_q = _critic_loss(spec, q, y)
+        if spec.actor_step:
+            # a~ ~ pi(.|s) and a' ~ pi(.|s') from one actor pass; only rows :B train the actor.
+            a, log_prob_both = _squashed_sample(
+                spec, _net(spec, actor[0], torch.cat([x_actor, x_actor_next]), weight_grad_rows=b), eps)
+            log_prob, next_action, next_log_prob = log_prob_both[:b], a[b:].detach(), log_prob_both[b:].detach()
+        else:  # the critics' step alone reads a' ~ pi(.|s') only
+            with torch.no_grad():
+                next_action, next_log_prob = _squashed_sample(spec, _net(spec, actor[0], x_actor_next, train=False),
+                                                              eps[b:])
+        x_q = torch.cat([x_critic, action], -1)
+        x_pi = torch.cat([x_critic, a[:b]], -1) if spec.actor_step else None
+        q_pi = None
+        if crossq:
+            # CrossQ: Q(s, a) and Q(s', a') in one training-mode pass (the batch statistics of the mixture, which
+            # it moves), y from its s' rows with the gradient stopped: no target critics.
+            q_both = _critic(spec, _renormalised_critics(spec, critic[0], target,
+                                                         torch.cat([x_q, torch.cat([x_target_next, next_action], -1)]),
+                                                         training=True))
+            q, next_q = q_both[:, :b], q_both[:, b:].detach()
+            with torch.no_grad():
+                y = _target(spec, spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
+            if simultaneous:  # Q(s, a~) at the same weights, on the running statistics, gradients to a~ only
+                q_pi = _critic(spec, _renormalised_critics(spec, [p.detach() for p in critic[0]], target, x_pi,
+                                                           training=False))
+        else:
+            # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms.
+            with torch.no_grad():
+                next_q = _critic(spec, _net(spec, target, torch.cat([x_target_next, next_action], -1)))
+                y = _target(spec, spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
+            if simultaneous:
+                # Q(s, a) and Q(s, a~) in one critic pass, whose rows B: reach a~ only.
+                q_both = _critic(spec, _net(spec, critic[0], torch.cat([x_q, x_pi]), weight_grad_rows=b))
+                q, q_pi = q_both[:, :b], q_both[:, b:]
+            else:
+                q = _critic(spec, _net(spec, critic[0], x_q))
+        loss_q = _critic_loss(spec, q, y)
+        metrics = {"loss_q": loss_q.detach(), "alpha": alpha, "q": q.detach().mean()}
+        if simultaneous:
+            # Every loss at the same parameters: one backward of J_Q + J_pi + J(alpha), each loss reaching only
+            # its own parameters.
             loss_pi = actor_loss(log_prob, _policy_value(spec, q_pi), alpha)
             loss_alpha = alpha_loss(log_alpha, log_prob, target_entropy)
             losses = loss_q + loss_pi + (loss_alpha if spec.learn_alpha else 0.0)
@@ -122,66 +172,104 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
             grad_actor, grad_alpha = grads[n_c:n_c + len(actor[0])], grads[n_c + len(actor[0]):]
         else:
             # The critics' step first; J_pi then reads the stepped critics, frozen.
-            q = _critic(spec, _net(spec, critic[0], x_q))
-            loss_q = _critic_loss(spec, q, y)
             grad_critic = torch.autograd.grad(loss_q, critic[0])
             with torch.no_grad():
                 adam_(critic[0], grad_critic, *critic[1:], *lr_critic)
-            q_pi = _critic(spec, _net(spec, critic[0], x_pi, train=False))
+            if not spec.actor_step:
+                if not crossq:
+                    polyak_(target, critic[0], spec.tau)
+                return metrics
+            if crossq:
+                q_pi = _critic(spec, _renormalised_critics(spec, [p.detach() for p in critic[0]], target, x_pi,
+                                                           training=False))
+            else:
+                q_pi = _critic(spec, _net(spec, critic[0], x_pi, train=False))
             loss_pi = actor_loss(log_prob, _policy_value(spec, q_pi), alpha)
             loss_alpha = alpha_loss(log_alpha, log_prob, target_entropy)
             grads = torch.autograd.grad(loss_pi + (loss_alpha if spec.learn_alpha else 0.0),
                                         [*actor[0], *([log_alpha] if spec.learn_alpha else [])])
             grad_actor, grad_alpha = grads[:len(actor[0])], grads[len(actor[0]):]
     adam_(actor[0], grad_actor, *actor[1:], *lr_actor)
-    metrics = {"loss_q": loss_q.detach(), "loss_pi": loss_pi.detach(), "alpha": alpha, "q": q.detach().mean(),
-               "entropy": -log_prob.detach().mean()}
+    metrics.update(loss_pi=loss_pi.detach(), entropy=-log_prob.detach().mean())
     if spec.learn_alpha:
         adam_([log_alpha], grad_alpha, *([t] for t in alpha_state[1:]), *lr_alpha)
         metrics["loss_alpha"] = loss_alpha.detach()
-    polyak_(target, critic[0], spec.tau)
+    if not crossq:
+        polyak_(target, critic[0], spec.tau)
     return metrics
 
 
 class SACUpdate(HandWritten):
     """``SACLearner.update`` through ``sac_step``, eager or compiled (``compile()``: Inductor turns the step's ~200
-    small ops around the matmuls, its backward and Adam into a few C++ kernels)."""
+    small ops around the matmuls, its backward and Adam into a few C++ kernels). With ``algo.policy_delay`` > 1 it
+    is two steps, the full one and the critics' alone (each compiled once), chosen on the host by the learner's
+    count of critic steps, as ``SACLearner.update`` chooses."""
 
     @classmethod
     def fits(cls, sac) -> bool:
-        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart); an actor
-        step at every critic step (``algo.policy_delay`` 1)."""
-        return sac.cfg.policy_delay == 1 and fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
-                                                            [sac.alpha_opt] if sac.alpha_opt is not None else [])
+        """Fused MLPs over flat encoders (CrossQ's critics: their batch-renormalised modules over a flat encoder),
+        each net's optimizer over exactly its weights (alpha's apart)."""
+        extra = [sac.alpha_opt] if sac.alpha_opt is not None else []
+        if not sac.cfg.crossq:
+            return fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)], extra)
+        critic, ids = sac.critic, lambda ps: {id(p) for p in ps}
+        return (isinstance(critic.encoder, FlatEncoder) and critic.batch_renorm is not None and critic.fused is None
+                and ids(p for g in sac.critic_opt.param_groups for p in g["params"]) == ids(critic.parameters())
+                and is_plain_fused_adam(sac.critic_opt) and fused_nets_fit([(sac.actor, sac.actor_opt)], extra))
 
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
+        crossq = None
+        if cfg.crossq:
+            norm = next(m for m in sac.critic.net if isinstance(m, EnsembleBatchRenorm))
+            crossq = (norm.momentum, norm.warmup, norm.eps)
         self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,
                             (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper),
-                            cfg.top_quantiles_to_drop if cfg.critic == "quantile" else None)
+                            cfg.top_quantiles_to_drop if cfg.critic == "quantile" else None, crossq)
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update", autograd=True)
-        self.steps = (self.step,)
+        self.critic_step = None
+        if cfg.policy_delay > 1:
+            self.critic_step = CompiledStep(partial(sac_step, dataclasses.replace(self.spec, actor_step=False)),
+                                            "SAC critic update", autograd=True)
+        self.steps = (self.step,) if self.critic_step is None else (self.step, self.critic_step)
         lr = lambda opt: opt.param_groups[0]["lr"] if opt is not None else 0.0
         self.scheduled = ScheduledInputs(lambda: (lr(sac.actor_opt), lr(sac.critic_opt), lr(sac.alpha_opt),
                                                   sac.target_entropy), sac.log_alpha.device)
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
-        sac = self.sac
-        actor, critic, target = sac.actor.fused._masters, sac.critic.fused._masters, sac.critic_target.fused._masters
+        sac, crossq = self.sac, self.spec.crossq is not None
+        actor = sac.actor.fused._masters
+        if crossq:
+            critic, target = sac.critic.batch_renorm_tensors()  # target: the running statistics
+            critic_next = sac.critic.encoder(batch.next_obs)
+        else:
+            critic, target = sac.critic.fused._masters, sac.critic_target.fused._masters
+            critic_next = sac.critic_target.encoder(batch.next_obs)
         la = sac.log_alpha
         alpha_state = (la, *([t[0] for t in adam_tensors(sac.alpha_opt, [la])] if sac.alpha_opt is not None else []))
-        eps = torch.randn(2 * batch.action.shape[0], self.spec.n_act, device=batch.action.device)
+        b, n_act = batch.action.shape[0], self.spec.n_act
+        # CrossQ draws a~'s noise and then a''s as SACLearner.update does (SAC's one [2B, A] draw is those numbers
+        # wherever B A is a multiple of 16).
+        eps = (torch.cat([torch.randn(b, n_act, device=batch.action.device) for _ in range(2)]) if crossq
+               else torch.randn(2 * b, n_act, device=batch.action.device))
+        sac.critic_steps += 1
+        actor_due = self.critic_step is None or sac.critic_steps % sac.cfg.policy_delay == 0
         with torch.no_grad():
             args = ((actor, *adam_tensors(sac.actor_opt, actor)), (critic, *adam_tensors(sac.critic_opt, critic)),
                     target, alpha_state, sac.actor.encoder(batch.obs), sac.actor.encoder(batch.next_obs),
-                    sac.critic.encoder(batch.obs), sac.critic_target.encoder(batch.next_obs), batch.action,
+                    sac.critic.encoder(batch.obs), critic_next, batch.action,
                     batch.reward, batch.discount, eps, self.scheduled())
-            metrics = self.step(*args)
+            metrics = (self.step if actor_due else self.critic_step)(*args)
         # Compiled kernels and torch's fused Adam write the tensors without bumping their version counters, which
         # the fused MLPs' low-precision copies (used by autograd callers such as export) rely on.
         torch.autograd.graph.increment_version(actor + critic + target + [la])
-        return metrics
+        if self.critic_step is None:
+            return metrics
+        if actor_due:  # policy_delay: the actor's figures, which the rows show until its next step
+            sac._actor_metrics = {k: metrics[k] for k in ("loss_pi", "entropy", "loss_alpha") if k in metrics}
+            return metrics
+        return {**metrics, **sac._actor_metrics}
