@@ -44,13 +44,14 @@ def _updates(sac: SACLearner, n: int, seed: int = 1) -> list[dict[str, torch.Ten
 
 
 @pytest.mark.parametrize("kw", [{}, {"critic": "quantile", "n_quantiles": 5, "top_quantiles_to_drop": 1},
-                                {"actor_update": "simultaneous", "aggregation": "min"}],
-                         ids=["sac", "tqc", "simultaneous"])
+                                {"actor_update": "simultaneous", "aggregation": "min"}, {"precision": "bf16"}],
+                         ids=["sac", "tqc", "simultaneous", "bf16"])
 def test_the_step_writes_what_the_module_path_writes(kw):
     """7 updates, policy_delay 3 (the actor steps at the 3rd and 6th), warm-up 2 (plain batch normalisation in the
     first two joint passes, renormalised after): the same losses, weights, running statistics, counts, Adam state
     and alpha."""
     pure, module = _learner(True, **kw), _learner(False, **kw)
+    assert pure.critic.matmul_dtype == (torch.bfloat16 if kw.get("precision") == "bf16" else torch.float32)
     first = _state(pure)
     for i, (m_pure, m_module) in enumerate(zip(_updates(pure, 7), _updates(module, 7))):
         assert set(m_pure) == set(m_module), i

@@ -127,3 +127,34 @@ def test_eager_and_compiled_are_one_step():
     assert compiled._step.compiled  # it did not fall back to eager
     for a, b in zip(eager.state_dict()["critic"].values(), compiled.state_dict()["critic"].values()):
         torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("actor_update", ["after_critic", "simultaneous"])
+def test_policy_delay_is_the_critics_step_between_full_ones(actor_update):
+    """algo.policy_delay 2 through the step (its critics-only variant at odd updates, Polyak every update) writes
+    what the module path writes, and the rows between actor steps show the actor's last figures."""
+    from test_fast_path import ACT, SPACE as SPACE6, _buffer
+
+    def learner(pure):
+        torch.manual_seed(0)
+        sac = SACLearner(SACConfig(hidden_sizes=(16,), batch_size=32, policy_delay=2, precision="fp32-fused",
+                                   actor_update=actor_update, compile="off"), SPACE6, ACT)
+        assert isinstance(sac._step, SACUpdate)
+        sac.pure_step = pure
+        return sac
+
+    runs = []
+    for pure in (True, False):
+        sac, buf = learner(pure), _buffer()
+        torch.manual_seed(1)
+        runs.append((sac, [sac.update(buf.sample()) for _ in range(4)]))
+    (pure, m_pure), (module, m_module) = runs
+    for a, b in zip(m_pure, m_module):
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
+    torch.testing.assert_close(m_pure[2]["loss_pi"], m_pure[1]["loss_pi"])  # update 3: the critics' step alone
+    for net in ("actor", "critic", "critic_target"):
+        for (k, a), b in zip(getattr(pure, net).state_dict().items(), getattr(module, net).state_dict().values()):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=f"{net}.{k}")
+    assert pure.critic_opt.state_dict()["state"][0]["step"] == 4 and pure.actor_opt.state_dict()["state"][0]["step"] == 2

@@ -38,7 +38,7 @@ from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, po
 from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
 from softac.nets.encoders import FlatEncoder
 from softac.nets.fused import fused_mlp
-from softac.nets.heads import EnsembleBatchRenorm, batch_renorm_mlp
+from softac.nets.heads import batch_renorm_mlp
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,8 @@ class SACSpec:
     learn_alpha: bool
     adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
     drop_quantiles: int | None = None  # TQC: quantiles dropped per critic from the target; None: expected critics
-    # CrossQ: (momentum, warmup, eps) of the critics' batch renormalisation, no target critics; None: SAC's critics
+    # CrossQ: (momentum, warmup, eps, matmul dtype) of the critics' batch renormalisation (no target critics);
+    # None: SAC's critics
     crossq: tuple | None = None
     # False: one of algo.policy_delay's critic-only updates (the critics' step alone, then Polyak)
     actor_step: bool = True
@@ -221,10 +222,7 @@ class SACUpdate(HandWritten):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
-        crossq = None
-        if cfg.crossq:
-            norm = next(m for m in sac.critic.net if isinstance(m, EnsembleBatchRenorm))
-            crossq = (norm.momentum, norm.warmup, norm.eps)
+        crossq = sac.critic.batch_renorm_settings() if cfg.crossq else None
         self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,

@@ -150,19 +150,28 @@ class EnsembleBatchRenorm(nn.Module):
 _ACTIVATION_FNS = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu, "gelu": F.gelu, "silu": F.silu}
 
 
+def _ensemble_linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``h W + b`` per member, ``[N, B, in] -> [N, B, out]`` in fp32, the product in ``dtype`` (bf16: the CPU's
+    bfloat16 units, as the fused kernels' ``algo.precision: bf16``)."""
+    if dtype == torch.float32:
+        return torch.baddbmm(b, h, w)
+    return torch.bmm(h.to(dtype), w.to(dtype)).float() + b
+
+
 def batch_renorm_mlp(activation: str, x: torch.Tensor, params, stats, training: bool, momentum: float, warmup: int,
-                     eps: float = 1e-3) -> torch.Tensor:
+                     eps: float = 1e-3, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """CrossQ's critic ensemble as a pure function of its tensors: per layer l, batch renormalisation
     (``softac.losses.crossq.batch_renorm_layer``), then the N members' linear layer, then the activation (not after
     the last). ``params``: per layer its renormalisation's gain and bias then the linear weight ``[N, in, out]`` and
     bias ``[N, 1, out]`` (``QEnsemble.batch_renorm_tensors``); ``stats``: per layer its running mean, running
-    variance and training-pass count, moved in place in training mode. ``x: [B, in]`` -> ``[N, B, outputs]``."""
+    variance and training-pass count, moved in place in training mode. ``x: [B, in]`` -> ``[N, B, outputs]``, fp32;
+    ``dtype``: the matmuls' (the normalisation, its statistics and the activations stay fp32)."""
     n_layers = len(params) // 4
     h = x
     for j in range(n_layers):
         gain, shift, w, b = params[4 * j:4 * j + 4]
         h = batch_renorm_layer(h, gain, shift, *stats[3 * j:3 * j + 3], training, momentum, warmup, eps)
-        h = torch.baddbmm(b, h, w)
+        h = _ensemble_linear(h, w, b, dtype)
         if j < n_layers - 1:
             h = _ACTIVATION_FNS[activation](h)
     return h
@@ -197,6 +206,7 @@ class QEnsemble(nn.Module):
         self.batch_renorm = batch_renorm
         self.activation = activation
         self.fused: FusedMLP | None = None
+        self.matmul_dtype = torch.float32  # batch_renorm: its matmuls' dtype (use_fused sets it)
 
     def _out(self, out: torch.Tensor) -> torch.Tensor:
         """The net's ``[N, B, outputs]`` as Q ``[N, B]`` or as quantiles ``[N, B, M]``."""
@@ -205,10 +215,12 @@ class QEnsemble(nn.Module):
     def use_fused(self, dtype: torch.dtype | None) -> "QEnsemble":
         """Run the N member MLPs as one fused node with matmuls in ``dtype`` (None: the plain modules). The fused
         kernels have no layer norm or batch renormalisation: critics with one keep the plain modules (and the
-        autograd update)."""
+        autograd update); batch-renormalised ones run their matmuls in ``dtype`` (``batch_renorm_mlp``)."""
         linears = [m for m in self.net if isinstance(m, EnsembleLinear)]
         self.fused = None if dtype is None or self.layer_norm or self.batch_renorm else FusedMLP(
             [m.weight for m in linears], [m.bias for m in linears], self.activation, dtype)
+        # Batch-renormalised critics take the fused kernels' matmul dtype in their own pure forward.
+        self.matmul_dtype = dtype or torch.float32
         return self
 
     def batch_renorm_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
@@ -225,9 +237,13 @@ class QEnsemble(nn.Module):
         function as the single-source step (in the module's train/eval mode), else the ``nn.Sequential``."""
         if self.batch_renorm is None:
             return self.net(x).float()
+        return batch_renorm_mlp(self.activation, x, *self.batch_renorm_tensors(), self.training,
+                                *self.batch_renorm_settings())
+
+    def batch_renorm_settings(self) -> tuple[float, int, float, torch.dtype]:
+        """``batch_renorm_mlp``'s constants for CrossQ's critics: momentum, warm-up, eps, matmul dtype."""
         norm = next(m for m in self.net if isinstance(m, EnsembleBatchRenorm))
-        return batch_renorm_mlp(self.activation, x, *self.batch_renorm_tensors(), self.training, norm.momentum,
-                                norm.warmup, norm.eps)
+        return norm.momentum, norm.warmup, norm.eps, self.matmul_dtype
 
     def forward(self, obs: dict[str, torch.Tensor], action: torch.Tensor,
                 features: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
