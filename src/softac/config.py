@@ -211,8 +211,9 @@ class SACConfig(OffPolicyConfig):
     layer's activations, per critic) and no target critics. Q(s, a) and Q(s', a') are one pass over the stacked
     batch, so the normalisation sees the mixture of both, and y reads that pass with the gradient stopped; ``tau``
     is unused. The actor's loss reads the critics in eval mode (running statistics). With ``critic: quantile`` the
-    critics are TQC's. The critics take the autograd update (the fused kernels have no normalisation); the paper and
-    sb3-contrib pair it with ``policy_delay: 3`` and ``adam_beta1: 0.5``."""
+    critics are TQC's. It runs through the single-source SAC step (compiled for long runs, ``algo.compile``), the
+    critics' matmuls in ``algo.precision``'s dtype and their normalisation in fp32; the paper and sb3-contrib pair it
+    with ``policy_delay: 3`` and ``adam_beta1: 0.5``."""
     batch_renorm_momentum: float = bounded(0.01, 0.0, 1.0, lo_open=True)
     """CrossQ: how far each update moves the running mean and variance toward the batch's (sb3-contrib's 0.01)."""
     batch_renorm_warmup: int = bounded(100_000, 0)
