@@ -13,9 +13,12 @@ loops (OPENBLAS_NUM_THREADS=1) at nice 0, started a second before the runs of th
 them. What else runs on the machine is not this script's to stop: each condition prints the cores /proc/stat found
 busy just before its runs (its own busy processes included), so read the ratios beside that figure.
 
-``--spin`` adds a run on 2 threads whose OpenMP threads wait as libgomp does by default (``GOMP_SPINCOUNT=300000``
-in its environment, which softac leaves alone): what ``OMP_WAIT_POLICY=PASSIVE`` (softac.threads) saves beside
-busy processes. ``--demo`` times the whole of ``softac train pendulum --run-dir DIR`` (the preset as `make demo`
+``--waits`` adds runs on 2 threads whose OpenMP threads wait otherwise than softac's default (softac.threads:
+a bounded spin), each named by its setting: ``passive`` (``OMP_WAIT_POLICY=PASSIVE``: sleep at once), ``spin=N``
+(``GOMP_SPINCOUNT=N``; libgomp's own default is 300000), both in the run's environment, which softac then leaves
+alone; ``--spin`` is ``--waits spin=300000``. Beside busy processes each run's row also gives the share of their
+cores the busy processes got while it ran (their CPU time over the run's wall time): what a setting takes from
+the other work on the machine. ``--demo`` times the whole of ``softac train pendulum --run-dir DIR`` (the preset as `make demo`
 trains it, with its default threads, evaluations and checkpoints) in each condition instead.
 """
 
@@ -36,6 +39,28 @@ BUSY = ("import numpy as np\n"
         "while True:\n"
         "    b = a @ a\n")
 SPIN = {"GOMP_SPINCOUNT": "300000"}  # libgomp's spin count when OMP_WAIT_POLICY is not set
+
+
+def wait_env(name: str) -> dict:
+    """``passive`` or ``spin=N`` as the environment of a run (see ``--waits``)."""
+    if name == "passive":
+        return {"OMP_WAIT_POLICY": "PASSIVE"}
+    if name.startswith("spin=") and name[5:].isdigit():
+        return {"GOMP_SPINCOUNT": name[5:]}
+    raise SystemExit(f"--waits: {name!r} is not a wait setting; valid: passive, spin=N (e.g. spin=10000)")
+
+
+def cpu_seconds(procs: list[subprocess.Popen]) -> float:
+    """User + system CPU seconds the busy processes have had so far."""
+    total = 0.0
+    for p in procs:
+        try:
+            with open(f"/proc/{p.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
 
 
 def cpu_model() -> str:
@@ -151,6 +176,7 @@ def main(argv=None) -> int:
     p.add_argument("--busy", default="0,1,2", help="the conditions: how many busy processes run beside, comma-separated")
     p.add_argument("--threads", default="auto,1,2", help="the run.threads settings compared, comma-separated")
     p.add_argument("--spin", action="store_true", help="also 2 threads with libgomp's default (spinning) wait")
+    p.add_argument("--waits", default="", help="also 2 threads with these waits, comma-separated: passive, spin=N")
     p.add_argument("--repeats", type=int, default=1, help="runs per setting and condition (the median is shown)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--demo", action="store_true", help="time the preset's whole training command (as `make demo`) "
@@ -168,8 +194,9 @@ def main(argv=None) -> int:
         return 0
 
     settings = [(None, "default", {})] if args.demo else [(t, t, {}) for t in args.threads.split(",")]
-    if args.spin and not args.demo:
-        settings.append(("2", "2 spin", SPIN))
+    waits = [w for w in args.waits.split(",") if w] + (["spin=300000"] if args.spin else [])
+    if not args.demo:
+        settings += [("2", f"2 {w}", wait_env(w)) for w in dict.fromkeys(waits)]
     conditions = [int(b) for b in args.busy.split(",")]
     unit = "s for the whole command" if args.demo else "env steps/s"
     print(f"{cpu_model()}, {usable_cores()} cores, commit {commit()}, {args.preset}"
@@ -186,16 +213,20 @@ def main(argv=None) -> int:
                 for r in range(args.repeats):
                     order = settings[r % len(settings):] + settings[:r % len(settings)]
                     for threads, label, extra in order:
+                        cpu, t = cpu_seconds(procs), time.perf_counter()
                         figure, used[label] = one_run(args, Path(tmp), label, threads, extra)
+                        share = (cpu_seconds(procs) - cpu) / (time.perf_counter() - t) / n_busy if n_busy else None
                         results[label].append(figure)
-                        print(f"  beside {n_busy}: {label:>7} ({used[label]} threads): {figure:.1f}", flush=True)
+                        print(f"  beside {n_busy}: {label:>7} ({used[label]} threads): {figure:.1f}"
+                              + (f"  (the busy processes got {share:.0%} of their cores)" if share is not None
+                                 else ""), flush=True)
             finally:
                 stop_busy(procs)
             rows.append((n_busy, busy, {k: statistics.median(v) for k, v in results.items()}, used))
     labels = [label for _, label, _ in settings]
     head = "| busy processes beside | cores busy at start |" + "".join(
         f" {'run.threads=' + k if k != 'default' else 'default threads'} |" for k in labels)
-    ratio = "auto" in labels and any(k not in ("auto", "2 spin") for k in labels)
+    ratio = "auto" in labels and any(k != "auto" and not k.startswith("2 ") for k in labels)
     print("\n" + head + (" auto / best fixed |" if ratio else ""))
     print("|---|---|" + "---|" * (len(labels) + ratio))
     worst = None
@@ -204,7 +235,7 @@ def main(argv=None) -> int:
                         for k in labels)
         line = f"| {n_busy} | {busy:.1f} |{cells}"
         if ratio:
-            best = max(med[k] for k in labels if k not in ("auto", "2 spin"))
+            best = max(med[k] for k in labels if k != "auto" and not k.startswith("2 "))
             worst = min(worst if worst is not None else 9.9, med["auto"] / best)
             line += f" {med['auto'] / best:.2f} |"
         print(line)

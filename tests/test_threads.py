@@ -117,18 +117,20 @@ def test_a_small_update_gets_one_thread_without_sampling_the_load(monkeypatch):
     assert choice.threads == 1 and "too small for a second thread" in choice.reason
 
 
-def test_waiting_openmp_threads_sleep_unless_the_user_said_otherwise(monkeypatch):
+def test_waiting_openmp_threads_spin_briefly_unless_the_user_said_otherwise(monkeypatch):
     monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
     monkeypatch.delenv("GOMP_SPINCOUNT", raising=False)
-    T.passive_openmp_waits()
-    assert T.os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
-    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")
-    T.passive_openmp_waits()
-    assert T.os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+    T.bounded_openmp_waits()
+    assert T.os.environ["GOMP_SPINCOUNT"] == str(T.SPIN_COUNT) and "OMP_WAIT_POLICY" not in T.os.environ
+    assert 0 < T.SPIN_COUNT < 300_000  # shorter than libgomp's own spin
+    monkeypatch.delenv("GOMP_SPINCOUNT")
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")  # the user's policy: left alone
+    T.bounded_openmp_waits()
+    assert T.os.environ["OMP_WAIT_POLICY"] == "PASSIVE" and "GOMP_SPINCOUNT" not in T.os.environ
     monkeypatch.delenv("OMP_WAIT_POLICY")
-    monkeypatch.setenv("GOMP_SPINCOUNT", "10000")  # libgomp's own spin count wins over the policy: left alone
-    T.passive_openmp_waits()
-    assert "OMP_WAIT_POLICY" not in T.os.environ
+    monkeypatch.setenv("GOMP_SPINCOUNT", "500")  # the user's spin count: left alone
+    T.bounded_openmp_waits()
+    assert T.os.environ["GOMP_SPINCOUNT"] == "500" and "OMP_WAIT_POLICY" not in T.os.environ
 
 
 def test_a_sweeps_parallel_workers_share_the_cores_and_a_number_is_kept(monkeypatch):

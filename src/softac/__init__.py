@@ -1,9 +1,9 @@
 """softac: Soft Actor-Critic and its baselines for continuous control, fast on a CPU."""
 
-from softac.threads import passive_openmp_waits
+from softac.threads import bounded_openmp_waits
 
 # Before anything below imports torch: its OpenMP runtime reads the wait policy once, when it is loaded.
-passive_openmp_waits()
+bounded_openmp_waits()
 
 
 def _as_command() -> bool:

@@ -22,12 +22,16 @@ is only sampled when the update could use a second thread, so a small run starts
 1 whatever the load.
 
 Waiting threads: torch's OpenMP pool (libgomp in the PyPI wheels, which MKL's threads share) by default spins
-for a while after each parallel region before it sleeps. On a machine whose cores are taken, those spins are
-stolen from the other processes, and from the run's own other thread. :func:`passive_openmp_waits` sets
-``OMP_WAIT_POLICY=PASSIVE`` (spin count 0: libgomp's threads sleep at once; LLVM's and Intel's libomp / libiomp,
-which ``KMP_BLOCKTIME`` also tunes, read the same standard variable) unless the user set it. The runtime reads it once, when torch loads it, so ``softac``'s
-package ``__init__`` calls it before anything imports torch: every ``softac`` command and ``import softac``
-before ``import torch`` get it.
+``GOMP_SPINCOUNT=300000`` rounds (milliseconds) after each parallel region before it sleeps, longer than a whole
+SAC update: between two updates the env step runs while the pool spins on cores other processes need. Sleeping at
+once (``OMP_WAIT_POLICY=PASSIVE``) is no better: one update is many parallel regions microseconds apart, and
+waking the pool for each one doubled the 2-thread update (BipedalWalker's SAC, 3.9 -> 8.2 ms; bench/roofline.py).
+:func:`bounded_openmp_waits` sets ``GOMP_SPINCOUNT=SPIN_COUNT``, a spin of a fraction of a millisecond: long enough
+to carry the pool across the gaps between one update's regions, short enough that it sleeps through the env step
+and the other processes' time. The user's own ``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT`` is left alone (LLVM's and
+Intel's libomp read ``KMP_BLOCKTIME`` instead, which softac does not set). The runtime reads it once, when torch
+loads it, so ``softac``'s package ``__init__`` calls it before anything imports torch: every ``softac`` command and
+``import softac`` before ``import torch`` get it.
 """
 
 from __future__ import annotations
@@ -48,12 +52,17 @@ class ThreadChoice:
     reason: str  # a few words for the run's header
 
 
-def passive_openmp_waits() -> None:
-    """OpenMP threads that wait sleep instead of spinning, unless the environment already says how they wait
-    (``OMP_WAIT_POLICY``, or libgomp's own ``GOMP_SPINCOUNT``, which it reads first). Only has an effect before
-    torch is first imported."""
+# libgomp's spin rounds before a waiting thread sleeps (its default: 300000). bench/threads.py --waits and
+# bench/roofline.py --threads 2 measure this against sleeping at once and against libgomp's default.
+SPIN_COUNT = 10_000
+
+
+def bounded_openmp_waits() -> None:
+    """OpenMP threads that wait spin briefly (``GOMP_SPINCOUNT=SPIN_COUNT``), then sleep, unless the environment
+    already says how they wait (``OMP_WAIT_POLICY`` or ``GOMP_SPINCOUNT``). Only has an effect before torch is first
+    imported."""
     if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        os.environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
 
 
 def usable_cpus() -> list[int]:
