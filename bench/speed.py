@@ -175,9 +175,10 @@ def run_side(args, who: str) -> tuple[float, float]:
     if args.same_process or args.one:
         if who == "sb3":
             return run_sb3(args)
-        fast.HAND_WRITTEN.discard("td3" if args.algo == "td3" else "sac")
+        name = args.algo  # the learner, or TQC's variant of SAC (softac.learners.variant)
+        fast.HAND_WRITTEN.difference_update({name, "sac"} if name == "tqc" else {name})
         if who == "hand-written":
-            fast.HAND_WRITTEN.add("td3" if args.algo == "td3" else "sac")
+            fast.HAND_WRITTEN.add(name)
         return run_softac(args, args.precision, who == "beside")
     argv = [sys.executable, __file__, "--one", who, "--steps", str(args.steps), "--warmup", str(args.warmup),
             "--threads", str(args.threads), "--env", args.env, "--seed", str(args.seed), "--precision", args.precision,

@@ -42,6 +42,7 @@ def test_each_entry_builds_its_config_learner_and_agent(name):
     # A learner with a pure or hand-written step compiles it; one without keeps the default that compiles nothing.
     assert (type(algo).compile_update is not LearnerBase.compile_update) == entry.compiled_update
     assert (name in HAND_WRITTEN) == entry.hand_written_default and (name in AUTO_FP32) == entry.auto_fp32
+    assert set(entry.hand_written_variants) <= HAND_WRITTEN
 
 
 def test_learners_and_agents_have_names_of_their_own():
@@ -102,3 +103,22 @@ def test_no_other_module_holds_a_table_of_learner_names():
 def test_the_table_scan_sees_literals_and_dict_calls():
     tree = ast.parse('a = {"sac": 1, "td3": 2}\nb = dict(ppo=1, sarsa=2)\nc = {"sac": 1}\nd = {"x": 1, "y": 2}\n')
     assert [line for line, _ in name_tables(tree, LEARNERS)] == [1, 2]
+
+
+def test_tqc_keeps_its_hand_written_update_and_crossq_the_pure_step():
+    """Which update a SAC config runs: the pure step for SAC, the hand-written one for TQC (its variant's gate),
+    and the pure step for CrossQ, which only it runs, with TQC's critics too."""
+    import gymnasium as gym
+    import numpy as np
+
+    from softac.algos.sac import SACLearner
+    from softac.algos.sac_step import SACUpdate
+    from softac.config import SACConfig
+    from softac.fast.sac import HandWrittenSACUpdate
+
+    space = gym.spaces.Dict({"obs": gym.spaces.Box(-1, 1, (3,), np.float32)})
+    small = dict(hidden_sizes=(8, 8), batch_size=4, precision="fp32-fused")
+    tqc = dict(critic="quantile", n_quantiles=5, top_quantiles_to_drop=1)
+    kinds = {"sac": {}, "tqc": tqc, "crossq-tqc": dict(crossq=True, **tqc)}
+    steps = {k: type(SACLearner(SACConfig(**small, **kw), space, 1)._step) for k, kw in kinds.items()}
+    assert steps == {"sac": SACUpdate, "tqc": HandWrittenSACUpdate, "crossq-tqc": SACUpdate}

@@ -44,6 +44,9 @@ class LearnerEntry:
     hand_written_default: bool = False
     """Whether the hand-written update runs instead of the pure step (``softac.fast.HAND_WRITTEN`` starts from
     this; bench/speed.py --gate alternates the two)."""
+    hand_written_variants: tuple[str, ...] = ()
+    """Variants of it (:func:`variant`) whose default is the hand-written update although the learner's is the pure
+    step: where the variant's single-source step has not passed its gate (BENCHMARKS.md)."""
     auto_fp32: bool = False
     """Whether its ``algo.precision: auto`` is fp32-fused wherever it runs (``softac.fast.resolve_precision``)."""
 
@@ -76,7 +79,10 @@ class LearnerEntry:
 LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
     LearnerEntry("sac", "softac.config:SACConfig", "softac.algos.sac:SACLearner", "SAC",
                  ("algo.lr_actor", "algo.lr_critic", "algo.lr_alpha"),
-                 step="softac.algos.sac_step:SACUpdate", hand_written="softac.fast.sac:HandWrittenSACUpdate"),
+                 step="softac.algos.sac_step:SACUpdate", hand_written="softac.fast.sac:HandWrittenSACUpdate",
+                 # TQC's single-source step runs the whole loop at 0.83x the hand-written update's rate at 1 thread
+                 # (its update alone at 0.98x; the gap is not yet explained), so TQC keeps the hand-written one.
+                 hand_written_variants=("tqc",)),
     # TD3's hand-written update stays its default until its learning check agrees (tests/test_td3.py's DDPG run
     # lands on either side of its bound with rounding).
     LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3Learner", "TD3",
@@ -89,6 +95,14 @@ LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
                  hand_written="softac.fast.ppo:HandWrittenPPOUpdate", auto_fp32=True),
     LearnerEntry("sarsa", "softac.config:SARSAConfig", "softac.algos.sarsa:SARSALearner", "SARSA", ("algo.lr",)),
 )}
+
+
+def variant(cfg) -> str:
+    """The name the fast path knows a learner config by: ``algo.name``, or ``tqc`` for SAC with TQC's quantile
+    critics (and no CrossQ, which only the pure step runs)."""
+    if cfg.name == "sac" and getattr(cfg, "critic", None) == "quantile" and not getattr(cfg, "crossq", False):
+        return "tqc"
+    return cfg.name
 
 
 def learner_entry(name: str) -> LearnerEntry:

@@ -8,7 +8,7 @@ from torch import nn
 from softac import fast
 from softac.config import ConfigError
 from softac.fast.adam import adam_hyper, fused_adam_, is_plain_fused_adam
-from softac.learners import LEARNERS
+from softac.learners import LEARNERS, variant
 from softac.nets.encoders import frozen, is_image_leaf, resolve_keys  # (frozen re-exported: learners freeze critics)
 
 
@@ -101,8 +101,11 @@ def fast_update(learner):
     all it has; None where neither fits its nets and optimisers (an image encoder, the plain fp32 modules), and
     its update then runs through the nets' modules."""
     entry = LEARNERS[learner.cfg.name]
-    if entry.hand_written is not None and (entry.step is None or entry.name in fast.HAND_WRITTEN):
-        return fast.hand_written_update(learner)
+    if entry.hand_written is not None and (entry.step is None or entry.name in fast.HAND_WRITTEN
+                                           or variant(learner.cfg) in fast.HAND_WRITTEN):
+        update = fast.hand_written_update(learner)
+        if update is not None or entry.step is None:
+            return update
     step = entry.step_class
     return step(learner) if step is not None and step.fits(learner) else None
 

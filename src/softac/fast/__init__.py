@@ -36,9 +36,10 @@ FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None
 AUTO_FP32 = frozenset(name for name, e in LEARNERS.items() if e.auto_fp32)
 
 # Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``,
-# ``td3_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (TD3's), a set that
+# ``td3_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (TD3's) and ``hand_written_variants`` (TQC's), a set that
 # bench/speed.py --gate changes to measure one against the other.
-HAND_WRITTEN: set[str] = {name for name, e in LEARNERS.items() if e.hand_written_default}
+HAND_WRITTEN: set[str] = ({name for name, e in LEARNERS.items() if e.hand_written_default}
+                          | {v for e in LEARNERS.values() for v in e.hand_written_variants})
 
 
 def resolve_precision(learner: str, precision: str, device) -> str:
