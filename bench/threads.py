@@ -197,6 +197,11 @@ def main(argv=None) -> int:
     waits = [w for w in args.waits.split(",") if w] + (["spin=300000"] if args.spin else [])
     if not args.demo:
         settings += [("2", f"2 {w}", wait_env(w)) for w in dict.fromkeys(waits)]
+        if waits:  # the plain 2-thread setting is softac's own wait: say so beside the others
+            from softac.threads import SPIN_COUNT
+
+            settings = [(t, f"2 spin={SPIN_COUNT} (softac's)" if label == "2" else label, env)
+                        for t, label, env in settings]
     conditions = [int(b) for b in args.busy.split(",")]
     unit = "s for the whole command" if args.demo else "env steps/s"
     print(f"{cpu_model()}, {usable_cores()} cores, commit {commit()}, {args.preset}"
