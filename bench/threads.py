@@ -200,7 +200,7 @@ def main(argv=None) -> int:
         if waits:  # the plain 2-thread setting is softac's own wait: say so beside the others
             from softac.threads import SPIN_COUNT
 
-            settings = [(t, f"2 spin={SPIN_COUNT} (softac's)" if label == "2" else label, env)
+            settings = [(t, f"2, spin={SPIN_COUNT} (softac's)" if label == "2" else label, env)
                         for t, label, env in settings]
     conditions = [int(b) for b in args.busy.split(",")]
     unit = "s for the whole command" if args.demo else "env steps/s"
