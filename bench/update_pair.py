@@ -1,0 +1,82 @@
+"""Two SAC updates side by side in one process: ms per update of each, alternating bursts (1 thread by default).
+
+    .venv/bin/python bench/update_pair.py                                 # TQC: single-source step vs hand-written
+    .venv/bin/python bench/update_pair.py --critic ensemble               # SAC's expected critics
+    .venv/bin/python bench/update_pair.py --sides crossq,single-source --hidden 400,300   # CrossQ vs TQC, compiled
+
+The learners are built as a run builds them (``algo.compile: on``, ``algo.precision: auto``), at BipedalWalker's
+sizes (24 observations, 4 actions, batch 256) on a replay of random transitions. Sides: ``single-source`` (the pure
+step, ``softac.algos.sac_step``), ``hand-written`` (``softac.fast.sac``), ``crossq`` (the pure step with
+``algo.crossq=true algo.policy_delay=3 algo.adam_beta1=0.5``). It times the update alone, not the loop around it:
+bench/speed.py --gate times the whole loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--critic", choices=["quantile", "ensemble"], default="quantile")
+    p.add_argument("--sides", default="single-source,hand-written")
+    p.add_argument("--hidden", default="256,256")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--rounds", type=int, default=8)
+    p.add_argument("--burst", type=int, default=50, help="updates per timed burst")
+    args = p.parse_args(argv)
+    sides = args.sides.split(",")
+    bad = [s for s in sides if s not in ("single-source", "hand-written", "crossq")]
+    if bad:
+        raise SystemExit(f"--sides: {bad[0]!r} is not a side; valid: single-source, hand-written, crossq")
+    import torch
+
+    from softac import fast
+    from softac.algos.sac import SACLearner
+    from softac.config import SACConfig
+    from speed import _filled_buffer
+
+    torch.set_num_threads(args.threads)
+    tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if args.critic == "quantile" else {}
+    base = dict(hidden_sizes=tuple(int(h) for h in args.hidden.split(",")), batch_size=256, lr_actor=1e-5,
+                lr_critic=1e-5, lr_alpha=1e-5, learn_alpha=True, compile="on", **tqc)
+    learners = {}
+    for side in sides:
+        fast.HAND_WRITTEN.difference_update({"sac", "tqc"})
+        if side == "hand-written":
+            fast.HAND_WRITTEN.add("tqc" if tqc else "sac")
+        extra = dict(crossq=True, policy_delay=3, adam_beta1=0.5) if side == "crossq" else {}
+        cfg = SACConfig(**base, **extra)
+        space, buf = _filled_buffer(cfg)
+        torch.manual_seed(0)
+        learner = SACLearner(cfg, space, 4)
+        learner.compile_update(10 ** 9)
+        learners[side] = (learner, buf)
+        print(f"{side}: {type(learner._step).__name__}", flush=True)
+    for learner, buf in learners.values():
+        for _ in range(20):  # the compile and the first calls' allocations
+            learner.update(buf.sample())
+    times = {side: [] for side in learners}
+    for r in range(args.rounds):
+        for side in (sides if r % 2 == 0 else sides[::-1]):
+            learner, buf = learners[side]
+            t = time.perf_counter()
+            for _ in range(args.burst):
+                learner.update(buf.sample())
+            times[side].append((time.perf_counter() - t) / args.burst * 1e3)
+    med = {side: statistics.median(v) for side, v in times.items()}
+    for side in sides:
+        print(f"{side:>14}: {med[side]:.2f} ms per update (median of {args.rounds} bursts of {args.burst})")
+    if len(sides) == 2:
+        print(f"{sides[1]} / {sides[0]} time: {med[sides[1]] / med[sides[0]]:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
