@@ -91,8 +91,11 @@ LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
                  hand_written_default=True),
     # PPO's rollout computes the stored log pi_old(a|s) with the plain fp32 layers, and its update's log pi(a|s)
     # must agree with it to fp32 rounding (so that the first epoch's ratios are 1), which bf16 matmuls would not.
+    # Its hand-written minibatch step stays its default until the single-source one passes its gate
+    # (bench/speed.py --gate --algo ppo).
     LearnerEntry("ppo", "softac.config:PPOConfig", "softac.algos.ppo:PPOLearner", "PPO", ("algo.lr",),
-                 hand_written="softac.fast.ppo:HandWrittenPPOUpdate", auto_fp32=True),
+                 step="softac.algos.ppo_step:PPOUpdate", hand_written="softac.fast.ppo:HandWrittenPPOUpdate",
+                 hand_written_default=True, auto_fp32=True),
     LearnerEntry("sarsa", "softac.config:SARSAConfig", "softac.algos.sarsa:SARSALearner", "SARSA", ("algo.lr",)),
 )}
 

@@ -203,7 +203,9 @@ class PPOLearner(LearnerBase):
         self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         self.schedules = LearnerSchedules(cfg.lr_schedule, cfg.lr_floor, {"lr": (self.opt, cfg.lr)})  # (the loop's)
-        # State-vector tasks on the fp32 fused path take the minibatch step with hand-written gradients.
+        # State-vector tasks on the fused path take the minibatch step the registry names (softac.learners): the
+        # hand-written one (softac.fast.ppo) while "ppo" is in softac.fast.HAND_WRITTEN, else the single-source
+        # softac.algos.ppo_step; None runs _minibatch_step through the nets' modules.
         self._hand_written = fast_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64
@@ -329,7 +331,7 @@ class PPOLearner(LearnerBase):
         return cfg.run.total_steps // per_rollout * a.n_epochs * -(-per_rollout // a.batch_size)
 
     def compile_update(self, total_updates: int | None = None) -> bool:
-        """Compile the hand-written minibatch step as ``algo.compile`` says (``softac.fast.compile_update``)."""
+        """Compile the fast path's minibatch step as ``algo.compile`` says (``softac.fast.compile_update``)."""
         return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
 
     # -- checkpoints: the normaliser statistics travel inside the actor's state dict

@@ -1,0 +1,162 @@
+"""PPO's single-source minibatch step (``softac.algos.ppo_step``): from one seed it writes what ``PPOLearner``'s
+autograd update through the nets' modules writes, and what the hand-written step (``softac.fast.ppo``) writes,
+minibatch for minibatch (parameters, Adam's moments and counts, metrics); value clipping changes what it writes;
+compiled it writes what it writes eagerly; a checkpoint saved after it loads into the module path, whose next step
+is the same; and the registry runs it wherever "ppo" leaves ``softac.fast.HAND_WRITTEN``."""
+
+from __future__ import annotations
+
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from softac import fast
+from softac.algos.ppo import PPOLearner
+from softac.algos.ppo_step import PPOUpdate
+from softac.buffers.rollout import RolloutBatch
+from softac.config import PPOConfig
+from softac.fast.ppo import HandWrittenPPOUpdate
+from softac.learners import LEARNERS
+
+SPACE = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
+ACT, B = 2, 16
+SETTINGS = {"defaults": {},
+            "tanh-vclip-entropy": {"tanh_mean": True, "clip_range_vf": 0.2, "ent_coef": 0.01},
+            "no-grad-clip-tight-clip": {"max_grad_norm": None, "normalize_advantage": False, "clip_range": 0.05}}
+UPDATES = {"single-source": PPOUpdate, "hand-written": HandWrittenPPOUpdate, "module": lambda ppo: None}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _learner(update: str = "single-source", **kw) -> PPOLearner:
+    """A PPO from seed 0 whose minibatch step is ``update``: the single-source step, the hand-written one, or
+    ``_minibatch_step`` through the nets' modules (fp32-fused all three)."""
+    cfg = PPOConfig(**{"hidden_sizes": (16, 16), "precision": "fp32-fused", "lr": 3e-3, "compile": "off", **kw})
+    torch.manual_seed(0)
+    ppo = PPOLearner(cfg, SPACE, ACT)
+    ppo._hand_written = UPDATES[update](ppo)
+    return ppo
+
+
+def _minibatches(n: int = 4, seed: int = 0) -> list[RolloutBatch]:
+    """Minibatches as a rollout of seed 0's PPO leaves them, with log pi_old and V_old moved off the current
+    policy's and value's (by 0.3 and 0.5 std), so that some ratios leave the clip range and value clipping binds."""
+    ppo, g = _learner("module"), torch.Generator().manual_seed(seed)
+    out = []
+    with torch.no_grad():
+        for _ in range(n):
+            obs, action = {"obs": torch.randn(B, 3, generator=g)}, torch.randn(B, ACT, generator=g)
+            mean, log_std = ppo.actor.policy(obs)
+            log_pi = (-0.5 * ((action - mean) / log_std.exp()) ** 2 - log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+            out.append(RolloutBatch(obs, action, log_pi + 0.3 * torch.randn(B, generator=g),
+                                    ppo.value(obs) + 0.5 * torch.randn(B, generator=g),
+                                    torch.randn(B, generator=g), torch.randn(B, generator=g)))
+    return out
+
+
+def _steps(ppo: PPOLearner, minibatches) -> list[dict[str, torch.Tensor]]:
+    step = ppo._hand_written if ppo._hand_written is not None else ppo._minibatch_step
+    return [step(mb) for mb in minibatches]
+
+
+def _state(ppo: PPOLearner) -> dict[str, torch.Tensor]:
+    """Every tensor a minibatch step writes: the policy's and the value net's parameters, Adam's moments and counts."""
+    state = {f"actor.{k}": v for k, v in ppo.actor.policy.state_dict().items()}
+    state |= {f"value.{k}": v for k, v in ppo.value.state_dict().items()}
+    for i, s in ppo.opt.state_dict()["state"].items():
+        state |= {f"opt.{i}.{k}": v for k, v in s.items()}
+    return {k: v.detach().clone() for k, v in state.items()}
+
+
+def _assert_same(a_steps, b_steps, a_state, b_state, rtol=1e-5, atol=1e-6):
+    for a, b in zip(a_steps, b_steps):
+        assert a.keys() == b.keys()
+        for k in a:
+            torch.testing.assert_close(b[k], a[k], rtol=rtol, atol=atol, msg=k)
+    assert a_state.keys() == b_state.keys()
+    for k in a_state:
+        torch.testing.assert_close(b_state[k], a_state[k], rtol=rtol, atol=atol if "exp_avg_sq" not in k else 1e-9,
+                                   msg=k)
+
+
+@pytest.mark.parametrize("other", ["module", "hand-written"])
+@pytest.mark.parametrize("setting", list(SETTINGS))
+def test_the_step_writes_what_the_module_path_and_the_hand_written_step_write(setting, other):
+    """Four minibatch steps: the same metrics, parameters and Adam state (moments and counts, so that a checkpoint
+    and a later ``opt.step()`` read the same) to fp32 rounding."""
+    mbs = _minibatches()
+    pure, ref = _learner("single-source", **SETTINGS[setting]), _learner(other, **SETTINGS[setting])
+    a, b = _state(pure), _state(ref)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)  # the same weights, no Adam state yet
+    m_pure, m_ref = _steps(pure, mbs), _steps(ref, mbs)
+    assert any(m["clip_fraction"] > 0 for m in m_ref)  # the ratio clip was active in some rows
+    s_pure = _state(pure)
+    assert all(s_pure[f"opt.{i}.step"] == len(mbs) for i in range(len(pure.opt.param_groups[0]["params"])))
+    _assert_same(m_ref, m_pure, _state(ref), s_pure)
+
+
+def test_value_clipping_changes_the_step():
+    """With algo.clip_range_vf the value loss is max(unclipped, clipped) (never less), and the value net moves
+    otherwise than without it: the clip binds on these minibatches."""
+    mbs = _minibatches()
+    (first_off, *_), (first_on, *_) = (_steps(_learner(clip_range_vf=c), mbs[:1]) for c in (None, 0.2))
+    assert first_on["loss_v"] > first_off["loss_v"]
+    torch.testing.assert_close(first_on["loss_pi"], first_off["loss_pi"])  # the policy's loss does not see it
+    off, on = _learner(clip_range_vf=None), _learner(clip_range_vf=0.2)
+    for ppo in (off, on):
+        _steps(ppo, mbs)
+    assert not torch.allclose(on.value.net[0].weight, off.value.net[0].weight, rtol=1e-4, atol=1e-6)
+
+
+def test_a_checkpoint_after_the_step_loads_into_the_module_path():
+    """The step writes the modules' own parameters and torch's Adam state: a saved state dict loads into a PPO on
+    the module path tensor for tensor, and the next step (``opt.step()`` on the loaded state there) is the same."""
+    mbs = _minibatches(4)
+    pure, module = _learner("single-source"), _learner("module")
+    _steps(pure, mbs[:3])
+    saved = io.BytesIO()
+    torch.save(pure.state_dict(), saved)  # as a checkpoint is (a live state dict shares Adam's tensors)
+    saved.seek(0)
+    module.load_state_dict(torch.load(saved, weights_only=True))
+    a, b = _state(pure), _state(module)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    _assert_same(_steps(module, mbs[3:]), _steps(pure, mbs[3:]), _state(module), _state(pure))
+    assert int(pure.opt.state_dict()["state"][0]["step"]) == 4
+
+
+def test_eager_and_compiled_are_one_step():
+    """Compiled (forward, backward, the gradient-norm clip and Adam in one graph) the step writes what it writes
+    eagerly, and a new learning rate reaches it as an input."""
+    if not fast.compiler_available():
+        pytest.skip("torch.compile needs a C++ compiler")
+    mbs = _minibatches()
+    eager, compiled = (_learner(compile=c, **SETTINGS["tanh-vclip-entropy"]) for c in ("off", "on"))
+    assert compiled.compile_update() and compiled._hand_written.compiled
+    runs = []
+    for ppo in (eager, compiled):
+        steps = _steps(ppo, mbs[:2])
+        ppo.opt.param_groups[0]["lr"] = 1e-3  # as softac.schedules sets it
+        runs.append(steps + _steps(ppo, mbs[2:]))
+    assert compiled._hand_written.compiled  # it did not fall back to eager
+    _assert_same(*runs, _state(eager), _state(compiled))
+
+
+def test_the_registry_runs_the_step_where_ppo_leaves_hand_written(monkeypatch):
+    """The hand-written step stays PPO's default (its gate); without "ppo" in ``softac.fast.HAND_WRITTEN`` the
+    learner builds the single-source step; the plain fp32 modules take neither."""
+    entry = LEARNERS["ppo"]
+    assert entry.step_class is PPOUpdate and entry.hand_written_default and "ppo" in fast.HAND_WRITTEN
+    build = lambda **kw: PPOLearner(PPOConfig(hidden_sizes=(8,), **kw), SPACE, ACT)._hand_written
+    assert type(build()) is HandWrittenPPOUpdate and build(precision="fp32") is None
+    assert type(build(precision="bf16")) is PPOUpdate  # the hand-written step computes fp32 alone
+    monkeypatch.setattr(fast, "HAND_WRITTEN", fast.HAND_WRITTEN - {"ppo"})
+    assert type(build()) is PPOUpdate and build(precision="fp32") is None
