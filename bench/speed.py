@@ -13,8 +13,13 @@ warm-up (random actions, no updates) are timed, and for softac not its first 200
 they hold the one-off compile of the update (``algo.compile``), printed on its own line.
 
 ``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
-step (``softac.algos.sac_step`` / ``td3_step``: autograd over ``softac.losses``, compiled whole) and softac with the
-hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc or td3, and prints the ratio.
+step (``softac.algos.sac_step`` / ``td3_step`` / ``ppo_step``: autograd over ``softac.losses``, compiled whole) and
+softac with the hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc, td3 or ppo, and
+prints the ratio. PPO runs its preset's task (``inverted-pendulum-ppo``: 1024-step rollouts, 10 epochs of 64-row
+minibatches); its first rollout and update (which holds the compile) is its warm-up, and ``--steps`` is rounded up
+to whole rollouts, each timed with its update:
+
+    .venv/bin/python bench/speed.py --gate --algo ppo --steps 3072 --pairs 3 --threads 1
 
 It then times softac's update alone (``SAC.update`` on replayed batches) against the floor: the
 same networks' forward + backward + Adam steps of one update with the SAC arithmetic (sampling,
@@ -40,13 +45,15 @@ from softac.algos.common import frozen, gradient_step
 from softac.algos.sac import SACLearner
 from softac.buffers import ReplayBuffer
 from softac import fast
-from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig, TD3Config
+from softac.config import BufferConfig, Config, EnvConfig, RunConfig, SACConfig, TD3Config, load_config
 from softac.log import RunLogger, read_csv
 from softac.train import train
 
 # softac's first SETTLE steps with updates are not timed: with algo.compile they hold the one-off compile of the
 # update (what a long run pays once; ``auto`` compiles every run of >= 10k updates), printed on its own.
 SETTLE = 200
+# PPO's bench task: the preset of its learning test (tests/test_ppo.py), InvertedPendulum-v5.
+PPO_PRESET = "inverted-pendulum-ppo"
 HYPER = dict(gamma=0.99, tau=0.005, lr=3e-4, batch_size=256, hidden=(256, 256), buffer=1_000_000)
 
 
@@ -65,7 +72,34 @@ def algo_config(args, precision: str):
     return SACConfig(lr_alpha=h["lr"], learn_alpha=True, alpha=1.0, **tqc, **shared)
 
 
+def ppo_rollout() -> int:
+    """PPO's rollout length on its bench task (one env): its warm-up, and the unit its timed steps come in."""
+    return load_config(PPO_PRESET).algo.n_steps
+
+
+def timed_window(args) -> tuple[int, int, int]:
+    """(steps before the timed ones, the first timed step, the last): for PPO its first rollout and update, then
+    whole rollouts; else the warm-up and SETTLE more steps, then the rest of ``--steps``."""
+    if args.algo == "ppo":
+        n = ppo_rollout()
+        return n, n, n * (1 + -(-args.steps // n))
+    return args.warmup, args.warmup + SETTLE, args.warmup + args.steps
+
+
+def ppo_config(args, precision: str, run_dir: Path) -> Config:
+    """PPO on its preset's task, a train row at the end of every rollout (after its update)."""
+    n, _, end = timed_window(args)
+    return load_config(PPO_PRESET, [
+        f"env.id={args.env}", f"algo.precision={precision}", f"algo.compile={args.compile}", f"run.total_steps={end}",
+        f"run.seed={args.seed}", "run.eval_every=1000000000", "run.eval_episodes=1",
+        "run.checkpoint_every=1000000000", f"run.log_every={n}", f"run.out_dir={run_dir.parent}",
+        f"run.name={run_dir.name}", f"run.threads={args.threads}", "run.progress=false",
+        "description=bench/speed.py"])
+
+
 def softac_config(args, precision: str, run_dir: Path, beside: bool = False) -> Config:
+    if args.algo == "ppo":
+        return ppo_config(args, precision, run_dir)
     h = HYPER
     return Config(
         env=EnvConfig(id=args.env, step_beside_update=beside),
@@ -98,9 +132,12 @@ def run_softac(args, precision: str, beside: bool = False) -> tuple[float, float
     finally:
         RunLogger.log = write
     at = {int(r["step"]): r["time"] for r in rows}
-    start, end = args.warmup + SETTLE, args.warmup + args.steps
-    print(f"         softac's first {SETTLE} steps with updates: {at[start] - at[args.warmup]:.1f} s "
-          f"(compile={args.compile})", flush=True)
+    warmup, start, end = timed_window(args)
+    if args.algo == "ppo":
+        print(f"         softac's first rollout and its update: {at[start]:.1f} s (compile={args.compile})", flush=True)
+    else:
+        print(f"         softac's first {SETTLE} steps with updates: {at[start] - at[warmup]:.1f} s "
+              f"(compile={args.compile})", flush=True)
     return (end - start) / (at[end] - at[start]), (end - start) / (cpu_at[end] - cpu_at[start])
 
 
@@ -212,10 +249,11 @@ def gate(args) -> int:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=10_000, help="timed env steps per run (after the warm-up)")
-    p.add_argument("--warmup", type=int, default=1000, help="random-action steps before updates start")
+    p.add_argument("--warmup", type=int, default=1000,
+                   help="random-action steps before updates start (PPO: its first rollout instead)")
     p.add_argument("--pairs", type=int, default=3, help="SB3/softac pairs, alternating")
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads for both")
-    p.add_argument("--env", default="BipedalWalker-v3")
+    p.add_argument("--env", default=None, help="BipedalWalker-v3; PPO: its preset's, InvertedPendulum-v5")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--precision", default=SACConfig().precision, help="softac's SACConfig.precision")
     p.add_argument("--no-sb3", action="store_true", help="softac only (no ratio)")
@@ -226,19 +264,26 @@ def main(argv=None) -> int:
     p.add_argument("--compile", default="on", choices=["auto", "on", "off"],
                    help="softac's SACConfig.compile (on: what a long run gets; the bench's runs are short)")
     p.add_argument("--same-process", action="store_true", help="run every side in this process (the old way)")
-    p.add_argument("--algo", default="sac", choices=["sac", "tqc", "td3"], help="softac's learner (SB3's is SAC)")
+    p.add_argument("--algo", default="sac", choices=["sac", "tqc", "td3", "ppo"],
+                   help="softac's learner (SB3's is SAC; ppo: --gate only)")
     p.add_argument("--gate", action="store_true",
                    help="alternate softac's single-source step and its hand-written update instead of SB3")
     p.add_argument("--one", choices=["sb3", "softac", "beside", "single-source", "hand-written"],
                    help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
+    if args.algo == "ppo" and not (args.gate or args.one):
+        p.error("--algo ppo is timed by --gate alone (SB3's side and the update-alone floor are SAC's)")
+    if args.env is None:
+        args.env = load_config(PPO_PRESET).env.id if args.algo == "ppo" else "BipedalWalker-v3"
     torch.set_num_threads(args.threads)
     if args.one:
         print(*run_side(args, args.one))
         return 0
-    print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {args.steps} steps after a "
-          f"{args.warmup}-step warm-up, softac {args.algo} precision={args.precision} compile={args.compile}; "
-          f"{load()}", flush=True)
+    warmup, start, end = timed_window(args)
+    timed = f"{end - start} steps after its first {warmup}-step rollout" if args.algo == "ppo" else \
+        f"{args.steps} steps after a {args.warmup}-step warm-up"
+    print(f"torch {torch.__version__}, {args.threads} threads, {args.env}, {timed}, softac {args.algo} "
+          f"precision={args.precision} compile={args.compile}; {load()}", flush=True)
     if args.gate:
         return gate(args)
 
