@@ -43,6 +43,7 @@ def main(argv=None) -> int:
     from speed import _filled_buffer
 
     torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal): denormal Adam moments slow every op
     tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if args.critic == "quantile" else {}
     base = dict(hidden_sizes=tuple(int(h) for h in args.hidden.split(",")), batch_size=256, lr_actor=1e-5,
                 lr_critic=1e-5, lr_alpha=1e-5, learn_alpha=True, compile="on", **tqc)

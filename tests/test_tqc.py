@@ -23,10 +23,10 @@ def test_truncated_target_by_hand():
                                    [[2.0, 3.0, 20.0], [4.0, 4.0, 4.0]]])  # [N=2, B=2, M=3]
     y = truncated_quantile_target(torch.tensor([1.0, -1.0]), torch.tensor([0.5, 0.0]), next_quantiles,
                                   torch.tensor([-2.0, -2.0]), torch.tensor(0.1), drop_per_critic=1)
-    torch.testing.assert_close(y, torch.tensor([[1.6, 2.1, 2.6, 3.6], [-1.0, -1.0, -1.0, -1.0]]))
+    torch.testing.assert_close(y.sort(-1).values, torch.tensor([[1.6, 2.1, 2.6, 3.6], [-1.0, -1.0, -1.0, -1.0]]))
     none_dropped = truncated_quantile_target(torch.zeros(2), torch.ones(2), next_quantiles, torch.zeros(2),
                                              torch.tensor(0.0), drop_per_critic=0)
-    torch.testing.assert_close(none_dropped[0], torch.tensor([1.0, 2.0, 3.0, 5.0, 9.0, 20.0]))
+    torch.testing.assert_close(none_dropped[0].sort().values, torch.tensor([1.0, 2.0, 3.0, 5.0, 9.0, 20.0]))
 
 
 def test_quantile_huber_loss_by_hand():

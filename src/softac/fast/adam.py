@@ -6,6 +6,8 @@ The state is torch's own (``exp_avg``, ``exp_avg_sq``, ``step`` in ``opt.state``
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -68,13 +70,24 @@ def adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, we
         fused_adam_(params, grads, exp_avgs, exp_avg_sqs, steps, lr, beta1, beta2, eps, weight_decay)
         return
     torch._foreach_add_(steps, 1)
-    for p, g, m, v, t in zip(params, grads, exp_avgs, exp_avg_sqs, steps):
+    step_size, bias_correction2_sqrt = bias_corrections(torch.stack(steps), lr, beta1, beta2)
+    for i, (p, g, m, v) in enumerate(zip(params, grads, exp_avgs, exp_avg_sqs)):
         if weight_decay:
             g = g + weight_decay * p
         m.lerp_(g, 1 - beta1)
         v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-        denom = v.sqrt() / (1 - beta2 ** t).sqrt() + eps
-        p.sub_(m / denom * (lr / (1 - beta1 ** t)))
+        denom = v.sqrt() / bias_correction2_sqrt[i] + eps
+        p.sub_(m / denom * step_size[i])
+
+
+def bias_corrections(t: torch.Tensor, lr, beta1: float, beta2: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """lr / (1 - b1^t) and sqrt(1 - b2^t) for the step counts ``t: [P]`` of P tensors, as b^t = exp(t log b).
+
+    Why this form: a per-tensor 0-dim ``b ** t`` is inlined by Inductor into that tensor's loop, one powf per
+    vector of 16 elements (~0.5 ms of a 400x300 critic's Adam); a result with an exp that several kernels read is
+    kept in a buffer on CPU, so these are computed once an update and each loop loads two numbers."""
+    power = lambda beta: torch.exp(t * math.log(beta)) if beta > 0 else torch.zeros_like(t)
+    return lr / (1 - power(beta1)), (1 - power(beta2)).sqrt()
 
 
 def adam_tensors(opt: torch.optim.Adam, params: list[torch.Tensor]):

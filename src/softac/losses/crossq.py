@@ -24,8 +24,15 @@ def joint_q(critic, obs: dict[str, torch.Tensor], action: torch.Tensor, next_obs
     return both[:, :b], both[:, b:].detach()
 
 
+def batch_moments(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """mu_B and the biased var_B over the rows of ``x: [..., B, F]``, ``[..., 1, F]`` each (one pass)."""
+    var, mean = torch.var_mean(x, -2, correction=0, keepdim=True)
+    return mean, var
+
+
 def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor, training: bool,
-                 renorm: bool | torch.Tensor, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3) -> torch.Tensor:
+                 renorm: bool | torch.Tensor, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3,
+                 moments: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Batch renormalisation (Ioffe 2017) over the rows of ``x: [..., B, F]`` (per leading index: a member of a
     critic ensemble normalises over its own rows), before the learned gain and bias.
 
@@ -34,11 +41,11 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
     from the running mu and sigma = sqrt(var + eps); ``renorm`` False (the warm-up, while the running statistics
     are not yet trusted) is plain batch normalisation (r = 1, d = 0); a 0-dim bool tensor chooses between the two
     inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma, so one row's
-    output does not depend on the others. ``running_*: [..., 1, F]``."""
+    output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``: ``batch_moments(x)`` where the
+    caller has them already."""
     if not training:
         return (x - running_mean) * torch.rsqrt(running_var + eps)
-    mean = x.mean(-2, keepdim=True)
-    var = x.var(-2, unbiased=False, keepdim=True)
+    mean, var = batch_moments(x) if moments is None else moments
     std = torch.sqrt(var + eps)
     x_hat = (x - mean) / std
     if renorm is False:
@@ -53,11 +60,13 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
 
 @torch.no_grad()
 def update_running_stats(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor,
-                         momentum: float) -> None:
+                         momentum: float, moments: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
     """mu <- mu + momentum (mu_B - mu), var <- var + momentum (var_B - var), in place, from a training batch
-    ``x: [..., B, F]`` (the biased batch variance that normalised it, as sb3-contrib's and the authors' layers keep)."""
-    running_mean.lerp_(x.mean(-2, keepdim=True), momentum)
-    running_var.lerp_(x.var(-2, unbiased=False, keepdim=True), momentum)
+    ``x: [..., B, F]`` (the biased batch variance that normalised it, as sb3-contrib's and the authors' layers keep);
+    ``moments``: its ``batch_moments`` where the caller has them."""
+    mean, var = batch_moments(x) if moments is None else moments
+    running_mean.lerp_(mean.detach(), momentum)
+    running_var.lerp_(var.detach(), momentum)
 
 
 def batch_renorm_layer(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, running_mean: torch.Tensor,
@@ -71,9 +80,12 @@ def batch_renorm_layer(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
     if x.dim() == 2:
         x = x.expand(weight.shape[0], *x.shape)
     renorm = training and (warmup <= 0 or steps >= warmup)
-    x_hat = batch_renorm(x, running_mean, running_var, training, renorm, eps=eps)
+    # the batch's moments once, for the normalisation and for the running statistics (computed apart, each was
+    # a pass of its own over the [N, 2B, F] activations)
+    moments = batch_moments(x) if training else None
+    x_hat = batch_renorm(x, running_mean, running_var, training, renorm, eps=eps, moments=moments)
     if training:
-        update_running_stats(x.detach(), running_mean, running_var, momentum)
+        update_running_stats(x, running_mean, running_var, momentum, moments)
         with torch.no_grad():
             steps.add_(1)
     return x_hat * weight + bias
