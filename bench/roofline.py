@@ -166,6 +166,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal): denormal Adam moments slow every op
     from softac.fast import resolve_precision
 
     batch = random_batch()
