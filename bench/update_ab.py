@@ -1,0 +1,112 @@
+"""One SAC update at two commits, side by side in one process: ms per update of each, alternating bursts.
+
+    .venv/bin/python bench/update_ab.py --against HEAD~1                       # SAC's step: the parent vs this tree
+    .venv/bin/python bench/update_ab.py --against 2469001 --variant crossq    # CrossQ (Hardcore's sizes)
+    .venv/bin/python bench/update_ab.py --against 2469001 --variant tqc
+
+Why in one process: on a shared CPU two runs of one command differ by up to 30 % (other tenants, a sibling
+hyper-thread), more than most changes to an update; bursts of the two alternating in one process see the same
+machine. The older commit's package is taken from git (``git archive REV src/softac``), renamed ``softac_at_rev``
+in a temporary directory and imported beside the tree's own ``softac``. Each side's learner is built as a run
+builds it (``algo.compile: on``, ``algo.precision: auto``, denormals flushed) on a replay of random transitions;
+its single-source step (TQC's too). Times the update alone; bench/speed.py --gate times the whole loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from io import BytesIO
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+VARIANTS = {  # hidden sizes and settings: SAC as bipedal-walker-sac has it, TQC and CrossQ as the Hardcore pilots
+    "sac": ((256, 256), {}),
+    "tqc": ((400, 300), dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2)),
+    "crossq": ((400, 300), dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2, crossq=True,
+                                policy_delay=3, adam_beta1=0.5)),
+}
+RENAMED = "softac_at_rev"
+
+
+def package_at(rev: str, into: Path) -> None:
+    """``src/softac`` at git revision ``rev`` as the package ``softac_at_rev`` under ``into``."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        tar = subprocess.run(["git", "archive", rev, "src/softac"], cwd=root, capture_output=True, check=True).stdout
+    except subprocess.CalledProcessError as e:
+        raise SystemExit(f"--against: git cannot read src/softac at {rev!r} ({e.stderr.decode().strip()})")
+    with tarfile.open(fileobj=BytesIO(tar)) as t:
+        t.extractall(into, filter="data")
+    (into / "src" / "softac").rename(into / RENAMED)
+    word = re.compile(r"\bsoftac(?=[.:\s\"'])")  # the package's own name, not softac-run or SOFTAC_ variables
+    for f in (into / RENAMED).rglob("*.py"):
+        f.write_text(word.sub(RENAMED, f.read_text()))
+
+
+def build(package: str, variant: str, threads: int):
+    import torch
+
+    fast = importlib.import_module(f"{package}.fast")
+    learner_class = importlib.import_module(f"{package}.algos.sac").SACLearner
+    config_class = importlib.import_module(f"{package}.config").SACConfig
+    from speed import _filled_buffer
+
+    hidden, extra = VARIANTS[variant]
+    fast.HAND_WRITTEN.difference_update({"sac", "tqc"})  # each side's single-source step
+    cfg = config_class(hidden_sizes=hidden, batch_size=256, lr_actor=1e-5, lr_critic=1e-5, lr_alpha=1e-5,
+                       learn_alpha=True, compile="on", **extra)
+    space, buf = _filled_buffer(cfg)
+    torch.manual_seed(0)
+    learner = learner_class(cfg, space, 4)
+    learner.compile_update(10 ** 9)
+    return learner, buf
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--against", required=True, help="the git revision to compare this tree with")
+    p.add_argument("--variant", choices=sorted(VARIANTS), default="sac")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--rounds", type=int, default=12)
+    p.add_argument("--burst", type=int, default=30, help="updates per timed burst")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal)
+    with tempfile.TemporaryDirectory() as tmp:
+        package_at(args.against, Path(tmp))
+        sys.path.insert(0, tmp)
+        sides = {args.against: build(RENAMED, args.variant, args.threads), "tree": build("softac", args.variant,
+                                                                                         args.threads)}
+        for learner, buf in sides.values():
+            for _ in range(20):  # the compile and the first calls' allocations
+                learner.update(buf.sample())
+        times = {side: [] for side in sides}
+        names = list(sides)
+        for r in range(args.rounds):
+            for side in (names if r % 2 == 0 else names[::-1]):
+                learner, buf = sides[side]
+                t = time.perf_counter()
+                for _ in range(args.burst):
+                    learner.update(buf.sample())
+                times[side].append((time.perf_counter() - t) / args.burst * 1e3)
+    med = {side: statistics.median(v) for side, v in times.items()}
+    for side in names:
+        print(f"{args.variant} at {side:>10}: {med[side]:.2f} ms per update (median of {args.rounds} bursts of "
+              f"{args.burst})")
+    print(f"tree / {args.against} time: {med['tree'] / med[args.against]:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
