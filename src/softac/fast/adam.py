@@ -86,7 +86,9 @@ def bias_corrections(t: torch.Tensor, lr, beta1: float, beta2: float) -> tuple[t
     Why this form: a per-tensor 0-dim ``b ** t`` is inlined by Inductor into that tensor's loop, one powf per
     vector of 16 elements (~0.5 ms of a 400x300 critic's Adam); a result with an exp that several kernels read is
     kept in a buffer on CPU, so these are computed once an update and each loop loads two numbers."""
-    power = lambda beta: torch.exp(t * math.log(beta)) if beta > 0 else torch.zeros_like(t)
+    def power(beta: float) -> torch.Tensor:
+        return torch.exp(t * math.log(beta)) if beta > 0 else torch.zeros_like(t)
+
     return lr / (1 - power(beta1)), (1 - power(beta2)).sqrt()
 
 
