@@ -32,7 +32,8 @@ def batch_moments(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch.Tensor, training: bool,
                  renorm: bool | torch.Tensor, r_max: float = 3.0, d_max: float = 5.0, eps: float = 1e-3,
-                 moments: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+                 moments: tuple[torch.Tensor, torch.Tensor] | None = None,
+                 affine: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Batch renormalisation (Ioffe 2017) over the rows of ``x: [..., B, F]`` (per leading index: a member of a
     critic ensemble normalises over its own rows), before the learned gain and bias.
 
@@ -42,20 +43,30 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
     are not yet trusted) is plain batch normalisation (r = 1, d = 0); a 0-dim bool tensor chooses between the two
     inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma, so one row's
     output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``: ``batch_moments(x)`` where the
-    caller has them already."""
+    caller has them already; ``affine``: the learned gain and bias ``[..., 1, F]``, applied as gamma x_hat + beta
+    (folded into x_hat's per-feature factors, so each element takes one multiply and one add)."""
     if not training:
-        return (x - running_mean) * torch.rsqrt(running_var + eps)
+        scale, offset = torch.rsqrt(running_var + eps), 0.0
+        if affine is not None:
+            scale, offset = scale * affine[0], affine[1]
+        return (x - running_mean) * scale + offset
     mean, var = batch_moments(x) if moments is None else moments
-    std = torch.sqrt(var + eps)
-    x_hat = (x - mean) / std
-    if renorm is False:
-        return x_hat
-    running_std = torch.sqrt(running_var + eps)
-    r = (std / running_std).detach().clamp(1.0 / r_max, r_max)
-    d = ((mean - running_mean) / running_std).detach().clamp(-d_max, d_max)
-    if isinstance(renorm, torch.Tensor):  # r = 1, d = 0 leave x_hat exactly as it is
-        r, d = torch.where(renorm, r, 1.0), torch.where(renorm, d, 0.0)
-    return x_hat * r + d
+    # 1/sigma_B and sigma_B as exp(-+ log(var_B + eps) / 2), one log per feature that both read: Inductor keeps a
+    # log's (or exp's) result that several kernels read in a buffer on CPU, so these per-feature factors are
+    # computed once per feature; written as sqrt and divisions they were inlined into every [N, 2B, F] loop of the
+    # forward and of the backward's recomputation, a sqrt and 3-4 divisions per element (half the layer's time).
+    log_var = torch.log(var + eps)
+    scale, offset = torch.exp(-0.5 * log_var), 0.0
+    if renorm is not False:
+        running_inv_std = torch.rsqrt(running_var + eps)
+        r = (torch.exp(0.5 * log_var) * running_inv_std).detach().clamp(1.0 / r_max, r_max)
+        d = ((mean - running_mean) * running_inv_std).detach().clamp(-d_max, d_max)
+        if isinstance(renorm, torch.Tensor):  # r = 1, d = 0 leave x_hat exactly as it is
+            r, d = torch.where(renorm, r, 1.0), torch.where(renorm, d, 0.0)
+        scale, offset = scale * r, d
+    if affine is not None:
+        scale, offset = scale * affine[0], offset * affine[0] + affine[1]
+    return (x - mean) * scale + offset
 
 
 @torch.no_grad()
@@ -83,9 +94,10 @@ def batch_renorm_layer(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor
     # the batch's moments once, for the normalisation and for the running statistics (computed apart, each was
     # a pass of its own over the [N, 2B, F] activations)
     moments = batch_moments(x) if training else None
-    x_hat = batch_renorm(x, running_mean, running_var, training, renorm, eps=eps, moments=moments)
+    out = batch_renorm(x, running_mean, running_var, training, renorm, eps=eps, moments=moments,
+                       affine=(weight, bias))
     if training:
         update_running_stats(x, running_mean, running_var, momentum, moments)
         with torch.no_grad():
             steps.add_(1)
-    return x_hat * weight + bias
+    return out
