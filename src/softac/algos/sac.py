@@ -13,12 +13,11 @@ from softac import fast
 from softac.algos.common import (adam, check_frames_centred, fast_update, frozen, gradient_step,
                                  simultaneous_gradient_steps)
 from softac.algos.contract import LearnerBase, encoder_keys
+from softac.algos.critics import critics_of
 from softac.buffers.sequence import SequenceView
 from softac.config import ConfigError, SACConfig
 from softac.losses.crossq import joint_q
-from softac.losses.sac import (actor_loss, aggregate, alpha_loss, critic_loss, masked_mean, polyak_, soft_target,
-                               state_prediction_loss)
-from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
+from softac.losses.sac import actor_loss, alpha_loss, masked_mean, polyak_, state_prediction_loss
 from softac.nets import QEnsemble, SquashedGaussianActor, make_encoder
 from softac.nets import recurrent
 from softac.schedules import LearnerSchedules
@@ -76,6 +75,7 @@ class SACLearner(LearnerBase):
 
     def __init__(self, cfg: SACConfig, obs_space: gym.spaces.Dict, action_dim: int, device="cpu"):
         self.cfg, self.device = cfg, torch.device(device)
+        self.critic_kind = critics_of(cfg)  # expected Q-values or TQC's quantiles: softac.algos.critics
         if cfg.image_shift and not any(is_image_leaf(obs_space[k]) for k in resolve_keys(obs_space, cfg.critic_keys)):
             raise ConfigError(f"algo.image_shift={cfg.image_shift} shifts image frame stacks, and the critics read none "
                              f"(their leaves: {', '.join(resolve_keys(obs_space, cfg.critic_keys))}); set it to 0")
@@ -306,23 +306,20 @@ class SACLearner(LearnerBase):
         self._actor_metrics = actor_metrics
         return {**metrics, **actor_metrics}
 
-    # -- the critic's kind: expected Q-values, or TQC's quantiles
+    # -- the critic's kind: expected Q-values, or TQC's quantiles (softac.algos.critics)
     def soft_target(self, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
         """y from the target critics at (s', a'): ``next_q: [N, B]`` aggregated (``algo.aggregation``) -> ``[B]``; TQC's
-        quantiles ``[N, B, M]`` pooled, sorted and truncated -> ``[B, kN]`` atoms."""
-        if self.cfg.critic == "quantile":
-            return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha,
-                                             self.cfg.top_quantiles_to_drop)
-        return soft_target(reward, discount, aggregate(next_q, self.cfg.aggregation), next_log_prob, alpha)
+        quantiles ``[N, B, M]`` pooled and truncated -> ``[B, kN]`` atoms."""
+        return self.critic_kind.target(reward, discount, next_q, next_log_prob, alpha)
 
     def critic_loss(self, q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """J_Q (squared TD error), or TQC's quantile Huber loss of every quantile against every atom of y
         (``mask``: the steps of a window batch that carry loss)."""
-        return quantile_critic_loss(q, y, mask) if self.cfg.critic == "quantile" else critic_loss(q, y, mask)
+        return self.critic_kind.loss(q, y, mask)
 
     def policy_value(self, q_pi: torch.Tensor) -> torch.Tensor:
         """The Q(s, a~) the actor maximises: the critics aggregated, or TQC's mean over all quantiles ``[B]``."""
-        return mean_quantile(q_pi) if self.cfg.critic == "quantile" else aggregate(q_pi, self.cfg.aggregation)
+        return self.critic_kind.policy_value(q_pi)
 
     # -- periodic resets (algo.reset_every)
     def _initial_weights(self) -> dict[str, tuple[list[torch.Tensor], list[torch.Tensor]]]:

@@ -5,7 +5,8 @@ Polyak in one graph).
 Arguments: the networks' fp32 master weights, their Adam state (torch's own tensors, so a checkpoint and a later
 ``opt.step()`` read what the step wrote), the encoded batch, the reparameterisation noise, and the values a schedule
 moves (learning rates, the target entropy) as 0-dim tensors, so that a new value compiles nothing again. Everything
-static is the ``SACSpec``. TQC is the same update with a quantile critic (``SACSpec.drop_quantiles``).
+static is the ``SACSpec``. TQC is the same update with a quantile critic kind (``SACSpec.critics``,
+``softac.algos.critics``: what the critics' outputs mean, their target, loss and the value the actor maximises).
 
 The nets run as the fused MLP custom op (``softac.nets.fused``, one autograd node per net with its own backward):
 its ``weight_grad_rows`` lets one pass over stacked rows serve a loss that trains the weights and one that only
@@ -30,12 +31,11 @@ from functools import partial
 
 import torch
 
+from softac.algos.critics import ExpectedCritics, QuantileCritics
 from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors, is_plain_fused_adam
 from softac.fast.compiled import CompiledStep
 from softac.fast.update import HandWritten, fused_nets_fit
-from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
-    squashed_gaussian_log_prob
-from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
+from softac.losses.sac import actor_loss, alpha_loss, polyak_, squashed_gaussian_log_prob
 from softac.nets.encoders import FlatEncoder
 from softac.nets.fused import fused_mlp
 from softac.nets.heads import batch_renorm_mlp
@@ -46,7 +46,7 @@ class SACSpec:
     """Everything static about one SAC's update: Python constants that a compiled step specialises on."""
 
     activation: str
-    aggregation: str
+    critics: ExpectedCritics | QuantileCritics  # the critic kind: softac.algos.critics
     actor_update: str
     n_act: int
     log_std_min: float
@@ -56,7 +56,6 @@ class SACSpec:
     tau: float
     learn_alpha: bool
     adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
-    drop_quantiles: int | None = None  # TQC: quantiles dropped per critic from the target; None: expected critics
     # CrossQ: (momentum, warmup, eps, matmul dtype) of the critics' batch renormalisation (no target critics);
     # None: SAC's critics
     crossq: tuple | None = None
@@ -79,22 +78,7 @@ def _renormalised_critics(spec: SACSpec, masters, stats, x: torch.Tensor, traini
 
 def _critic(spec: SACSpec, out: torch.Tensor) -> torch.Tensor:
     """The critics' ``[N, B, outputs]`` as Q ``[N, B]``, or TQC's quantiles ``[N, B, M]``."""
-    return out if spec.drop_quantiles is not None else out.squeeze(-1)
-
-
-def _target(spec: SACSpec, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
-    """y: aggregated Q ``[B]`` (eq. 3), or TQC's truncated atoms ``[B, K]``."""
-    if spec.drop_quantiles is not None:
-        return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha, spec.drop_quantiles)
-    return soft_target(reward, discount, aggregate(next_q, spec.aggregation), next_log_prob, alpha)
-
-
-def _critic_loss(spec: SACSpec, q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    return quantile_critic_loss(q, y) if spec.drop_quantiles is not None else critic_loss(q, y)
-
-
-def _policy_value(spec: SACSpec, q_pi: torch.Tensor) -> torch.Tensor:
-    return mean_quantile(q_pi) if spec.drop_quantiles is not None else aggregate(q_pi, spec.aggregation)
+    return spec.critics.values(out)
 
 
 def _squashed_sample(spec: SACSpec, out: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -142,7 +126,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
                                                          training=True))
             q, next_q = q_both[:, :b], q_both[:, b:].detach()
             with torch.no_grad():
-                y = _target(spec, spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
+                y = spec.critics.target(spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
             if simultaneous:  # Q(s, a~) at the same weights, on the running statistics, gradients to a~ only
                 q_pi = _critic(spec, _renormalised_critics(spec, [p.detach() for p in critic[0]], target, x_pi,
                                                            training=False))
@@ -150,19 +134,19 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
             # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms.
             with torch.no_grad():
                 next_q = _critic(spec, _net(spec, target, torch.cat([x_target_next, next_action], -1)))
-                y = _target(spec, spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
+                y = spec.critics.target(spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
             if simultaneous:
                 # Q(s, a) and Q(s, a~) in one critic pass, whose rows B: reach a~ only.
                 q_both = _critic(spec, _net(spec, critic[0], torch.cat([x_q, x_pi]), weight_grad_rows=b))
                 q, q_pi = q_both[:, :b], q_both[:, b:]
             else:
                 q = _critic(spec, _net(spec, critic[0], x_q))
-        loss_q = _critic_loss(spec, q, y)
+        loss_q = spec.critics.loss(q, y)
         metrics = {"loss_q": loss_q.detach(), "alpha": alpha, "q": q.detach().mean()}
         if simultaneous:
             # Every loss at the same parameters: one backward of J_Q + J_pi + J(alpha), each loss reaching only
             # its own parameters.
-            loss_pi = actor_loss(log_prob, _policy_value(spec, q_pi), alpha)
+            loss_pi = actor_loss(log_prob, spec.critics.policy_value(q_pi), alpha)
             loss_alpha = alpha_loss(log_alpha, log_prob, target_entropy)
             losses = loss_q + loss_pi + (loss_alpha if spec.learn_alpha else 0.0)
             params = [*critic[0], *actor[0], *([log_alpha] if spec.learn_alpha else [])]
@@ -185,7 +169,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
                                                            training=False))
             else:
                 q_pi = _critic(spec, _net(spec, critic[0], x_pi, train=False))
-            loss_pi = actor_loss(log_prob, _policy_value(spec, q_pi), alpha)
+            loss_pi = actor_loss(log_prob, spec.critics.policy_value(q_pi), alpha)
             loss_alpha = alpha_loss(log_alpha, log_prob, target_entropy)
             grads = torch.autograd.grad(loss_pi + (loss_alpha if spec.learn_alpha else 0.0),
                                         [*actor[0], *([log_alpha] if spec.learn_alpha else [])])
@@ -223,11 +207,10 @@ class SACUpdate(HandWritten):
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
         crossq = sac.critic.batch_renorm_settings() if cfg.crossq else None
-        self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
+        self.spec = SACSpec(cfg.activation, sac.critic_kind, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,
-                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper),
-                            cfg.top_quantiles_to_drop if cfg.critic == "quantile" else None, crossq)
+                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper), crossq)
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update", autograd=True)
         self.critic_step = None
         if cfg.policy_delay > 1:
