@@ -4,8 +4,8 @@
     .venv/bin/python bench/hardcore_speed.py             # 2 pairs, 5k timed steps after a 2k warm-up, 1 thread
     .venv/bin/python bench/hardcore_speed.py --checkpoint-size   # the preset's checkpoint with and without replay
 
-Both train on BipedalWalkerHardcore-v3 with the preset's settings (TQC: 2 critics x 25 quantiles, 2 dropped per
-critic; 400x300 nets, batch 256, gamma 0.99, tau 0.01, learned alpha, lr 7.3e-4 decayed linearly over the run,
+Both train on BipedalWalkerHardcore-v3 with the preset's settings less its CrossQ (sb3-contrib's CrossQ has no
+quantile critics, so both sides run TQC: 2 critics x 25 quantiles, 2 dropped per critic; 400x300 nets, batch 256, gamma 0.99, tau 0.01, learned alpha, lr 7.3e-4 decayed linearly over the run,
 one gradient step per env step, buffer 1e6); only learning_starts and the run's length are the bench's. Runs
 alternate (sb3-contrib, softac, softac, sb3-contrib, ...), each in a fresh process, and the ratio is of the medians.
 softac runs its real loop (``softac.train.train``) with the preset's config, so any setting that leaves the fast path
@@ -50,7 +50,9 @@ def preset_config(args, run_dir: Path | None = None):
     over = [f"algo.learning_starts={args.warmup}", f"run.total_steps={args.warmup + args.steps}",
             f"run.threads={args.threads}", "run.eval_every=1000000000", "run.eval_episodes=1",
             "run.checkpoint_every=1000000000", f"run.log_every={SETTLE}", "run.progress=false",
-            f"run.seed={args.seed}", f"algo.compile={args.compile}", *args.set]
+            f"run.seed={args.seed}", f"algo.compile={args.compile}",
+            # TQC on both sides: sb3-contrib has no CrossQ with quantile critics, so the preset's CrossQ is off here
+            "algo.crossq=false", "algo.policy_delay=1", "algo.adam_beta1=0.9", *args.set]
     if run_dir is not None:
         over += [f"run.out_dir={run_dir.parent}", f"run.name={run_dir.name}"]
     return load_config(args.preset, over)

@@ -1,4 +1,4 @@
-description: TQC (SAC with truncated quantile critics) on BipedalWalkerHardcore-v3 - RL Zoo's TQC settings with report 003's refined reward; a candidate, not yet tuned to the issue 24 goal
+description: CrossQ with TQC's critics on BipedalWalkerHardcore-v3 - RL Zoo's TQC settings, batch-renormalised critics without targets (picked by the Hardcore pilots), report 003's refined reward
 # Where each setting comes from. "RL Zoo" is rl-baselines3-zoo's hyperparams/tqc.yml, BipedalWalkerHardcore-v3: its
 # TQC is the best published Hardcore agent we compare with (235 +- 111 over 100 episodes at 2M steps; its SAC: 4.4).
 env:
@@ -15,6 +15,17 @@ algo:
   n_quantiles: 25                    # RL Zoo / sb3-contrib default
   top_quantiles_to_drop: 2           # per critic, 4 of the 50 pooled atoms: RL Zoo / sb3-contrib default
   n_critics: 2                       # RL Zoo / sb3-contrib default
+  # CrossQ (Bhatt, Palenicek et al. 2024): batch-renormalised critics, no target critics, the actor every 3rd
+  # critic step, Adam's beta1 0.5 (the paper's and sb3-contrib's pairing). Picked by the pilots (BENCHMARKS,
+  # Hardcore; seed 0, 20 unseen terrains): at 300k env steps 229.7 / 65 % success against 182.7 / 50 % for the
+  # RL Zoo's TQC alone and 85.0 at 200k for a replay ratio of 2 with resets (behind after each reset, and twice the
+  # updates); at 400k 278.8 / 85 % (its 425k checkpoint over 100 terrains: 195.2 +- 130.8, 53 %). Its update
+  # costs ~1.1x TQC's here. The other candidates stay settings: algo.crossq=false algo.policy_delay=1
+  # algo.adam_beta1=0.9 is the RL Zoo's TQC, adding algo.gradient_steps=2 algo.reset_every=200000 the replay ratio
+  # of 2 with resets.
+  crossq: true
+  policy_delay: 3
+  adam_beta1: 0.5
   hidden_sizes: [400, 300]           # RL Zoo: net_arch [400, 300] (larger than bipedal-walker's 256x256)
   batch_size: 256                    # RL Zoo
   lr_actor: 7.3e-4                   # RL Zoo: lin_7.3e-4 for every optimiser, decayed linearly to 0 ...
