@@ -13,11 +13,12 @@ warm-up (random actions, no updates) are timed, and for softac not its first 200
 they hold the one-off compile of the update (``algo.compile``), printed on its own line.
 
 ``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
-step (``softac.algos.sac_step`` / ``td3_step`` / ``ppo_step``: autograd over ``softac.losses``, compiled whole) and
-softac with the hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc, td3 or ppo, and
-prints the ratio. PPO runs its preset's task (``inverted-pendulum-ppo``: 1024-step rollouts, 10 epochs of 64-row
-minibatches); its first rollout and update (which holds the compile) is its warm-up, and ``--steps`` is rounded up
-to whole rollouts, each timed with its update:
+step (``softac.algos.sac_step`` / ``ppo_step``: autograd over ``softac.losses``, compiled whole) and softac with the
+hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc or ppo, and prints the ratio
+(TD3 has passed its gate: its single-source step is its only update). PPO runs its preset's task
+(``inverted-pendulum-ppo``: 1024-step rollouts, 10 epochs of 64-row minibatches); its first rollout and update
+(which holds the compile) is its warm-up, and ``--steps`` is rounded up to whole rollouts, each timed with its
+update:
 
     .venv/bin/python bench/speed.py --gate --algo ppo --steps 3072 --pairs 3 --threads 1
 
@@ -271,6 +272,9 @@ def main(argv=None) -> int:
     p.add_argument("--one", choices=["sb3", "softac", "beside", "single-source", "hand-written"],
                    help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
+    if args.gate and args.algo == "td3":
+        raise SystemExit("error: --gate --algo td3: TD3 has one update now (its single-source step, "
+                         "softac.algos.td3_step), so there is nothing to gate it against")
     if args.algo == "ppo" and not (args.gate or args.one):
         p.error("--algo ppo is timed by --gate alone (SB3's side and the update-alone floor are SAC's)")
     if args.env is None:

@@ -1,11 +1,13 @@
 """TD3 and DDPG: the smoothed target on hand numbers, the policy delay, OU noise, resume, learning on Pendulum."""
 
 import math
+import statistics
 
 import pytest
 import torch
 
 from softac.algos.td3 import TD3Learner
+from softac.algos.td3_step import TD3Update
 from softac.buffers.replay import Batch
 from softac.config import load_config
 from softac.envs import make_env
@@ -117,23 +119,36 @@ def test_td3_with_ou_noise_resumes_exactly(straight_and_resumed):
     assert torch.equal(sa["algo"]["noise"]["x"], sb["algo"]["noise"]["x"])
 
 
+# DDPG's deterministic actor, with one critic, no target smoothing and no delay, collapses now and then (some
+# start states no longer swing up: about -1,000 each) in the few thousand steps after it first learns the
+# swing-up, whichever update runs: evaluated once at 6,000 steps it fell below -700 for 2 seeds of 6, each
+# collapse lasting two evaluations 500 steps apart. With the DDPG paper's slower actor (half the critic's learning
+# rate here) and 2,000 more steps the collapses are rarer and lone, and the median of the last three evaluations
+# reads past one: 18 runs (seeds 0-11 on the single-source step, 0-5 on the hand-written update it replaced)
+# scored -147 to -546.
+LEARNS = {"td3": ["run.total_steps=6000", "run.eval_every=100000"],
+          "ddpg": [*DDPG, "algo.lr_actor=5e-4", "run.total_steps=8000", "run.eval_every=500"]}
+
+
 @pytest.mark.parametrize("variant", ["td3", "ddpg"])
 def test_learns_pendulum(tmp_path, variant):
     # Untrained (and uniformly random) policies score about -1200 to -1500 on Pendulum-v1. For 64-unit layers
     # the fused fp32 kernels are the fastest path (bf16, auto's choice where the CPU has it, pays off from ~256
     # units; the delay and resume tests run auto).
-    cfg = load_config("pendulum", ["algo=td3", *(DDPG if variant == "ddpg" else []), "algo.hidden_sizes=[64,64]",
-                                   "algo.precision=fp32-fused",
-                                   "algo.batch_size=128", "algo.learning_starts=1000", "run.total_steps=6000",
-                                   "run.eval_every=100000", "run.eval_episodes=5", "run.progress=false",
-                                   "run.threads=1", "run.seed=0"])
+    cfg = load_config("pendulum", ["algo=td3", "algo.hidden_sizes=[64,64]", "algo.precision=fp32-fused",
+                                   "algo.batch_size=128", "algo.learning_starts=1000", "run.eval_episodes=5",
+                                   "run.progress=false", "run.threads=1", "run.seed=0", *LEARNS[variant]])
     res = train(cfg, run_dir=tmp_path / variant)
-    assert res.final_eval["return_mean"] > -700, res.final_eval["return_mean"]
+    # TD3: its one evaluation, at the end; DDPG: the median of its last three (7,000, 7,500 and 8,000 steps).
+    last = [r for _, r in res.evals[-3:]]
+    assert len(last) == (1 if variant == "td3" else 3) and last[-1] == res.final_eval["return_mean"]
+    assert statistics.median(last) > -700, last
     assert math.isfinite(res.final_eval["return_mean"])
 
 
 def _td3_pair(variant, precision="fp32-fused", **extra):
-    """(reference, hand-written) TD3s with the same weights: plain fp32 autograd, and the hand-written update."""
+    """(reference, fast) TD3s with the same weights: the module path (plain fp32 autograd), and the single-source
+    step (``softac.algos.td3_step``: autograd over ``softac.losses`` through the fused MLPs)."""
     over = ["algo=td3", "algo.hidden_sizes=[16,16]", "algo.lr_actor=1e-2", "algo.lr_critic=1e-2",
             *(DDPG if variant == "ddpg" else []), *(["algo.n_critics=3", "algo.aggregation=median"]
                                                     if variant == "median3" else []),
@@ -144,7 +159,7 @@ def _td3_pair(variant, precision="fp32-fused", **extra):
     torch.manual_seed(0)
     fast = TD3Learner(load_config("pendulum", [*over, f"algo.precision={precision}"]).algo, space, 1)
     fast.load_state_dict(ref.state_dict())
-    assert fast.pure_step and not ref.pure_step
+    assert fast.pure_step and not ref.pure_step and type(fast._step) is TD3Update
     return ref, fast
 
 
@@ -170,10 +185,25 @@ def _assert_same_td3_steps(ref, fast, n=4):
 
 
 @pytest.mark.parametrize("variant", ["td3", "ddpg", "median3"])
-def test_hand_written_update_matches_the_reference(variant):
-    """TD3's and DDPG's hand-written critic and actor steps (smoothing, delay, Polyak of both targets) take
-    the autograd reference's steps in fp32."""
+def test_single_source_step_matches_the_reference(variant):
+    """TD3's and DDPG's single-source critic and actor steps (smoothing, delay, Polyak of both targets) take
+    the module reference's steps in fp32."""
     _assert_same_td3_steps(*_td3_pair(variant))
+
+
+def test_td3_has_one_fast_update_its_single_source_step():
+    """No hand-written TD3 update is left to fall back on: at either fused precision the update is the
+    single-source step, and only the plain fp32 modules take the module path."""
+    from softac import fast
+    from softac.learners import LEARNERS
+
+    entry = LEARNERS["td3"]
+    assert entry.step_class is TD3Update and entry.hand_written is None and "td3" not in fast.HAND_WRITTEN
+    space = make_env(load_config("pendulum").env).observation_space
+    for precision, step in (("auto", TD3Update), ("bf16", TD3Update), ("fp32-fused", TD3Update), ("fp32", None)):
+        cfg = load_config("pendulum", ["algo=td3", "algo.hidden_sizes=[16,16]", f"algo.precision={precision}"]).algo
+        algo = TD3Learner(cfg, space, 1)
+        assert (None if algo._step is None else type(algo._step)) is step, precision
 
 
 @pytest.mark.skipif(not __import__("softac.fast.compiled", fromlist=["x"]).compiler_available(),

@@ -83,12 +83,8 @@ LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
                  # TQC's single-source step runs the whole loop at 0.83x the hand-written update's rate at 1 thread
                  # (its update alone at 0.98x; the gap is not yet explained), so TQC keeps the hand-written one.
                  hand_written_variants=("tqc",)),
-    # TD3's hand-written update stays its default until its learning check agrees (tests/test_td3.py's DDPG run
-    # lands on either side of its bound with rounding).
     LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3Learner", "TD3",
-                 ("algo.lr_actor", "algo.lr_critic"),
-                 step="softac.algos.td3_step:TD3Update", hand_written="softac.fast.td3:HandWrittenTD3Update",
-                 hand_written_default=True),
+                 ("algo.lr_actor", "algo.lr_critic"), step="softac.algos.td3_step:TD3Update"),
     # PPO's rollout computes the stored log pi_old(a|s) with the plain fp32 layers, and its update's log pi(a|s)
     # must agree with it to fp32 rounding (so that the first epoch's ratios are 1), which bf16 matmuls would not.
     # Its hand-written minibatch step stays its default until the single-source one passes its gate

@@ -1,7 +1,7 @@
-"""The fast path: fused MLP kernels, and each neural learner's update with hand-written gradients, eager or
-compiled. The learners (``softac.algos``) reach it only through this interface, and their readable autograd
-updates stay the definition: tests pin every fast update to them (tests/test_fast_path.py, test_td3.py,
-test_ppo.py).
+"""The fast path: fused MLP kernels, and SAC's and PPO's updates with hand-written gradients, eager or compiled
+(TD3's update is only its single-source step, ``softac.algos.td3_step``). The learners (``softac.algos``) reach
+it only through this interface, and their readable autograd updates stay the definition: tests pin every fast
+update to them (tests/test_fast_path.py, test_td3.py, test_ppo.py).
 
 A learner asks three things:
 
@@ -10,12 +10,12 @@ A learner asks three things:
   autograd modules, the reference;
 - ``hand_written_update(learner)``: its update with hand-written gradients where its nets and optimizers fit one
   (``HandWritten.fits``), else None. The update is called as the learner's own would be, with the batch
-  (``update(batch)``; TD3's also says whether the delayed actor step is due: ``update(batch, actor_step)``);
+  (``update(batch)``);
 - ``compile_update(update, mode, total_updates)``: ``algo.compile``'s rule, and the compile itself.
 
 Layout: ``mlp`` (the fused kernels, defined in ``softac.nets.fused`` since the nets run them), ``adam`` (Adam as
 a kernel call or as tensor ops), ``compiled`` (torch.compile with an eager fallback), ``update`` (what a
-hand-written update is), ``sac``, ``td3``, ``ppo`` (one learner's update each: pure ``step(spec, params...,
+hand-written update is), ``sac``, ``ppo`` (one learner's update each: pure ``step(spec, params...,
 batch tensors)`` functions and the class that feeds them the learner's tensors).
 """
 
@@ -36,8 +36,8 @@ FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None
 AUTO_FP32 = frozenset(name for name, e in LEARNERS.items() if e.auto_fp32)
 
 # Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``,
-# ``td3_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (TD3's) and ``hand_written_variants`` (TQC's), a set that
-# bench/speed.py --gate changes to measure one against the other.
+# ``ppo_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (PPO's) and
+# ``hand_written_variants`` (TQC's), a set that bench/speed.py --gate changes to measure one against the other.
 HAND_WRITTEN: set[str] = ({name for name, e in LEARNERS.items() if e.hand_written_default}
                           | {v for e in LEARNERS.values() for v in e.hand_written_variants})
 
