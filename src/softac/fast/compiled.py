@@ -1,8 +1,8 @@
-"""torch.compile for the hand-written updates: when to compile, and a compiled step that falls back to eager.
+"""torch.compile for the updates: when to compile, and a compiled step that falls back to eager.
 
-The hand-written updates (``softac.fast.sac``, ``.td3``, ``.ppo``) are pure functions of tensors that
-write their results in place. Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the
-matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
+The single-source steps (``softac.algos.sac_step``, ``td3_step``, ``ppo_step``) and the hand-written updates kept
+beside them (``softac.fast.sac``, ``.ppo``) are pure functions of tensors that write their results in place.
+Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
 function can take over the same call.
 """
 
