@@ -17,16 +17,16 @@ from __future__ import annotations
 import argparse
 import importlib
 import re
-import statistics
 import subprocess
 import sys
 import tarfile
 import tempfile
-import time
 from io import BytesIO
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
+
+from update_pair import alternating_bursts  # noqa: E402 (bench/ on the path first)
 
 VARIANTS = {  # hidden sizes and settings: SAC as bipedal-walker-sac has it, TQC and CrossQ as the Hardcore pilots
     "sac": ((256, 256), {}),
@@ -88,19 +88,8 @@ def main(argv=None) -> int:
         sys.path.insert(0, tmp)
         sides = {args.against: build(RENAMED, args.variant, args.threads), "tree": build("softac", args.variant,
                                                                                          args.threads)}
-        for learner, buf in sides.values():
-            for _ in range(20):  # the compile and the first calls' allocations
-                learner.update(buf.sample())
-        times = {side: [] for side in sides}
-        names = list(sides)
-        for r in range(args.rounds):
-            for side in (names if r % 2 == 0 else names[::-1]):
-                learner, buf = sides[side]
-                t = time.perf_counter()
-                for _ in range(args.burst):
-                    learner.update(buf.sample())
-                times[side].append((time.perf_counter() - t) / args.burst * 1e3)
-    med = {side: statistics.median(v) for side, v in times.items()}
+        med = alternating_bursts(sides, args.rounds, args.burst)
+    names = list(med)
     for side in names:
         print(f"{args.variant} at {side:>10}: {med[side]:.2f} ms per update (median of {args.rounds} bursts of "
               f"{args.burst})")

@@ -22,6 +22,24 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 
+def alternating_bursts(learners: dict, rounds: int, burst: int) -> dict[str, float]:
+    """Median ms per update of each ``{side: (learner, replay)}``, over ``rounds`` bursts of ``burst`` updates, the
+    sides' order reversed every other round, after 20 untimed updates each (the compile, the first allocations)."""
+    for learner, buf in learners.values():
+        for _ in range(20):
+            learner.update(buf.sample())
+    sides = list(learners)
+    times = {side: [] for side in sides}
+    for r in range(rounds):
+        for side in (sides if r % 2 == 0 else sides[::-1]):
+            learner, buf = learners[side]
+            t = time.perf_counter()
+            for _ in range(burst):
+                learner.update(buf.sample())
+            times[side].append((time.perf_counter() - t) / burst * 1e3)
+    return {side: statistics.median(v) for side, v in times.items()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--critic", choices=["quantile", "ensemble"], default="quantile")
@@ -60,18 +78,7 @@ def main(argv=None) -> int:
         learner.compile_update(10 ** 9)
         learners[side] = (learner, buf)
         print(f"{side}: {type(learner._step).__name__}", flush=True)
-    for learner, buf in learners.values():
-        for _ in range(20):  # the compile and the first calls' allocations
-            learner.update(buf.sample())
-    times = {side: [] for side in learners}
-    for r in range(args.rounds):
-        for side in (sides if r % 2 == 0 else sides[::-1]):
-            learner, buf = learners[side]
-            t = time.perf_counter()
-            for _ in range(args.burst):
-                learner.update(buf.sample())
-            times[side].append((time.perf_counter() - t) / args.burst * 1e3)
-    med = {side: statistics.median(v) for side, v in times.items()}
+    med = alternating_bursts(learners, args.rounds, args.burst)
     for side in sides:
         print(f"{side:>14}: {med[side]:.2f} ms per update (median of {args.rounds} bursts of {args.burst})")
     if len(sides) == 2:

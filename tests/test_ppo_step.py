@@ -20,6 +20,7 @@ from softac.buffers.rollout import RolloutBatch
 from softac.config import PPOConfig
 from softac.fast.ppo import HandWrittenPPOUpdate
 from softac.learners import LEARNERS
+from test_fast_path import _one_thread  # noqa: F401 (autouse fixture: 1 thread)
 
 SPACE = gym.spaces.Dict({"obs": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)})
 ACT, B = 2, 16
@@ -27,14 +28,6 @@ SETTINGS = {"defaults": {},
             "tanh-vclip-entropy": {"tanh_mean": True, "clip_range_vf": 0.2, "ent_coef": 0.01},
             "no-grad-clip-tight-clip": {"max_grad_norm": None, "normalize_advantage": False, "clip_range": 0.05}}
 UPDATES = {"single-source": PPOUpdate, "hand-written": HandWrittenPPOUpdate, "module": lambda ppo: None}
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _learner(update: str = "single-source", **kw) -> PPOLearner:
