@@ -38,6 +38,16 @@ def test_batch_renorm_by_hand():
     plain = x.clone().requires_grad_(True)
     (batch_renorm(plain, mu, var, True, False, eps=0.0) * torch.tensor([[1.0], [0.0]])).sum().backward()
     torch.testing.assert_close(xg.grad, 0.5 * plain.grad)
+    # The gain and bias folded in (affine) are gamma x_hat + beta, their gradients and x's included, in both modes.
+    gamma, beta = torch.tensor([[2.0]], requires_grad=True), torch.tensor([[-1.0]], requires_grad=True)
+    for training in (True, False):
+        folded = batch_renorm(xg, mu, var, training, True, eps=0.0, affine=(gamma, beta))
+        apart = batch_renorm(xg, mu, var, training, True, eps=0.0) * gamma + beta
+        torch.testing.assert_close(folded, apart)
+        w = torch.tensor([[1.0], [-3.0]])
+        grads = [torch.autograd.grad((out * w).sum(), [xg, gamma, beta]) for out in (folded, apart)]
+        for a, b in zip(*grads):
+            torch.testing.assert_close(a, b)
     # Running statistics move by the momentum toward the batch's: mu 0 -> 0.2, var 4 -> 4 + 0.1 (1 - 4) = 3.7.
     update_running_stats(x, mu, var, 0.1)
     torch.testing.assert_close((mu, var), (torch.full((1, 1), 0.2), torch.full((1, 1), 3.7)))

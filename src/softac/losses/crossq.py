@@ -35,14 +35,14 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
                  moments: tuple[torch.Tensor, torch.Tensor] | None = None,
                  affine: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Batch renormalisation (Ioffe 2017) over the rows of ``x: [..., B, F]`` (per leading index: a member of a
-    critic ensemble normalises over its own rows), before the learned gain and bias.
+    critic ensemble normalises over its own rows), before the learned gain and bias unless ``affine`` gives them.
 
     Training: x_hat = (x - mu_B) / sigma_B * r + d, with sigma_B = sqrt(var_B + eps) (biased variance) and, held
     constant for the gradient, r = clip(sigma_B / sigma, 1/r_max, r_max), d = clip((mu_B - mu) / sigma, -d_max, d_max)
     from the running mu and sigma = sqrt(var + eps); ``renorm`` False (the warm-up, while the running statistics
     are not yet trusted) is plain batch normalisation (r = 1, d = 0); a 0-dim bool tensor chooses between the two
-    inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma, so one row's
-    output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``: ``batch_moments(x)`` where the
+    inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma,
+    so one row's output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``: ``batch_moments(x)`` where the
     caller has them already; ``affine``: the learned gain and bias ``[..., 1, F]``, applied as gamma x_hat + beta
     (folded into x_hat's per-feature factors, so each element takes one multiply and one add)."""
     if not training:
