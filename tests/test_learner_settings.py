@@ -109,7 +109,7 @@ def test_auto_precision_resolves_per_learner(monkeypatch, native):
     assert _fused_dtypes(SACLearner(SACConfig(hidden_sizes=(8,)), STATE, 1)) == {fast}
     assert _fused_dtypes(TD3Learner(TD3Config(hidden_sizes=(8,)), STATE, 1)) == {fast}
     ppo = PPOLearner(PPOConfig(hidden_sizes=(8,)), STATE, 1)
-    assert _fused_dtypes(ppo) == {torch.float32} and ppo._hand_written is not None  # always PPO's fp32 step
+    assert _fused_dtypes(ppo) == {torch.float32} and ppo._step is not None  # always PPO's fp32 step
 
 
 def _cnns(module) -> list[NatureCNN]:

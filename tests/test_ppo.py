@@ -171,7 +171,7 @@ def _ppo_pair(*extra):
     fast = PPOLearner(_tiny(*over).algo, space, 2)
     fast.actor.load_state_dict(ref.actor.state_dict())
     fast.value.load_state_dict(ref.value.state_dict())
-    assert fast._hand_written is not None and ref._hand_written is None
+    assert fast._step is not None and ref._step is None
     return ref, fast
 
 
@@ -218,7 +218,7 @@ def test_compiled_minibatch_step_matches_autograd():
     from softac.fast import PPO_COMPILE_MIN_UPDATES
 
     ref, fast = _ppo_pair("algo.compile=on", "algo.clip_range_vf=0.2")
-    assert fast.compile_update(None) and fast._hand_written.compiled  # on: whatever the run's length
+    assert fast.compile_update(None) and fast._step.compiled  # on: whatever the run's length
     auto = _ppo_pair()[1]
     assert not auto.compile_update(PPO_COMPILE_MIN_UPDATES - 1) and auto.compile_update(PPO_COMPILE_MIN_UPDATES)
     metrics = []
@@ -230,7 +230,7 @@ def test_compiled_minibatch_step_matches_autograd():
         torch.testing.assert_close(torch.as_tensor(metrics[1][k]), torch.as_tensor(metrics[0][k]), rtol=1e-4, atol=1e-6)
     for k, v in ref.actor.state_dict().items():
         torch.testing.assert_close(fast.actor.state_dict()[k], v, rtol=1e-4, atol=1e-6)
-    assert fast._hand_written.compiled  # it did not fall back to eager
+    assert fast._step.compiled  # it did not fall back to eager
 
 
 def test_ppo_from_frames_acts_in_the_rollout_as_the_deployed_actor_does():

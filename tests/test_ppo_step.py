@@ -36,7 +36,7 @@ def _learner(update: str = "single-source", **kw) -> PPOLearner:
     cfg = PPOConfig(**{"hidden_sizes": (16, 16), "precision": "fp32-fused", "lr": 3e-3, "compile": "off", **kw})
     torch.manual_seed(0)
     ppo = PPOLearner(cfg, SPACE, ACT)
-    ppo._hand_written = UPDATES[update](ppo)
+    ppo._step = UPDATES[update](ppo)
     return ppo
 
 
@@ -57,7 +57,7 @@ def _minibatches(n: int = 4, seed: int = 0) -> list[RolloutBatch]:
 
 
 def _steps(ppo: PPOLearner, minibatches) -> list[dict[str, torch.Tensor]]:
-    step = ppo._hand_written if ppo._hand_written is not None else ppo._minibatch_step
+    step = ppo._step if ppo._step is not None else ppo._minibatch_step
     return [step(mb) for mb in minibatches]
 
 
@@ -133,13 +133,13 @@ def test_eager_and_compiled_are_one_step():
         pytest.skip("torch.compile needs a C++ compiler")
     mbs = _minibatches()
     eager, compiled = (_learner(compile=c, **SETTINGS["tanh-vclip-entropy"]) for c in ("off", "on"))
-    assert compiled.compile_update() and compiled._hand_written.compiled
+    assert compiled.compile_update() and compiled._step.compiled
     runs = []
     for ppo in (eager, compiled):
         steps = _steps(ppo, mbs[:2])
         ppo.opt.param_groups[0]["lr"] = 1e-3  # as softac.schedules sets it
         runs.append(steps + _steps(ppo, mbs[2:]))
-    assert compiled._hand_written.compiled  # it did not fall back to eager
+    assert compiled._step.compiled  # it did not fall back to eager
     _assert_same(*runs, _state(eager), _state(compiled))
 
 
@@ -148,7 +148,7 @@ def test_the_registry_runs_the_step_where_ppo_leaves_hand_written(monkeypatch):
     learner builds the single-source step; the plain fp32 modules take neither."""
     entry = LEARNERS["ppo"]
     assert entry.step_class is PPOUpdate and entry.hand_written_default and "ppo" in fast.HAND_WRITTEN
-    build = lambda **kw: PPOLearner(PPOConfig(hidden_sizes=(8,), **kw), SPACE, ACT)._hand_written
+    build = lambda **kw: PPOLearner(PPOConfig(hidden_sizes=(8,), **kw), SPACE, ACT)._step
     assert type(build()) is HandWrittenPPOUpdate and build(precision="fp32") is None
     assert type(build(precision="bf16")) is PPOUpdate  # the hand-written step computes fp32 alone
     monkeypatch.setattr(fast, "HAND_WRITTEN", fast.HAND_WRITTEN - {"ppo"})

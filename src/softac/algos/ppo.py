@@ -206,7 +206,7 @@ class PPOLearner(LearnerBase):
         # State-vector tasks on the fused path take the minibatch step the registry names (softac.learners): the
         # hand-written one (softac.fast.ppo) while "ppo" is in softac.fast.HAND_WRITTEN, else the single-source
         # softac.algos.ppo_step; None runs _minibatch_step through the nets' modules.
-        self._hand_written = fast_update(self)
+        self._step = fast_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64
         self.rollout: RolloutBuffer | None = None             # sized on the first step (n_envs)
@@ -300,7 +300,7 @@ class PPOLearner(LearnerBase):
         steps = 0
         for _ in range(cfg.n_epochs):
             for mb in rollout.minibatches(cfg.batch_size, advantage, returns):
-                step = self._hand_written(mb) if self._hand_written is not None else self._minibatch_step(mb)
+                step = self._step(mb) if self._step is not None else self._minibatch_step(mb)
                 for k in sums:
                     sums[k] += step[k]
                 steps += 1
@@ -332,7 +332,7 @@ class PPOLearner(LearnerBase):
 
     def compile_update(self, total_updates: int | None = None) -> bool:
         """Compile the fast path's minibatch step as ``algo.compile`` says (``softac.fast.compile_update``)."""
-        return fast.compile_update(self._hand_written, self.cfg.compile, total_updates)
+        return fast.compile_update(self._step, self.cfg.compile, total_updates)
 
     # -- checkpoints: the normaliser statistics travel inside the actor's state dict
     def state_dict(self) -> dict:
