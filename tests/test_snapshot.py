@@ -125,3 +125,25 @@ def test_damaged_foreign_and_misused_snapshots_are_one_line(tmp_path, capsys):
     assert (existing / "notes.txt").read_text() == "mine" and sorted(p.name for p in existing.iterdir()) == ["notes.txt"]
     for name in "abcd":
         assert not (tmp_path / name).exists()
+
+
+@pytest.mark.parametrize("path", ["results/hardcore/some-run.pt", "results/hardcore/some-run.config.yaml",
+                                  "results/hardcore/some-run.eval.csv", "results/some-experiment/run/seed0/policy.pt",
+                                  "results/some-experiment/run/seed0/tests/random-terrain.yaml"])
+def test_results_keeps_what_lets_an_experiment_go_on(path):
+    """What results/ promises to keep (an unfinished run's snapshot and config, a finished one's final policy and
+    tests) is not ignored by git: a snapshot that only exists on its machine is lost with it."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    ignored = subprocess.run(["git", "check-ignore", "-q", "--no-index", path], cwd=root).returncode == 0
+    assert not ignored, f"{path} is ignored by git (results/.gitignore)"
+
+
+def test_results_still_ignores_full_checkpoints():
+    """A run's own checkpoint (with its replay, up to GBs) stays out of the repository."""
+    root = Path(__file__).resolve().parent.parent
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    for path in ("results/some-experiment/run/seed0/checkpoint.pt", "results/some-experiment/run/seed0/best.pt"):
+        assert subprocess.run(["git", "check-ignore", "-q", "--no-index", path], cwd=root).returncode == 0, path
