@@ -80,8 +80,9 @@ LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
     LearnerEntry("sac", "softac.config:SACConfig", "softac.algos.sac:SACLearner", "SAC",
                  ("algo.lr_actor", "algo.lr_critic", "algo.lr_alpha"),
                  step="softac.algos.sac_step:SACUpdate", hand_written="softac.fast.sac:HandWrittenSACUpdate",
-                 # TQC's single-source step runs the whole loop at 0.83x the hand-written update's rate at 1 thread
-                 # (its update alone at 0.98x; the gap is not yet explained), so TQC keeps the hand-written one.
+                 # TQC's single-source step has not passed its whole-loop gate at both thread counts (2026-12-25:
+                 # 0.981 and 1.006 at 1 thread, 0.913 and 0.841 at 2; its update alone 0.98x, in one process), so
+                 # TQC keeps the hand-written one until a measurement separates the gap from the machine's noise.
                  hand_written_variants=("tqc",)),
     LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3Learner", "TD3",
                  ("algo.lr_actor", "algo.lr_critic"), step="softac.algos.td3_step:TD3Update"),
