@@ -13,14 +13,13 @@ warm-up (random actions, no updates) are timed, and for softac not its first 200
 they hold the one-off compile of the update (``algo.compile``), printed on its own line.
 
 ``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
-step (``softac.algos.sac_step`` / ``ppo_step``: autograd over ``softac.losses``, compiled whole) and softac with the
-hand-written gradients (``softac.fast``) that step replaces, for ``--algo`` sac, tqc or ppo, and prints the ratio
-(TD3 has passed its gate: its single-source step is its only update). PPO runs its preset's task
-(``inverted-pendulum-ppo``: 1024-step rollouts, 10 epochs of 64-row minibatches); its first rollout and update
-(which holds the compile) is its warm-up, and ``--steps`` is rounded up to whole rollouts, each timed with its
-update:
-
-    .venv/bin/python bench/speed.py --gate --algo ppo --steps 3072 --pairs 3 --threads 1
+step (``softac.algos.sac_step``: autograd over ``softac.losses``, compiled whole) and softac with the hand-written
+gradients (``softac.fast``) that step replaces, for ``--algo`` sac or tqc, in fresh processes, and prints the ratio
+(TD3 and PPO have passed their gates: their single-source steps are their only updates). bench/gate_inprocess.py
+alternates the two inside one run instead, which this machine's process-to-process noise needs. ``--one
+single-source --algo ppo`` still times PPO's whole loop on its preset's task (``inverted-pendulum-ppo``: 1024-step
+rollouts; its first rollout and update, which hold the compile, are its warm-up, and ``--steps`` is rounded up to
+whole rollouts).
 
 It then times softac's update alone (``SAC.update`` on replayed batches) against the floor: the
 same networks' forward + backward + Adam steps of one update with the SAC arithmetic (sampling,
@@ -266,17 +265,17 @@ def main(argv=None) -> int:
                    help="softac's SACConfig.compile (on: what a long run gets; the bench's runs are short)")
     p.add_argument("--same-process", action="store_true", help="run every side in this process (the old way)")
     p.add_argument("--algo", default="sac", choices=["sac", "tqc", "td3", "ppo"],
-                   help="softac's learner (SB3's is SAC; ppo: --gate only)")
+                   help="softac's learner (SB3's is SAC; ppo: --one single-source only)")
     p.add_argument("--gate", action="store_true",
                    help="alternate softac's single-source step and its hand-written update instead of SB3")
     p.add_argument("--one", choices=["sb3", "softac", "beside", "single-source", "hand-written"],
                    help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
-    if args.gate and args.algo == "td3":
-        raise SystemExit("error: --gate --algo td3: TD3 has one update now (its single-source step, "
-                         "softac.algos.td3_step), so there is nothing to gate it against")
-    if args.algo == "ppo" and not (args.gate or args.one):
-        p.error("--algo ppo is timed by --gate alone (SB3's side and the update-alone floor are SAC's)")
+    if args.gate and args.algo in ("td3", "ppo"):
+        raise SystemExit(f"error: --gate --algo {args.algo}: {args.algo.upper()} has one update now (its single-source "
+                         f"step, softac.algos.{args.algo}_step), so there is nothing to gate it against")
+    if args.algo == "ppo" and not args.one:
+        p.error("--algo ppo is timed by --one single-source alone (SB3's side and the update-alone floor are SAC's)")
     if args.env is None:
         args.env = load_config(PPO_PRESET).env.id if args.algo == "ppo" else "BipedalWalker-v3"
     torch.set_num_threads(args.threads)

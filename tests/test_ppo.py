@@ -159,7 +159,7 @@ def test_learns_inverted_pendulum(tmp_path):
 
 
 def _ppo_pair(*extra):
-    """(reference, hand-written) PPOs with the same weights: plain fp32 autograd, and the hand-written step."""
+    """(reference, fast) PPOs with the same weights: plain fp32 autograd, and the fused nets' single-source step."""
     import gymnasium as gym
     from softac.algos.ppo import PPOLearner
 
@@ -186,30 +186,6 @@ def _rollout(algo, seed=0):
         rollout.add(x, action, log_prob, algo._value_step(x), torch.randn(1, generator=g).numpy(),
                     np.zeros(1, bool), (torch.rand(1, generator=g) < 0.1).numpy(), np.zeros(1, np.float32))
     return rollout
-
-
-@pytest.mark.parametrize("extra", [[], ["algo.tanh_mean=true", "algo.clip_range_vf=0.2", "algo.ent_coef=0.01"],
-                                   ["algo.max_grad_norm=null", "algo.normalize_advantage=false", "algo.clip_range=0.05"]],
-                         ids=["defaults", "tanh-vclip-entropy", "no-grad-clip-tight-clip"])
-def test_hand_written_minibatch_step_matches_autograd(extra):
-    """PPO's hand-written minibatch step (ratio clipping with min's tie rule, value clipping, entropy bonus,
-    the global gradient-norm clip, Adam) takes the autograd reference's steps in fp32."""
-    ref, fast = _ppo_pair(*extra)
-    metrics = []
-    for algo in (ref, fast):
-        rollout = _rollout(algo)
-        torch.manual_seed(1)  # the minibatch permutations
-        metrics.append(algo.update(rollout, torch.zeros(1)))
-    for k in metrics[0]:
-        torch.testing.assert_close(torch.as_tensor(metrics[1][k]), torch.as_tensor(metrics[0][k]), rtol=1e-4, atol=1e-6)
-    assert metrics[0]["clip_fraction"] > 0  # the clip was active in some rows
-    for part in ("actor", "value"):
-        a, b = getattr(ref, part).state_dict(), getattr(fast, part).state_dict()
-        for k in a:
-            torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-6)
-    s_ref, s_fast = ref.opt.state_dict()["state"], fast.opt.state_dict()["state"]
-    for k, v in s_ref.items():
-        torch.testing.assert_close(s_fast[k]["exp_avg"], v["exp_avg"], rtol=1e-3, atol=1e-7)
 
 
 @pytest.mark.skipif(not __import__("softac.fast.compiled", fromlist=["x"]).compiler_available(),

@@ -1,8 +1,8 @@
-"""PPO's single-source minibatch step (``softac.algos.ppo_step``): from one seed it writes what ``PPOLearner``'s
-autograd update through the nets' modules writes, and what the hand-written step (``softac.fast.ppo``) writes,
-minibatch for minibatch (parameters, Adam's moments and counts, metrics); value clipping changes what it writes;
-compiled it writes what it writes eagerly; a checkpoint saved after it loads into the module path, whose next step
-is the same; and the registry runs it wherever "ppo" leaves ``softac.fast.HAND_WRITTEN``."""
+"""PPO's single-source minibatch step (``softac.algos.ppo_step``), PPO's only fast step: from one seed it writes what
+``PPOLearner``'s autograd update through the nets' modules writes, minibatch for minibatch (parameters, Adam's
+moments and counts, metrics); value clipping changes what it writes; compiled it writes what it writes eagerly; a
+checkpoint saved after it loads into the module path, whose next step is the same; and the registry runs it wherever
+the nets are fused."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from softac.algos.ppo import PPOLearner
 from softac.algos.ppo_step import PPOUpdate
 from softac.buffers.rollout import RolloutBatch
 from softac.config import PPOConfig
-from softac.fast.ppo import HandWrittenPPOUpdate
 from softac.learners import LEARNERS
 from test_fast_path import _one_thread  # noqa: F401 (autouse fixture: 1 thread)
 
@@ -27,12 +26,12 @@ ACT, B = 2, 16
 SETTINGS = {"defaults": {},
             "tanh-vclip-entropy": {"tanh_mean": True, "clip_range_vf": 0.2, "ent_coef": 0.01},
             "no-grad-clip-tight-clip": {"max_grad_norm": None, "normalize_advantage": False, "clip_range": 0.05}}
-UPDATES = {"single-source": PPOUpdate, "hand-written": HandWrittenPPOUpdate, "module": lambda ppo: None}
+UPDATES = {"single-source": PPOUpdate, "module": lambda ppo: None}
 
 
 def _learner(update: str = "single-source", **kw) -> PPOLearner:
-    """A PPO from seed 0 whose minibatch step is ``update``: the single-source step, the hand-written one, or
-    ``_minibatch_step`` through the nets' modules (fp32-fused all three)."""
+    """A PPO from seed 0 whose minibatch step is ``update``: the single-source step or ``_minibatch_step`` through
+    the nets' modules (fp32-fused both)."""
     cfg = PPOConfig(**{"hidden_sizes": (16, 16), "precision": "fp32-fused", "lr": 3e-3, "compile": "off", **kw})
     torch.manual_seed(0)
     ppo = PPOLearner(cfg, SPACE, ACT)
@@ -81,13 +80,12 @@ def _assert_same(a_steps, b_steps, a_state, b_state, rtol=1e-5, atol=1e-6):
                                    msg=k)
 
 
-@pytest.mark.parametrize("other", ["module", "hand-written"])
 @pytest.mark.parametrize("setting", list(SETTINGS))
-def test_the_step_writes_what_the_module_path_and_the_hand_written_step_write(setting, other):
+def test_the_step_writes_what_the_module_path_writes(setting):
     """Four minibatch steps: the same metrics, parameters and Adam state (moments and counts, so that a checkpoint
     and a later ``opt.step()`` read the same) to fp32 rounding."""
     mbs = _minibatches()
-    pure, ref = _learner("single-source", **SETTINGS[setting]), _learner(other, **SETTINGS[setting])
+    pure, ref = _learner("single-source", **SETTINGS[setting]), _learner("module", **SETTINGS[setting])
     a, b = _state(pure), _state(ref)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)  # the same weights, no Adam state yet
     m_pure, m_ref = _steps(pure, mbs), _steps(ref, mbs)
@@ -143,13 +141,11 @@ def test_eager_and_compiled_are_one_step():
     _assert_same(*runs, _state(eager), _state(compiled))
 
 
-def test_the_registry_runs_the_step_where_ppo_leaves_hand_written(monkeypatch):
-    """The hand-written step stays PPO's default (its gate); without "ppo" in ``softac.fast.HAND_WRITTEN`` the
-    learner builds the single-source step; the plain fp32 modules take neither."""
+def test_the_registry_runs_the_step_wherever_the_nets_are_fused():
+    """The single-source step is PPO's one fast step (its gate passed, the hand-written one is gone): the fused
+    nets take it in fp32 and bf16; the plain fp32 modules take ``_minibatch_step``."""
     entry = LEARNERS["ppo"]
-    assert entry.step_class is PPOUpdate and entry.hand_written_default and "ppo" in fast.HAND_WRITTEN
+    assert entry.step_class is PPOUpdate and entry.hand_written is None and "ppo" not in fast.HAND_WRITTEN
     build = lambda **kw: PPOLearner(PPOConfig(hidden_sizes=(8,), **kw), SPACE, ACT)._step
-    assert type(build()) is HandWrittenPPOUpdate and build(precision="fp32") is None
-    assert type(build(precision="bf16")) is PPOUpdate  # the hand-written step computes fp32 alone
-    monkeypatch.setattr(fast, "HAND_WRITTEN", fast.HAND_WRITTEN - {"ppo"})
-    assert type(build()) is PPOUpdate and build(precision="fp32") is None
+    assert type(build()) is PPOUpdate and type(build(precision="bf16")) is PPOUpdate
+    assert build(precision="fp32") is None

@@ -9,8 +9,9 @@ import torch.nn.functional as F
 
 from softac.algos.sac import SACLearner
 from softac.config import ConfigError, SACConfig, load_config
-from softac.losses.tqc import (mean_quantile, quantile_critic_loss, quantile_critic_loss_and_grad, quantile_fractions,
-                               truncated_quantile_target)
+from softac.algos.critics import QuantileCritics
+from softac.losses.tqc import (mean_quantile, quantile_critic_loss, quantile_critic_loss_and_grad,
+                               quantile_critic_loss_fused, quantile_fractions, truncated_quantile_target)
 from softac.nets import FlatEncoder, QEnsemble
 
 from test_fast_path import ACT, SPACE, _assert_same_steps, _obs, _one_thread, _pair  # noqa: F401 (autouse fixture)
@@ -45,6 +46,26 @@ def test_quantile_huber_loss_by_hand():
     # theta_1^1 = 0: -(1/4 * 0.5 + 1/4 * clamp(3) = 1) / (B M K = 4)
     torch.testing.assert_close(grad[0, 0, 0], torch.tensor(-0.375 / 4))
     torch.testing.assert_close(mean_quantile(theta.detach()), torch.tensor([1.25]))
+
+
+def test_the_fused_quantile_loss_is_the_loss_with_its_gradient():
+    """J_Z's custom op (its forward computes dJ_Z / dtheta, its backward scales it) gives autograd's value and
+    gradient of ``quantile_critic_loss`` on random quantiles and atoms with ties and |u| on both sides of 1, through a
+    downstream factor; the single-source step's critic kind takes it, the reference's and a masked loss do not."""
+    g = torch.Generator().manual_seed(0)
+    theta = (2.0 * torch.randn(2, 8, 5, generator=g)).round(decimals=1).requires_grad_(True)  # [N, B, M]
+    y = (2.0 * torch.randn(8, 7, generator=g)).round(decimals=1)  # [B, K]: rounded, so some u are exactly 0
+    reference = quantile_critic_loss(theta, y)
+    (grad_ref,) = torch.autograd.grad(3.0 * reference, theta)
+    fused = quantile_critic_loss_fused(theta, y)
+    (grad_fused,) = torch.autograd.grad(3.0 * fused, theta)
+    torch.testing.assert_close(fused, reference)
+    torch.testing.assert_close(grad_fused, grad_ref)
+    kind = QuantileCritics(2, fused_loss=True)
+    torch.testing.assert_close(kind.loss(theta, y), reference)
+    mask = torch.ones(8)
+    mask[:3] = 0.0
+    torch.testing.assert_close(kind.loss(theta, y, mask), quantile_critic_loss(theta, y, mask))
 
 
 def test_the_fit_quantiles_are_the_target_quantiles():

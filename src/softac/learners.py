@@ -80,19 +80,18 @@ LEARNERS: dict[str, LearnerEntry] = {e.name: e for e in (
     LearnerEntry("sac", "softac.config:SACConfig", "softac.algos.sac:SACLearner", "SAC",
                  ("algo.lr_actor", "algo.lr_critic", "algo.lr_alpha"),
                  step="softac.algos.sac_step:SACUpdate", hand_written="softac.fast.sac:HandWrittenSACUpdate",
-                 # TQC's single-source step has not passed its whole-loop gate at both thread counts (2026-12-25:
-                 # 0.981 and 1.006 at 1 thread, 0.913 and 0.841 at 2; its update alone 0.98x, in one process), so
-                 # TQC keeps the hand-written one until a measurement separates the gap from the machine's noise.
+                 # TQC's single-source step stays > 3 % behind the hand-written update at 2 threads in the whole loop
+                 # (bench/gate_inprocess.py, both in one run: 0.965 and 0.966 at 2 threads, 0.982 and 0.973 at 1,
+                 # with J_Z's custom op), so TQC keeps the hand-written one (BENCHMARKS.md says why).
                  hand_written_variants=("tqc",)),
     LearnerEntry("td3", "softac.config:TD3Config", "softac.algos.td3:TD3Learner", "TD3",
                  ("algo.lr_actor", "algo.lr_critic"), step="softac.algos.td3_step:TD3Update"),
     # PPO's rollout computes the stored log pi_old(a|s) with the plain fp32 layers, and its update's log pi(a|s)
     # must agree with it to fp32 rounding (so that the first epoch's ratios are 1), which bf16 matmuls would not.
-    # Its hand-written minibatch step stays its default until the single-source one passes its gate
-    # (bench/speed.py --gate --algo ppo).
+    # Its single-source minibatch step passed its gate in one process (bench/gate_inprocess.py: 0.987 at 2 threads,
+    # 1.009 at 1), so the hand-written one is gone.
     LearnerEntry("ppo", "softac.config:PPOConfig", "softac.algos.ppo:PPOLearner", "PPO", ("algo.lr",),
-                 step="softac.algos.ppo_step:PPOUpdate", hand_written="softac.fast.ppo:HandWrittenPPOUpdate",
-                 hand_written_default=True, auto_fp32=True),
+                 step="softac.algos.ppo_step:PPOUpdate", auto_fp32=True),
     LearnerEntry("sarsa", "softac.config:SARSAConfig", "softac.algos.sarsa:SARSALearner", "SARSA", ("algo.lr",)),
 )}
 

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import torch
 
 from softac.losses.sac import aggregate, critic_loss, soft_target
-from softac.losses.tqc import mean_quantile, quantile_critic_loss, truncated_quantile_target
+from softac.losses.tqc import mean_quantile, quantile_critic_loss, quantile_critic_loss_fused, \
+    truncated_quantile_target
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,9 @@ class QuantileCritics:
     (``algo.top_quantiles_to_drop``)."""
 
     drop_per_critic: int
+    # J_Z through the custom op whose forward also computes its gradient (``quantile_critic_loss_fused``), where no
+    # mask is given: the single-source step's choice (its compiled backward would otherwise keep every pair)
+    fused_loss: bool = False
 
     def values(self, out: torch.Tensor) -> torch.Tensor:
         """The ensemble's outputs are the quantiles ``[N, B, M]`` themselves."""
@@ -56,6 +60,8 @@ class QuantileCritics:
 
     def loss(self, q: torch.Tensor, y: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """The quantile Huber loss of every quantile against every atom of y."""
+        if self.fused_loss and mask is None:
+            return quantile_critic_loss_fused(q, y)
         return quantile_critic_loss(q, y, mask)
 
     def policy_value(self, q_pi: torch.Tensor) -> torch.Tensor:

@@ -203,9 +203,8 @@ class PPOLearner(LearnerBase):
         self._numpy = policy.numpy_ready and self.value.numpy_ready  # the rollout's forward passes in numpy
         self.opt = adam([*policy.parameters(), *self.value.parameters()], cfg.lr)
         self.schedules = LearnerSchedules(cfg.lr_schedule, cfg.lr_floor, {"lr": (self.opt, cfg.lr)})  # (the loop's)
-        # State-vector tasks on the fused path take the minibatch step the registry names (softac.learners): the
-        # hand-written one (softac.fast.ppo) while "ppo" is in softac.fast.HAND_WRITTEN, else the single-source
-        # softac.algos.ppo_step; None runs _minibatch_step through the nets' modules.
+        # State-vector tasks on the fused path take the single-source minibatch step (softac.algos.ppo_step); None
+        # runs _minibatch_step through the nets' modules.
         self._step = fast_update(self)
         self.return_rms = RunningMeanStd().to(self.device)  # of the discounted return, for reward scaling
         self.discounted_return: np.ndarray | None = None     # [n_envs], float64

@@ -21,7 +21,6 @@ from functools import partial
 
 import torch
 
-from softac.fast import PPO_COMPILE_MIN_UPDATES
 from softac.fast.adam import (
     ScheduledInputs,
     adam_,
@@ -29,7 +28,7 @@ from softac.fast.adam import (
     adam_tensors,
     is_plain_fused_adam,
 )
-from softac.fast.compiled import CompiledStep
+from softac.fast.compiled import PPO_COMPILE_MIN_UPDATES, CompiledStep
 from softac.fast.update import HandWritten
 from softac.losses.ppo import (
     clipped_surrogate_loss,

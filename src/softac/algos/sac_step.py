@@ -207,7 +207,10 @@ class SACUpdate(HandWritten):
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
         crossq = sac.critic.batch_renorm_settings() if cfg.crossq else None
-        self.spec = SACSpec(cfg.activation, sac.critic_kind, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
+        critics = sac.critic_kind
+        if isinstance(critics, QuantileCritics):  # J_Z's custom op: its compiled backward keeps no [N, B, M, K] pairs
+            critics = dataclasses.replace(critics, fused_loss=True)
+        self.spec = SACSpec(cfg.activation, critics, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,
                             (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper), crossq)

@@ -1,7 +1,8 @@
-"""The fast path: fused MLP kernels, and SAC's and PPO's updates with hand-written gradients, eager or compiled
-(TD3's update is only its single-source step, ``softac.algos.td3_step``). The learners (``softac.algos``) reach
+"""The fast path: fused MLP kernels, and SAC's update with hand-written gradients (TQC's default), eager or
+compiled (TD3's and PPO's updates are only their single-source steps, ``softac.algos.td3_step`` and ``ppo_step``).
+The learners (``softac.algos``) reach
 it only through this interface, and their readable autograd updates stay the definition: tests pin every fast
-update to them (tests/test_fast_path.py, test_td3.py, test_ppo.py).
+update to them (tests/test_fast_path.py, test_tqc.py, test_td3.py, test_ppo_step.py).
 
 A learner asks three things:
 
@@ -15,17 +16,16 @@ A learner asks three things:
 
 Layout: ``mlp`` (the fused kernels, defined in ``softac.nets.fused`` since the nets run them), ``adam`` (Adam as
 a kernel call or as tensor ops), ``compiled`` (torch.compile with an eager fallback), ``update`` (what a
-hand-written update is), ``sac``, ``ppo`` (one learner's update each: pure ``step(spec, params...,
-batch tensors)`` functions and the class that feeds them the learner's tensors).
+hand-written update is), ``sac`` (SAC's and TQC's hand-written update: a pure ``sac_step(spec, params...,
+batch tensors)`` and the class that feeds it the learner's tensors).
 """
 
 from __future__ import annotations
 
 import torch
 
-from softac.fast.compiled import COMPILE_MIN_UPDATES, compiler_available, should_compile
+from softac.fast.compiled import COMPILE_MIN_UPDATES, PPO_COMPILE_MIN_UPDATES, compiler_available, should_compile
 from softac.fast.mlp import FusedMLP, native_bf16
-from softac.fast.ppo import PPO_COMPILE_MIN_UPDATES
 from softac.fast.update import HandWritten
 from softac.learners import LEARNERS
 
@@ -35,9 +35,9 @@ FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None
 # Learners whose ``auto`` is fp32-fused wherever they run (PPO; why: its registry entry, softac.learners).
 AUTO_FP32 = frozenset(name for name, e in LEARNERS.items() if e.auto_fp32)
 
-# Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``,
-# ``ppo_step``: autograd over ``softac.losses``): their registry entries' ``hand_written_default`` (PPO's) and
-# ``hand_written_variants`` (TQC's), a set that bench/speed.py --gate changes to measure one against the other.
+# Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``:
+# autograd over ``softac.losses``): their registry entries' ``hand_written_default`` and ``hand_written_variants``
+# (TQC's), a set that bench/speed.py --gate changes to measure one against the other.
 HAND_WRITTEN: set[str] = ({name for name, e in LEARNERS.items() if e.hand_written_default}
                           | {v for e in LEARNERS.values() for v in e.hand_written_variants})
 

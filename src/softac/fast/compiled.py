@@ -1,7 +1,7 @@
 """torch.compile for the updates: when to compile, and a compiled step that falls back to eager.
 
-The single-source steps (``softac.algos.sac_step``, ``td3_step``, ``ppo_step``) and the hand-written updates kept
-beside them (``softac.fast.sac``, ``.ppo``) are pure functions of tensors that write their results in place.
+The single-source steps (``softac.algos.sac_step``, ``td3_step``, ``ppo_step``) and the hand-written update kept
+beside them (``softac.fast.sac``, TQC's) are pure functions of tensors that write their results in place.
 Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
 function can take over the same call.
 """
@@ -20,6 +20,9 @@ from softac.config import ConfigError
 # (~3 s from the on-disk cache) and saves ~1.5 ms per SAC update, so it pays back after ~10k updates.
 # (PPO's minibatch step saves less per call and sets its own threshold: ``HandWritten.min_updates``.)
 COMPILE_MIN_UPDATES = 10_000
+# A compiled PPO minibatch step saves ~0.3 ms (of ~1 ms) here, so ``auto`` compiles runs of at least this many
+# minibatch steps (~330k env steps with SB3's defaults), which pay back a ~15 s compile.
+PPO_COMPILE_MIN_UPDATES = 50_000
 
 # Inductor options tried in turn at the first compiled call: its C++ wrapper (~5 % faster than its Python
 # one), then without it.

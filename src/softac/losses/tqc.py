@@ -71,6 +71,30 @@ def quantile_critic_loss_and_grad(quantiles: torch.Tensor, target: torch.Tensor)
     return loss, -(weight * u.clamp(-1.0, 1.0)).sum(-1) / (b * m * target.shape[-1])
 
 
+class _QuantileCriticLoss(torch.autograd.Function):
+    """J_Z as one autograd node whose forward also computes dJ_Z / dtheta (``quantile_critic_loss_and_grad``), so
+    its backward is a product with that saved ``[N, B, M]`` gradient: autograd of the pointwise loss would keep a
+    ``[N, B, M, K]`` tensor of pairs (2.4 MB for TQC's 2 x 25 quantiles and 46 atoms at batch 256) from the forward
+    to the backward, one pass through memory each way, where this reads the pairs once, in registers."""
+
+    @staticmethod
+    def forward(ctx, quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        loss, grad = quantile_critic_loss_and_grad(quantiles, target.detach())
+        ctx.save_for_backward(grad)
+        return loss
+
+    @staticmethod
+    def backward(ctx, grad_loss: torch.Tensor):
+        (grad,) = ctx.saved_tensors
+        return grad_loss * grad, None
+
+
+def quantile_critic_loss_fused(quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``quantile_critic_loss`` (no mask) with its gradient from ``quantile_critic_loss_and_grad``: the same value
+    and gradient (tests/test_tqc.py), for the compiled step, where it is the faster of the two."""
+    return _QuantileCriticLoss.apply(quantiles, target)
+
+
 def mean_quantile(quantiles: torch.Tensor) -> torch.Tensor:
     """Q(s, a) = 1/(N M) sum_n sum_m theta_n^m(s, a): what the actor maximises (every critic, no truncation)
     ``[N, B, M] -> [B]``."""
