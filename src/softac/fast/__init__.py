@@ -1,8 +1,7 @@
 """The fast path: fused MLP kernels, and SAC's update with hand-written gradients (TQC's default), eager or
 compiled (TD3's and PPO's updates are only their single-source steps, ``softac.algos.td3_step`` and ``ppo_step``).
-The learners (``softac.algos``) reach
-it only through this interface, and their readable autograd updates stay the definition: tests pin every fast
-update to them (tests/test_fast_path.py, test_tqc.py, test_td3.py, test_ppo_step.py).
+The learners (``softac.algos``) reach it only through this interface, and their readable autograd updates stay the
+definition: tests pin every fast update to them (tests/test_fast_path.py, test_tqc.py, test_td3.py, test_ppo_step.py).
 
 A learner asks three things:
 

@@ -58,8 +58,8 @@ def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor, mask: to
 
 
 def quantile_critic_loss_and_grad(quantiles: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """J_Z (``quantile_critic_loss``, no mask) and its gradient written out for the hand-written update, from one
-    ``[N, B, M, K]`` tensor of pairs:  dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1),
+    """J_Z (``quantile_critic_loss``, no mask) and its gradient written out, for the hand-written update and the
+    custom op ``quantile_critic_loss_fused``, from one ``[N, B, M, K]`` tensor of pairs:  dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1),
     u_i = y_i - theta_n^m (the Huber loss's derivative is u inside [-1, 1], its sign outside).
     ``quantiles: [N, B, M]``, ``target: [B, K]`` -> (scalar, ``[N, B, M]``)"""
     _, b, m = quantiles.shape
@@ -75,7 +75,7 @@ class _QuantileCriticLoss(torch.autograd.Function):
     """J_Z as one autograd node whose forward also computes dJ_Z / dtheta (``quantile_critic_loss_and_grad``), so
     its backward is a product with that saved ``[N, B, M]`` gradient: autograd of the pointwise loss would keep a
     ``[N, B, M, K]`` tensor of pairs (2.4 MB for TQC's 2 x 25 quantiles and 46 atoms at batch 256) from the forward
-    to the backward, one pass through memory each way, where this reads the pairs once, in registers."""
+    to the backward, where this needs only the ``[N, B, M]`` gradient after the forward (BENCHMARKS.md: the gate)."""
 
     @staticmethod
     def forward(ctx, quantiles: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
