@@ -13,10 +13,9 @@ its ``weight_grad_rows`` lets one pass over stacked rows serve a loss that train
 differentiates through the net, which is how pi(.|s) and pi(.|s') are one actor pass, and Q(s, a) and Q(s, a~) one
 critic pass under ``actor_update: simultaneous``.
 
-CrossQ (``SACSpec.crossq``) is the same update with batch-renormalised critics and no target critics: Q(s, a) and
-Q(s', a') are one training-mode pass of ``softac.nets.heads.batch_renorm_mlp`` (the critic module's own forward),
-which moves the running statistics in place, and Q(s, a~) reads them in eval mode. ``algo.policy_delay`` > 1 is the
-step with ``SACSpec.actor_step`` False (the critics' step alone) between full ones.
+How the critics run is ``SACSpec.passes``: with target critics (``TargetCritics``, below: y reads Polyak-averaged
+copies) or CrossQ's batch-renormalised critics with none (``softac.algos.crossq.CrossQCritics``). ``algo.policy_delay``
+> 1 is the step with ``SACSpec.actor_step`` False (the critics' step alone) between full ones.
 
 It runs where the actor is a fused MLP, the critics a fused MLP or CrossQ's batch-renormalised ensemble, both over
 flat encoders, and every optimiser is a plain fused Adam over exactly its net's weights (every state-vector task);
@@ -32,13 +31,12 @@ from functools import partial
 import torch
 
 from softac.algos.critics import ExpectedCritics, QuantileCritics
-from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors, is_plain_fused_adam
+from softac.algos.crossq import CrossQCritics
+from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensors
 from softac.fast.compiled import CompiledStep
 from softac.fast.update import HandWritten, fused_nets_fit
 from softac.losses.sac import actor_loss, alpha_loss, polyak_, squashed_gaussian_log_prob
-from softac.nets.encoders import FlatEncoder
 from softac.nets.fused import fused_mlp
-from softac.nets.heads import batch_renorm_mlp
 
 
 @dataclass(frozen=True)
@@ -56,9 +54,7 @@ class SACSpec:
     tau: float
     learn_alpha: bool
     adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
-    # CrossQ: (momentum, warmup, eps, matmul dtype) of the critics' batch renormalisation (no target critics);
-    # None: SAC's critics
-    crossq: tuple | None = None
+    passes: TargetCritics | CrossQCritics  # how the critics run: with target critics, or CrossQ's
     # False: one of algo.policy_delay's critic-only updates (the critics' step alone, then Polyak)
     actor_step: bool = True
 
@@ -70,15 +66,51 @@ def _net(spec: SACSpec, masters, x: torch.Tensor, weight_grad_rows: int | None =
     return fused_mlp(spec.activation, x, masters, spec.dtype, weight_grad_rows, train)
 
 
-def _renormalised_critics(spec: SACSpec, masters, stats, x: torch.Tensor, training: bool) -> torch.Tensor:
-    """CrossQ's batch-renormalised critics (``softac.nets.heads.batch_renorm_mlp``, the module's own forward) on
-    ``x``: training mode normalises with the batch and moves ``stats`` in place; eval mode reads them."""
-    return batch_renorm_mlp(spec.activation, x, masters, stats, training, *spec.crossq)
-
-
 def _critic(spec: SACSpec, out: torch.Tensor) -> torch.Tensor:
     """The critics' ``[N, B, outputs]`` as Q ``[N, B]``, or TQC's quantiles ``[N, B, M]``."""
     return spec.critics.values(out)
+
+
+@dataclass(frozen=True)
+class TargetCritics:
+    """How the step runs SAC's (and TQC's) critics: fused MLPs, y from target critics that ``after_step`` moves
+    toward the critics (Polyak). ``critic``: the critics' masters; ``target``: the target critics'."""
+
+    @staticmethod
+    def fits(sac) -> bool:
+        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart)."""
+        extra = [sac.alpha_opt] if sac.alpha_opt is not None else []
+        return fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)], extra)
+
+    @staticmethod
+    def tensors(sac, batch) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
+        """(critic masters, target critic masters, the target critics' encoding of s')."""
+        return sac.critic.fused._masters, sac.critic_target.fused._masters, sac.critic_target.encoder(batch.next_obs)
+
+    @staticmethod
+    def noise(b: int, n_act: int, device) -> torch.Tensor:
+        """The noise of pi(.|s) and pi(.|s') ``[2B, A]``, one draw."""
+        return torch.randn(2 * b, n_act, device=device)
+
+    def q_values(self, spec: SACSpec, critic, target, x_q: torch.Tensor, x_next: torch.Tensor,
+                 x_pi: torch.Tensor | None):
+        """Q(s, a) (trained), Q_targ(s', a') (no gradient), and with ``x_pi`` Q(s, a~) at the same weights: one
+        critic pass whose rows B: reach a~ only."""
+        with torch.no_grad():
+            next_q = _critic(spec, _net(spec, target, x_next))
+        if x_pi is None:
+            return _critic(spec, _net(spec, critic, x_q)), next_q, None
+        b = x_q.shape[0]
+        both = _critic(spec, _net(spec, critic, torch.cat([x_q, x_pi]), weight_grad_rows=b))
+        return both[:, :b], next_q, both[:, b:]
+
+    def policy_q(self, spec: SACSpec, critic, target, x_pi: torch.Tensor) -> torch.Tensor:
+        """Q(s, a~) on the frozen critics, gradients to a~ only."""
+        return _critic(spec, _net(spec, critic, x_pi, train=False))
+
+    def after_step(self, spec: SACSpec, target, critic) -> None:
+        """theta_targ <- tau theta + (1 - tau) theta_targ."""
+        polyak_(target, critic, spec.tau)
 
 
 def _squashed_sample(spec: SACSpec, out: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -104,7 +136,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
     alpha = log_alpha.detach().exp()
     lr_actor, lr_critic, lr_alpha = [(lr, *(constants or ())) for lr, constants in zip(scheduled[:3], spec.adam)]
     target_entropy = scheduled[3]
-    crossq, simultaneous = spec.crossq is not None, spec.actor_update == "simultaneous" and spec.actor_step
+    simultaneous = spec.actor_update == "simultaneous" and spec.actor_step
     with torch.enable_grad():
         if spec.actor_step:
             # a~ ~ pi(.|s) and a' ~ pi(.|s') from one actor pass; only rows :B train the actor.
@@ -117,30 +149,13 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
                                                               eps[b:])
         x_q = torch.cat([x_critic, action], -1)
         x_pi = torch.cat([x_critic, a[:b]], -1) if spec.actor_step else None
-        q_pi = None
-        if crossq:
-            # CrossQ: Q(s, a) and Q(s', a') in one training-mode pass (the batch statistics of the mixture, which
-            # it moves), y from its s' rows with the gradient stopped: no target critics.
-            q_both = _critic(spec, _renormalised_critics(spec, critic[0], target,
-                                                         torch.cat([x_q, torch.cat([x_target_next, next_action], -1)]),
-                                                         training=True))
-            q, next_q = q_both[:, :b], q_both[:, b:].detach()
-            with torch.no_grad():
-                y = spec.critics.target(spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
-            if simultaneous:  # Q(s, a~) at the same weights, on the running statistics, gradients to a~ only
-                q_pi = _critic(spec, _renormalised_critics(spec, [p.detach() for p in critic[0]], target, x_pi,
-                                                           training=False))
-        else:
-            # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms.
-            with torch.no_grad():
-                next_q = _critic(spec, _net(spec, target, torch.cat([x_target_next, next_action], -1)))
-                y = spec.critics.target(spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
-            if simultaneous:
-                # Q(s, a) and Q(s, a~) in one critic pass, whose rows B: reach a~ only.
-                q_both = _critic(spec, _net(spec, critic[0], torch.cat([x_q, x_pi]), weight_grad_rows=b))
-                q, q_pi = q_both[:, :b], q_both[:, b:]
-            else:
-                q = _critic(spec, _net(spec, critic[0], x_q))
+        # Q(s, a), the next state's values and (simultaneous) Q(s, a~) at the same weights.
+        q, next_q, q_pi = spec.passes.q_values(spec, critic[0], target, x_q,
+                                               torch.cat([x_target_next, next_action], -1),
+                                               x_pi if simultaneous else None)
+        # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms.
+        with torch.no_grad():
+            y = spec.critics.target(spec.reward_scale * reward, discount, next_q, next_log_prob, alpha)
         loss_q = spec.critics.loss(q, y)
         metrics = {"loss_q": loss_q.detach(), "alpha": alpha, "q": q.detach().mean()}
         if simultaneous:
@@ -161,14 +176,9 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
             with torch.no_grad():
                 adam_(critic[0], grad_critic, *critic[1:], *lr_critic)
             if not spec.actor_step:
-                if not crossq:
-                    polyak_(target, critic[0], spec.tau)
+                spec.passes.after_step(spec, target, critic[0])
                 return metrics
-            if crossq:
-                q_pi = _critic(spec, _renormalised_critics(spec, [p.detach() for p in critic[0]], target, x_pi,
-                                                           training=False))
-            else:
-                q_pi = _critic(spec, _net(spec, critic[0], x_pi, train=False))
+            q_pi = spec.passes.policy_q(spec, critic[0], target, x_pi)
             loss_pi = actor_loss(log_prob, spec.critics.policy_value(q_pi), alpha)
             loss_alpha = alpha_loss(log_alpha, log_prob, target_entropy)
             grads = torch.autograd.grad(loss_pi + (loss_alpha if spec.learn_alpha else 0.0),
@@ -179,8 +189,7 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
     if spec.learn_alpha:
         adam_([log_alpha], grad_alpha, *([t] for t in alpha_state[1:]), *lr_alpha)
         metrics["loss_alpha"] = loss_alpha.detach()
-    if not crossq:
-        polyak_(target, critic[0], spec.tau)
+    spec.passes.after_step(spec, target, critic[0])
     return metrics
 
 
@@ -190,30 +199,29 @@ class SACUpdate(HandWritten):
     is two steps, the full one and the critics' alone (each compiled once), chosen on the host by the learner's
     count of critic steps, as ``SACLearner.update`` chooses."""
 
+    @staticmethod
+    def passes_of(sac) -> type[TargetCritics] | type[CrossQCritics]:
+        """How ``sac``'s critics run: CrossQ's (``algo.crossq``) or with target critics."""
+        return CrossQCritics if sac.cfg.crossq else TargetCritics
+
     @classmethod
     def fits(cls, sac) -> bool:
         """Fused MLPs over flat encoders (CrossQ's critics: their batch-renormalised modules over a flat encoder),
         each net's optimizer over exactly its weights (alpha's apart)."""
-        extra = [sac.alpha_opt] if sac.alpha_opt is not None else []
-        if not sac.cfg.crossq:
-            return fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)], extra)
-        critic, ids = sac.critic, lambda ps: {id(p) for p in ps}
-        return (isinstance(critic.encoder, FlatEncoder) and critic.batch_renorm is not None and critic.fused is None
-                and ids(p for g in sac.critic_opt.param_groups for p in g["params"]) == ids(critic.parameters())
-                and is_plain_fused_adam(sac.critic_opt) and fused_nets_fit([(sac.actor, sac.actor_opt)], extra))
+        return cls.passes_of(sac).fits(sac)
 
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
-        crossq = sac.critic.batch_renorm_settings() if cfg.crossq else None
+        passes = CrossQCritics(sac.critic.batch_renorm_settings()) if cfg.crossq else TargetCritics()
         critics = sac.critic_kind
         if isinstance(critics, QuantileCritics):  # J_Z's custom op: its compiled backward keeps no [N, B, M, K] pairs
             critics = dataclasses.replace(critics, fused_loss=True)
         self.spec = SACSpec(cfg.activation, critics, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,
-                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper), crossq)
+                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper), passes)
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update", autograd=True)
         self.critic_step = None
         if cfg.policy_delay > 1:
@@ -225,21 +233,15 @@ class SACUpdate(HandWritten):
                                                   sac.target_entropy), sac.log_alpha.device)
 
     def __call__(self, batch) -> dict[str, torch.Tensor]:
-        sac, crossq = self.sac, self.spec.crossq is not None
+        sac = self.sac
         actor = sac.actor.fused._masters
-        if crossq:
-            critic, target = sac.critic.batch_renorm_tensors()  # target: the running statistics
-            critic_next = sac.critic.encoder(batch.next_obs)
-        else:
-            critic, target = sac.critic.fused._masters, sac.critic_target.fused._masters
-            critic_next = sac.critic_target.encoder(batch.next_obs)
+        # CrossQ: its critics' params and running statistics (in the target's place) and their own encoding of s'
+        critic, target, critic_next = self.spec.passes.tensors(sac, batch)
         la = sac.log_alpha
         alpha_state = (la, *([t[0] for t in adam_tensors(sac.alpha_opt, [la])] if sac.alpha_opt is not None else []))
-        b, n_act = batch.action.shape[0], self.spec.n_act
-        # CrossQ draws a~'s noise and then a''s as SACLearner.update does (SAC's one [2B, A] draw is those numbers
-        # wherever B A is a multiple of 16).
-        eps = (torch.cat([torch.randn(b, n_act, device=batch.action.device) for _ in range(2)]) if crossq
-               else torch.randn(2 * b, n_act, device=batch.action.device))
+        # (as SACLearner.update draws them: CrossQ a~'s noise and then a''s; SAC's one [2B, A] draw is those
+        # numbers wherever B A is a multiple of 16)
+        eps = self.spec.passes.noise(batch.action.shape[0], self.spec.n_act, batch.action.device)
         sac.critic_steps += 1
         actor_due = self.critic_step is None or sac.critic_steps % sac.cfg.policy_delay == 0
         with torch.no_grad():
