@@ -11,12 +11,14 @@ bench/speed.py's settings; once the learner is built, both updates are built ove
 weights, Adam state and replay, so the run learns one trajectory) and compiled, and a switch takes its
 ``_step``'s place. It hands every call (one update) to one side for ``--burst`` calls, then to the other. The time
 from one call's start to the next one's is that call's update plus the loop's work until the next update (the env
-step, acting, replay, logging), so each side is charged the loop it runs in. A burst's first ``--skip`` intervals are dropped (the
-other side's kernels and buffers leave the caches then). Short bursts (``--burst 4 --skip 1``, ~2,000 pairs in
+step, acting, replay, logging), so each side is charged the loop it runs in. Each update's own time is kept too,
+and after the run both sides run back to back on the run's last batches, so the update inside the loop and the
+update alone are timed in one process. A burst's first ``--skip`` intervals are dropped (the
+other side's kernels and buffers leave the caches then). Short bursts (``--burst 4 --skip 1``, ~1,000 pairs in
 8,000 steps) see the machine alike on both sides; long ones (250) also show how the caches behave over a burst.
 PPO's single-source step passed this gate (0.987 at 2 threads, 1.009 at 1; BENCHMARKS.md) and its hand-written
-step was deleted then, so ``--algo`` is SAC's variants alone now. The ratio is the median, over neighbouring pairs of bursts,
-of hand-written time / single-source time, with its quartiles: above 1 the single-source step is faster.
+step was deleted then, so ``--algo`` is SAC's variants alone now. The ratio is the median, over neighbouring pairs
+of bursts, of hand-written time / single-source time, with its quartiles: above 1 the single-source step is faster.
 """
 
 from __future__ import annotations
@@ -43,9 +45,12 @@ class Alternating:
     and every interval between calls (wall and this process's CPU clock) is recorded against the side that ran the
     call that opened it."""
 
-    def __init__(self, updates: dict, burst: int):
+    def __init__(self, updates: dict, burst: int, keep: int = 64):
         self.updates, self.burst, self.calls = updates, burst, 0
         self.intervals: dict[str, list[list[tuple[float, float]]]] = {side: [] for side in updates}
+        self.inside: dict[str, list[float]] = {side: [] for side in updates}  # each update's own wall time
+        self.batches: list = []  # the last ``keep`` batches, for the updates back to back after the run
+        self._keep = keep
         self._last: tuple[str, float, float] | None = None
 
     @property
@@ -66,7 +71,22 @@ class Alternating:
             self.intervals[side].append([])
         self.calls += 1
         self._last = (side, wall, cpu)
-        return self.updates[side](batch)
+        self.batches = [*self.batches[1 - self._keep:], batch]
+        metrics = self.updates[side](batch)
+        self.inside[side].append(time.perf_counter() - wall)
+        return metrics
+
+    def back_to_back(self, rounds: int = 8, burst: int = 50) -> dict[str, float]:
+        """Median ms per update of each side run back to back on the kept batches (no env, acting or replay in
+        between), bursts alternating, in this process after the run: the update alone, beside its time inside."""
+        times = {side: [] for side in SIDES}
+        for r in range(rounds):
+            for side in SIDES if r % 2 == 0 else SIDES[::-1]:
+                t = time.perf_counter()
+                for i in range(burst):
+                    self.updates[side](self.batches[i % len(self.batches)])
+                times[side].append((time.perf_counter() - t) / burst * 1e3)
+        return {side: statistics.median(v) for side, v in times.items()}
 
 
 def install(learner_class, burst: int, holder: list) -> None:
@@ -137,6 +157,11 @@ def main(argv=None) -> int:
     pairs = list(zip(means["single-source"], means["hand-written"]))
     wall_q = quartiles([h[0] / s[0] for s, h in pairs])
     cpu_q = quartiles([h[1] / s[1] for s, h in pairs])
+    alone = switch.back_to_back()
+    for side in SIDES:
+        inside = switch.inside[side][len(switch.inside[side]) // 8:]  # past the compile and the first bursts
+        print(f"{side:13s} update inside the loop {statistics.median(inside) * 1e3:6.2f} ms, back to back after it "
+              f"{alone[side]:6.2f} ms")
     print(f"gate {args.algo} {args.threads} threads, in one process: single-source / hand-written = "
           f"{wall_q[1]:.3f} wall (quartiles {wall_q[0]:.3f}-{wall_q[2]:.3f} over {len(pairs)} burst pairs), "
           f"{cpu_q[1]:.3f} CPU time  ({time.perf_counter() - t:.0f} s; {speed.load()})")
