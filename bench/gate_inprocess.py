@@ -13,7 +13,8 @@ weights, Adam state and replay, so the run learns one trajectory) and compiled, 
 from one call's start to the next one's is that call's update plus the loop's work until the next update (the env
 step, acting, replay, logging), so each side is charged the loop it runs in. Each update's own time is kept too,
 and after the run both sides run back to back on the run's last batches, so the update inside the loop and the
-update alone are timed in one process. A burst's first ``--skip`` intervals are dropped (the
+update alone are timed in one process (minutes apart, though: on a machine whose speed drifts, bench/update_between.py
+interleaves them instead). A burst's first ``--skip`` intervals are dropped (the
 other side's kernels and buffers leave the caches then). Short bursts (``--burst 4 --skip 1``, ~1,000 pairs in
 8,000 steps) see the machine alike on both sides; long ones (250) also show how the caches behave over a burst.
 PPO's single-source step passed this gate (0.987 at 2 threads, 1.009 at 1; BENCHMARKS.md) and its hand-written
