@@ -1,8 +1,8 @@
 """The gate of each update written once, inside one training run: the single-source step and the hand-written update
 take turns on the same learner, in bursts, and each burst's whole-loop time per env step is charged to its side.
 
-    .venv/bin/python bench/gate_inprocess.py --algo tqc --threads 2 --burst 4 --skip 1   # TQC, BipedalWalker-v3
-    .venv/bin/python bench/gate_inprocess.py --algo sac --threads 1 --burst 4 --skip 1
+    .venv/bin/python bench/gate_inprocess.py --threads 2 --burst 4 --skip 1   # TQC, BipedalWalker-v3
+    .venv/bin/python bench/gate_inprocess.py --threads 1                      # bursts of 250 updates
 
 Why: on this machine two fresh processes running the same side differ by up to 30 % in whole-loop steps/s (where
 their buffers land, which core their threads get), so ``bench/speed.py --gate``'s alternation of fresh processes
@@ -17,8 +17,8 @@ update alone are timed in one process (minutes apart, though: on a machine whose
 interleaves them instead). A burst's first ``--skip`` intervals are dropped (the
 other side's kernels and buffers leave the caches then). Short bursts (``--burst 4 --skip 1``, ~1,000 pairs in
 8,000 steps) see the machine alike on both sides; long ones (250) also show how the caches behave over a burst.
-PPO's single-source step passed this gate (0.987 at 2 threads, 1.009 at 1; BENCHMARKS.md) and its hand-written
-step was deleted then, so ``--algo`` is SAC's variants alone now. The ratio is the median, over neighbouring pairs
+PPO's single-source step passed this gate (0.987 at 2 threads, 1.009 at 1; BENCHMARKS.md) and SAC's with expected
+critics (0.974, 0.986), and their hand-written steps were deleted then, so TQC is the one variant left to gate. The ratio is the median, over neighbouring pairs
 of bursts, of hand-written time / single-source time, with its quartiles: above 1 the single-source step is faster.
 """
 
@@ -122,7 +122,7 @@ def quartiles(xs: list[float]) -> tuple[float, float, float]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--algo", default="tqc", choices=["sac", "tqc"], help="SAC's expected critics or TQC's")
+    p.add_argument("--algo", default="tqc", choices=["tqc"], help="the variant with a hand-written update: TQC")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--steps", type=int, default=8000, help="env steps with updates")
     p.add_argument("--warmup", type=int, default=1000, help="random-action steps before updates start")

@@ -14,8 +14,8 @@ they hold the one-off compile of the update (``algo.compile``), printed on its o
 
 ``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
 step (``softac.algos.sac_step``: autograd over ``softac.losses``, compiled whole) and softac with the hand-written
-gradients (``softac.fast``) that step replaces, for ``--algo`` sac or tqc, in fresh processes, and prints the ratio
-(TD3 and PPO have passed their gates: their single-source steps are their only updates). bench/gate_inprocess.py
+gradients (``softac.fast.sac``) it would replace, for ``--algo tqc``, in fresh processes, and prints the ratio
+(SAC's expected critics, TD3 and PPO have passed their gates: their single-source steps are their only updates). bench/gate_inprocess.py
 alternates the two inside one run instead, which this machine's process-to-process noise needs. ``--one
 single-source --algo ppo`` still times PPO's whole loop on its preset's task (``inverted-pendulum-ppo``: 1024-step
 rollouts; its first rollout and update, which hold the compile, are its warm-up, and ``--steps`` is rounded up to
@@ -271,9 +271,9 @@ def main(argv=None) -> int:
     p.add_argument("--one", choices=["sb3", "softac", "beside", "single-source", "hand-written"],
                    help=argparse.SUPPRESS)  # internal: one run here
     args = p.parse_args(argv)
-    if args.gate and args.algo in ("td3", "ppo"):
-        raise SystemExit(f"error: --gate --algo {args.algo}: {args.algo.upper()} has one update now (its single-source "
-                         f"step, softac.algos.{args.algo}_step), so there is nothing to gate it against")
+    if (args.gate or args.one == "hand-written") and args.algo != "tqc":
+        raise SystemExit(f"error: --gate --algo {args.algo}: its single-source step (softac.algos.{args.algo}_step) "
+                         "is its only update now, so there is nothing to gate it against; TQC's (--algo tqc) is left")
     if args.algo == "ppo" and not args.one:
         p.error("--algo ppo is timed by --one single-source alone (SB3's side and the update-alone floor are SAC's)")
     if args.env is None:

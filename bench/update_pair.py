@@ -1,7 +1,7 @@
 """Two SAC updates side by side in one process: ms per update of each, alternating bursts (1 thread by default).
 
     .venv/bin/python bench/update_pair.py                                 # TQC: single-source step vs hand-written
-    .venv/bin/python bench/update_pair.py --critic ensemble               # SAC's expected critics
+    .venv/bin/python bench/update_pair.py --critic ensemble --sides single-source,crossq   # SAC's expected critics
     .venv/bin/python bench/update_pair.py --sides crossq,single-source --hidden 400,300   # CrossQ vs TQC, compiled
 
 The learners are built as a run builds them (``algo.compile: on``, ``algo.precision: auto``), at BipedalWalker's
@@ -53,6 +53,8 @@ def main(argv=None) -> int:
     bad = [s for s in sides if s not in ("single-source", "hand-written", "crossq")]
     if bad:
         raise SystemExit(f"--sides: {bad[0]!r} is not a side; valid: single-source, hand-written, crossq")
+    if "hand-written" in sides and args.critic != "quantile":
+        raise SystemExit("--sides hand-written: only TQC (--critic quantile) has a hand-written update now")
     import torch
 
     from softac import fast
@@ -69,7 +71,7 @@ def main(argv=None) -> int:
     for side in sides:
         fast.HAND_WRITTEN.difference_update({"sac", "tqc"})
         if side == "hand-written":
-            fast.HAND_WRITTEN.add("tqc" if tqc else "sac")
+            fast.HAND_WRITTEN.add("tqc")
         extra = dict(crossq=True, policy_delay=3, adam_beta1=0.5) if side == "crossq" else {}
         cfg = SACConfig(**base, **extra)
         space, buf = _filled_buffer(cfg)

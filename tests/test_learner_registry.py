@@ -106,8 +106,9 @@ def test_the_table_scan_sees_literals_and_dict_calls():
 
 
 def test_tqc_keeps_its_hand_written_update_and_crossq_the_pure_step():
-    """Which update a SAC config runs: the pure step for SAC, the hand-written one for TQC (its variant's gate),
-    and the pure step for CrossQ, which only it runs, with TQC's critics too."""
+    """Which update a SAC config runs: the pure step for SAC (whose hand-written gradients are gone), the
+    hand-written one for TQC (its variant's gate), and the pure step for CrossQ, which only it runs, with TQC's
+    critics too."""
     import gymnasium as gym
     import numpy as np
 
@@ -122,3 +123,12 @@ def test_tqc_keeps_its_hand_written_update_and_crossq_the_pure_step():
     kinds = {"sac": {}, "tqc": tqc, "crossq-tqc": dict(crossq=True, **tqc)}
     steps = {k: type(SACLearner(SACConfig(**small, **kw), space, 1)._step) for k, kw in kinds.items()}
     assert steps == {"sac": SACUpdate, "tqc": HandWrittenSACUpdate, "crossq-tqc": SACUpdate}
+    # SAC's expected critics have no hand-written update left: asking for it still builds the pure step
+    assert not HandWrittenSACUpdate.fits(SACLearner(SACConfig(**small), space, 1))
+    from softac import fast
+
+    fast.HAND_WRITTEN.add("sac")
+    try:
+        assert type(SACLearner(SACConfig(**small), space, 1)._step) is SACUpdate
+    finally:
+        fast.HAND_WRITTEN.discard("sac")

@@ -1,24 +1,25 @@
-"""SAC's whole update with hand-written gradients: no autograd graph at all.
+"""TQC's whole update with hand-written gradients: no autograd graph at all. It is kept for TQC alone, where it is
+still > 3 % faster than the single-source step (``softac.algos.sac_step``) at 2 threads (BENCHMARKS.md: the gate);
+SAC's expected critics passed their gate and run the single-source step only, so their hand-written gradients
+(min / mean / median aggregation) are gone.
 
 Why: on a CPU the update of 256x256 nets is dominated by per-op overhead, and after the fused MLP
 kernels (``softac.fast.mlp``) much of what is left is autograd's own bookkeeping: the nodes of the
 sampling, log-prob and loss arithmetic, the engine, the custom functions' Python. Here the forward
 values come from the same pure functions as the reference update (``softac.losses.sac``) and the
-gradients of J_Q, J_pi and J(alpha) are written out below; ``tests/test_fast_path.py`` checks them
+gradients of J_Z, J_pi and J(alpha) are written out below; ``tests/test_tqc.py`` checks them
 against autograd on the reference path.
 
-It runs where both nets are fused MLPs over plain concatenated leaves (every state-vector task);
-image encoders keep the autograd update.
+It runs where both nets are fused MLPs over plain concatenated leaves (every state-vector task) and the critics
+are TQC's quantile critics; image encoders keep the autograd update.
 
 Gradients (``B`` rows, ``N`` critics, a = tanh(u), u = mu + sigma eps, alpha detached):
-    dJ_Q / dQ_i(s, a)       = (Q_i - y) / B
-    dJ_pi / dQ_i(s, a~)     = -(d agg / dQ_i) / B           (agg: min, mean or median)
     dJ_pi / dlog pi         = alpha / B
     dlog pi / dmu           = 2 a                            (the Gaussian term's total derivative is 0)
     dlog pi / dlog sigma    = -1 + 2 a sigma eps
     da / du                 = 1 - a^2,   du / dmu = 1,   du / dlog sigma = sigma eps
     dJ(alpha) / dlog alpha  = -mean(log pi + H_bar)
-TQC's quantile critics (``algo.critic: quantile``; ``M`` quantiles a critic, ``K`` target atoms, u = y_k - theta):
+TQC's quantile critics (``M`` quantiles a critic, ``K`` target atoms, u = y_k - theta):
     dJ_Z / dtheta_n^m(s, a)   = -sum_k |tau_m - 1{u < 0}| clamp(u, -1, 1) / (B M K)
     dJ_pi / dtheta_n^m(s, a~) = -1 / (B N M)                 (the actor reads the mean of all quantiles)
 """
@@ -34,51 +35,13 @@ from softac.fast.adam import ScheduledInputs, adam_, adam_constants, adam_tensor
 from softac.fast.compiled import CompiledStep
 from softac.fast.mlp import mlp_backward, mlp_forward
 from softac.fast.update import HandWritten, fused_nets_fit
-from softac.losses.sac import actor_loss, aggregate, alpha_loss, critic_loss, polyak_, soft_target, \
-    squashed_gaussian_log_prob
+from softac.losses.sac import actor_loss, alpha_loss, polyak_, squashed_gaussian_log_prob
 from softac.losses.tqc import mean_quantile, quantile_critic_loss_and_grad, truncated_quantile_target
 
 
-def aggregate_weights(q: torch.Tensor, how: str) -> torch.Tensor:
-    """d agg(q) / dq for ``q: [N, B]`` (what autograd gives: min's and median's picks are one-hot)."""
-    n = q.shape[0]
-    if how == "mean":
-        return torch.full_like(q, 1.0 / n)
-    if how == "min":
-        return torch.zeros_like(q).scatter_(0, q.argmin(0, keepdim=True), 1.0)
-    if how == "median":
-        order = q.argsort(0)
-        w = torch.zeros_like(q)
-        if n % 2:
-            return w.scatter_(0, order[n // 2:n // 2 + 1], 1.0)
-        return w.scatter_(0, order[n // 2 - 1:n // 2 + 1], 0.5)
-    raise ValueError(f"unknown aggregation {how!r}")
-
-
-def _critic_output(spec, out: torch.Tensor) -> torch.Tensor:
-    """The fused critics' ``[N, B, outputs]``: Q ``[N, B]``, or TQC's quantiles ``[N, B, M]`` as they are."""
-    return out if spec.drop_quantiles is not None else out.squeeze(-1)
-
-
-def _td_target(spec, reward, discount, next_q, next_log_prob, alpha) -> torch.Tensor:
-    """y as ``SACLearner.soft_target`` makes it: aggregated Q ``[B]``, or TQC's truncated atoms ``[B, K]``."""
-    if spec.drop_quantiles is not None:
-        return truncated_quantile_target(reward, discount, next_q, next_log_prob, alpha, spec.drop_quantiles)
-    return soft_target(reward, discount, aggregate(next_q, spec.aggregation), next_log_prob, alpha)
-
-
-def _critic_loss_and_grad(spec, q: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """J_Q and dJ_Q / d(critic outputs), ``[N, B, outputs]``."""
-    if spec.drop_quantiles is not None:
-        return quantile_critic_loss_and_grad(q, y)
-    return critic_loss(q, y), ((q - y) / q.shape[1]).unsqueeze(-1)
-
-
-def _policy_grad(spec, q_pi: torch.Tensor) -> torch.Tensor:
-    """dJ_pi / dQ(s, a~) through the critics' outputs, ``[N, B, outputs]``."""
-    if spec.drop_quantiles is not None:
-        return torch.full_like(q_pi, -1.0 / q_pi.numel())
-    return (aggregate_weights(q_pi, spec.aggregation) / -q_pi.shape[1]).unsqueeze(-1)
+def _policy_grad(q_pi: torch.Tensor) -> torch.Tensor:
+    """dJ_pi / dtheta(s, a~) through the critics' ``[N, B, M]`` quantiles: the actor reads their mean."""
+    return torch.full_like(q_pi, -1.0 / q_pi.numel())
 
 
 @dataclass(frozen=True)
@@ -86,7 +49,6 @@ class SACSpec:
     """Everything static about one SAC's update: Python constants that a compiled step specialises on."""
 
     activation: str
-    aggregation: str
     actor_update: str
     n_act: int
     log_std_min: float
@@ -96,12 +58,12 @@ class SACSpec:
     tau: float
     learn_alpha: bool
     adam: tuple  # (beta1, beta2, eps, weight_decay) of the actor's, the critics' and alpha's optimizers
-    drop_quantiles: int | None = None  # TQC: quantiles dropped per critic from the target; None: expected critics
+    drop_quantiles: int  # TQC's quantiles dropped per critic from the target
 
 
 def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor_next, x_critic, x_target_next,
              action, reward, discount, eps, scheduled) -> dict[str, torch.Tensor]:
-    """One SAC update as a pure function of tensors, written in place into them.
+    """One TQC update as a pure function of tensors, written in place into them.
 
     ``actor`` / ``critic``: ``(masters, exp_avgs, exp_avg_sqs, steps)``, masters being the fused MLP's weights
     then biases (fp32); ``target``: the target critics' masters; ``alpha_state``: ``(log_alpha, exp_avg,
@@ -128,21 +90,21 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
     log_prob_all = squashed_gaussian_log_prob(mean, log_std, u)
     log_prob, next_log_prob = log_prob_all[:b], log_prob_all[b:]
 
-    # y = r + gamma (1 - d)(agg_i Q_targ,i(s', a') - alpha log pi(a'|s')), or TQC's truncated atoms
+    # y: the truncated atoms r + gamma (1 - d)(z_(i)(s', a') - alpha log pi(a'|s'))
     n_c, n = len(critic[0]) // 2, critic[0][0].shape[0]
-    target_of = lambda q_next: _td_target(spec, spec.reward_scale * reward, discount, q_next, next_log_prob, alpha)
+    target_of = lambda q_next: truncated_quantile_target(spec.reward_scale * reward, discount, q_next, next_log_prob,
+                                                         alpha, spec.drop_quantiles)
     x_q, x_pi = torch.cat([x_critic, action], -1), torch.cat([x_critic, a[:b]], -1)
     x_next = torch.cat([x_target_next, a[b:]], -1)
     if spec.actor_update == "simultaneous":
         wt = cast(target)
-        y = target_of(_critic_output(spec, mlp_forward(spec.activation, x_next, wt[:n_c], wt[n_c:])[0]))
+        y = target_of(mlp_forward(spec.activation, x_next, wt[:n_c], wt[n_c:])[0])
         # Q(s, a) and Q(s, a~) in one pass of the critic ensemble (rows :B train the critics).
         wc = cast(critic[0])
         q_both, saved_c = mlp_forward(spec.activation, torch.cat([x_q, x_pi]), wc[:n_c], wc[n_c:])
-        q_both = _critic_output(spec, q_both)
         q, q_pi = q_both[:, :b], q_both[:, b:]
-        loss_q, grad_critic = _critic_loss_and_grad(spec, q, y)
-        grad_q = torch.cat([grad_critic, _policy_grad(spec, q_pi)], 1)
+        loss_q, grad_critic = quantile_critic_loss_and_grad(q, y)
+        grad_q = torch.cat([grad_critic, _policy_grad(q_pi)], 1)
         dxc, dwc, dbc = mlp_backward(spec.activation, saved_c, wc[:n_c], grad_q, rows=b, need_x=True)
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         grad_action = dxc[b:, -n_act:]
@@ -152,23 +114,18 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
         w_both = [torch.cat([o, t]) for o, t in zip(cast(critic[0]), cast(target))]
         x_both = torch.cat([x_q.expand(n, *x_q.shape), x_next.expand(n, *x_next.shape)])
         out, saved = mlp_forward(spec.activation, x_both, w_both[:n_c], w_both[n_c:])
-        out = _critic_output(spec, out)
         q, y = out[:n], target_of(out[n:])
-        loss_q, grad_critic = _critic_loss_and_grad(spec, q, y)
+        loss_q, grad_critic = quantile_critic_loss_and_grad(q, y)
         _, dwc, dbc = mlp_backward(spec.activation, [t[:n] for t in saved], [w[:n] for w in w_both[:n_c]],
                                    grad_critic)
         adam_(critic[0], dwc + dbc, *critic[1:], *lr_c)
         # Then Q(s, a~) on the stepped critics.
         wc = cast(critic[0])
         q_pi, saved_pi = mlp_forward(spec.activation, x_pi, wc[:n_c], wc[n_c:])
-        q_pi = _critic_output(spec, q_pi)
-        dxc, _, _ = mlp_backward(spec.activation, saved_pi, wc[:n_c], _policy_grad(spec, q_pi), need_x=True,
+        dxc, _, _ = mlp_backward(spec.activation, saved_pi, wc[:n_c], _policy_grad(q_pi), need_x=True,
                                  need_w=False)
         grad_action = dxc[:, -n_act:]
-    quantile = spec.drop_quantiles is not None
-    metrics = {"loss_q": loss_q,
-               "loss_pi": actor_loss(log_prob, mean_quantile(q_pi) if quantile else aggregate(q_pi, spec.aggregation),
-                                     alpha),
+    metrics = {"loss_q": loss_q, "loss_pi": actor_loss(log_prob, mean_quantile(q_pi), alpha),
                "alpha": alpha, "q": q.mean(), "entropy": -log_prob.mean()}
 
     # Actor backward, rows :B: through tanh, the reparameterisation, the log-prob and the clamp.
@@ -188,25 +145,27 @@ def sac_step(spec: SACSpec, actor, critic, target, alpha_state, x_actor, x_actor
 
 
 class HandWrittenSACUpdate(HandWritten):
-    """``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
+    """TQC's ``sac.update`` through ``sac_step``, eager or compiled (``compile()``: torch.compile with Inductor, which
     turns the ~200 small ops around the matmuls into a few C++ kernels; ~1.5x faster here, docs/notes/benchmarks-log-2026-12.md)."""
 
     @classmethod
     def fits(cls, sac) -> bool:
-        """Fused MLPs over flat encoders, each net's optimizer over exactly its weights (alpha's apart); an actor
-        step at every critic step (``algo.policy_delay`` 1)."""
-        return sac.cfg.policy_delay == 1 and fused_nets_fit([(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)],
-                              [sac.alpha_opt] if sac.alpha_opt is not None else [])
+        """TQC's quantile critics (and no CrossQ), fused MLPs over flat encoders, each net's optimizer over exactly
+        its weights (alpha's apart); an actor step at every critic step (``algo.policy_delay`` 1)."""
+        cfg = sac.cfg
+        nets = [(sac.actor, sac.actor_opt), (sac.critic, sac.critic_opt)]
+        return (cfg.critic == "quantile" and not cfg.crossq and cfg.policy_delay == 1
+                and fused_nets_fit(nets, [sac.alpha_opt] if sac.alpha_opt is not None else []))
 
     def __init__(self, sac):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
-        self.spec = SACSpec(cfg.activation, cfg.aggregation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
+        self.spec = SACSpec(cfg.activation, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                              sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                              cfg.tau, sac.alpha_opt is not None,
                              (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper),
-                             cfg.top_quantiles_to_drop if cfg.critic == "quantile" else None)
+                             cfg.top_quantiles_to_drop)
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update")
         self.steps = (self.step,)
         lr = lambda opt: opt.param_groups[0]["lr"] if opt is not None else 0.0
