@@ -1,4 +1,4 @@
-"""The fast path: fused MLP kernels, and SAC's update with hand-written gradients (TQC's default), eager or
+"""The fast path: fused MLP kernels, and TQC's update with hand-written gradients (its default), eager or
 compiled (TD3's and PPO's updates are only their single-source steps, ``softac.algos.td3_step`` and ``ppo_step``).
 The learners (``softac.algos``) reach it only through this interface, and their readable autograd updates stay the
 definition: tests pin every fast update to them (tests/test_fast_path.py, test_tqc.py, test_td3.py, test_ppo_step.py).
@@ -15,7 +15,7 @@ A learner asks three things:
 
 Layout: ``mlp`` (the fused kernels, defined in ``softac.nets.fused`` since the nets run them), ``adam`` (Adam as
 a kernel call or as tensor ops), ``compiled`` (torch.compile with an eager fallback), ``update`` (what a
-hand-written update is), ``sac`` (SAC's and TQC's hand-written update: a pure ``sac_step(spec, params...,
+hand-written update is), ``sac`` (TQC's hand-written update: a pure ``sac_step(spec, params...,
 batch tensors)`` and the class that feeds it the learner's tensors).
 """
 
