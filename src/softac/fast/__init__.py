@@ -1,5 +1,6 @@
 """The fast path: fused MLP kernels, and TQC's update with hand-written gradients (its default), eager or
-compiled (TD3's and PPO's updates are only their single-source steps, ``softac.algos.td3_step`` and ``ppo_step``).
+compiled (SAC's other critics, TD3's and PPO's updates are only their single-source steps, ``softac.algos.sac_step``,
+``td3_step`` and ``ppo_step``).
 The learners (``softac.algos``) reach it only through this interface, and their readable autograd updates stay the
 definition: tests pin every fast update to them (tests/test_fast_path.py, test_tqc.py, test_td3.py, test_ppo_step.py).
 
