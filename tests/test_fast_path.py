@@ -144,19 +144,19 @@ def _assert_same_steps(ref, fast, n):
             torch.testing.assert_close(s_fast[part]["state"][k]["exp_avg_sq"], v["exp_avg_sq"], rtol=1e-3, atol=1e-9)
 
 
-@pytest.mark.parametrize("hand_written", [True, False], ids=["hand-written", "autograd"])
+@pytest.mark.parametrize("pure", [True, False], ids=["single-source", "autograd-modules"])
 @pytest.mark.parametrize("variant", [dict(aggregation="min"), dict(aggregation="mean"),
                                      dict(aggregation="median", n_critics=3),
                                      dict(aggregation="median", n_critics=4, reward_scale=2.0),
                                      dict(aggregation="min", learn_alpha=False, alpha=0.3)],
                          ids=["min", "mean", "median3", "median4-scaled", "fixed-alpha"])
 @pytest.mark.parametrize("actor_update", ["after_critic", "simultaneous"])
-def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update):
-    """Both fused updates (hand-written gradients, and autograd through the fused nodes, which image
+def test_fused_fp32_update_matches_reference(variant, pure, actor_update):
+    """Both fused updates (the single-source step, and autograd through the fused nets' modules, which image
     encoders use) take the reference path's step, in either order of the critic and actor steps."""
     ref, fast = _pair("fp32-fused", actor_update=actor_update, **variant)
     assert fast.pure_step and not ref.pure_step
-    fast.pure_step = hand_written
+    fast.pure_step = pure
     _assert_same_steps(ref, fast, 3)
 
 
@@ -166,7 +166,7 @@ def test_fused_fp32_update_matches_reference(variant, hand_written, actor_update
                          ids=["after_critic-min", "simultaneous-median3-fixed"])
 @pytest.mark.skipif(not compiler_available(), reason="torch.compile needs a C++ compiler")
 def test_compiled_update_matches_reference(variant):
-    """torch.compile of the hand-written update (Inductor's kernels, Adam written as tensor ops) takes the
+    """torch.compile of the single-source step (Inductor's kernels, Adam written as tensor ops) takes the
     reference path's steps; the optimizer state it writes is the one a checkpoint and ``opt.step()`` read."""
     ref, fast = _pair("fp32-fused", compile="on", **variant)
     assert fast.compile_update() and fast._step.compiled
@@ -241,7 +241,7 @@ def test_the_actor_update_order_matters():
     assert not torch.allclose(m_after[0]["loss_pi"], m_sim[0]["loss_pi"])  # ... but J_pi on other critics
 
 
-def test_hand_written_update_only_for_flat_fused_nets():
+def test_the_fast_step_only_for_flat_fused_nets():
     for precision in ("auto", "fp32-fused"):  # auto is bf16 or fp32-fused: fused either way
         assert SACLearner(SACConfig(hidden_sizes=(8,), precision=precision), SPACE, ACT).pure_step
     assert not SACLearner(SACConfig(hidden_sizes=(8,), precision="fp32"), SPACE, ACT).pure_step
