@@ -18,14 +18,16 @@ interleaves them instead). A burst's first ``--skip`` intervals are dropped (the
 other side's kernels and buffers leave the caches then). Short bursts (``--burst 4 --skip 1``, ~1,000 pairs in
 8,000 steps) see the machine alike on both sides; long ones (250) also show how the caches behave over a burst.
 PPO's single-source step passed this gate (0.987 at 2 threads, 1.009 at 1; BENCHMARKS.md) and SAC's with expected
-critics (0.974, 0.986), and their hand-written steps were deleted then, so TQC is the one variant left to gate. The ratio is the median, over neighbouring pairs
-of bursts, of hand-written time / single-source time, with its quartiles: above 1 the single-source step is faster.
+critics (0.974, 0.986), and their hand-written steps were deleted then, so TQC is the one variant left to gate.
+The ratio is the median, over neighbouring pairs of bursts, of hand-written time / single-source time, with its
+quartiles: above 1 the single-source step is faster.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+from collections import deque
 import sys
 import tempfile
 import time
@@ -50,17 +52,8 @@ class Alternating:
         self.updates, self.burst, self.calls = updates, burst, 0
         self.intervals: dict[str, list[list[tuple[float, float]]]] = {side: [] for side in updates}
         self.inside: dict[str, list[float]] = {side: [] for side in updates}  # each update's own wall time
-        self.batches: list = []  # the last ``keep`` batches, for the updates back to back after the run
-        self._keep = keep
+        self.batches = deque(maxlen=keep)  # the last ``keep`` batches, for the updates back to back after the run
         self._last: tuple[str, float, float] | None = None
-
-    @property
-    def steps(self):
-        return tuple(s for u in self.updates.values() for s in u.steps)
-
-    @property
-    def compiled(self) -> bool:
-        return all(u.compiled for u in self.updates.values())
 
     def __call__(self, batch):
         wall, cpu = time.perf_counter(), time.process_time()
@@ -72,7 +65,7 @@ class Alternating:
             self.intervals[side].append([])
         self.calls += 1
         self._last = (side, wall, cpu)
-        self.batches = [*self.batches[1 - self._keep:], batch]
+        self.batches.append(batch)
         metrics = self.updates[side](batch)
         self.inside[side].append(time.perf_counter() - wall)
         return metrics

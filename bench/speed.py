@@ -15,8 +15,9 @@ they hold the one-off compile of the update (``algo.compile``), printed on its o
 ``--gate`` is the gate of each update written once: instead of SB3 it alternates softac with the single-source
 step (``softac.algos.sac_step``: autograd over ``softac.losses``, compiled whole) and softac with the hand-written
 gradients (``softac.fast.sac``) it would replace, for ``--algo tqc``, in fresh processes, and prints the ratio
-(SAC's expected critics, TD3 and PPO have passed their gates: their single-source steps are their only updates). bench/gate_inprocess.py
-alternates the two inside one run instead, which this machine's process-to-process noise needs. ``--one
+(SAC's expected critics, TD3 and PPO have passed their gates: their single-source steps are their only updates).
+bench/gate_inprocess.py alternates the two inside one run instead, which this machine's process-to-process noise
+needs. ``--one
 single-source --algo ppo`` still times PPO's whole loop on its preset's task (``inverted-pendulum-ppo``: 1024-step
 rollouts; its first rollout and update, which hold the compile, are its warm-up, and ``--steps`` is rounded up to
 whole rollouts).
@@ -212,10 +213,10 @@ def run_side(args, who: str) -> tuple[float, float]:
     if args.same_process or args.one:
         if who == "sb3":
             return run_sb3(args)
-        name = args.algo  # the learner, or TQC's variant of SAC (softac.learners.variant)
-        fast.HAND_WRITTEN.difference_update({name, "sac"} if name == "tqc" else {name})
-        if who == "hand-written":
-            fast.HAND_WRITTEN.add(name)
+        if who in ("single-source", "hand-written"):  # the gate's sides; every other side runs softac's default
+            fast.HAND_WRITTEN.discard("tqc")  # TQC's variant of SAC (softac.learners.variant): its hand-written update
+            if who == "hand-written":
+                fast.HAND_WRITTEN.add("tqc")
         return run_softac(args, args.precision, who == "beside")
     argv = [sys.executable, __file__, "--one", who, "--steps", str(args.steps), "--warmup", str(args.warmup),
             "--threads", str(args.threads), "--env", args.env, "--seed", str(args.seed), "--precision", args.precision,

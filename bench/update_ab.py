@@ -15,7 +15,6 @@ its single-source step (TQC's too). Times the update alone; bench/speed.py --gat
 from __future__ import annotations
 
 import argparse
-import importlib
 import re
 import subprocess
 import sys
@@ -26,13 +25,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from update_pair import alternating_bursts  # noqa: E402 (bench/ on the path first)
+from update_pair import alternating_bursts, make_learner  # noqa: E402 (bench/ on the path first)
 
-VARIANTS = {  # hidden sizes and settings: SAC as bipedal-walker-sac has it, TQC and CrossQ as the Hardcore pilots
-    "sac": ((256, 256), {}),
-    "tqc": ((400, 300), dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2)),
-    "crossq": ((400, 300), dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2, crossq=True,
-                                policy_delay=3, adam_beta1=0.5)),
+VARIANTS = {  # (side, critic kind, hidden sizes): SAC as bipedal-walker-sac has it, TQC and CrossQ as the Hardcore
+    # pilots (update_pair.make_learner's sides: the single-source step, or it with CrossQ's settings)
+    "sac": ("single-source", "ensemble", (256, 256)),
+    "tqc": ("single-source", "quantile", (400, 300)),
+    "crossq": ("crossq", "quantile", (400, 300)),
 }
 RENAMED = "softac_at_rev"
 
@@ -52,25 +51,6 @@ def package_at(rev: str, into: Path) -> None:
         f.write_text(word.sub(RENAMED, f.read_text()))
 
 
-def build(package: str, variant: str, threads: int):
-    import torch
-
-    fast = importlib.import_module(f"{package}.fast")
-    learner_class = importlib.import_module(f"{package}.algos.sac").SACLearner
-    config_class = importlib.import_module(f"{package}.config").SACConfig
-    from speed import _filled_buffer
-
-    hidden, extra = VARIANTS[variant]
-    fast.HAND_WRITTEN.difference_update({"sac", "tqc"})  # each side's single-source step
-    cfg = config_class(hidden_sizes=hidden, batch_size=256, lr_actor=1e-5, lr_critic=1e-5, lr_alpha=1e-5,
-                       learn_alpha=True, compile="on", **extra)
-    space, buf = _filled_buffer(cfg)
-    torch.manual_seed(0)
-    learner = learner_class(cfg, space, 4)
-    learner.compile_update(10 ** 9)
-    return learner, buf
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--against", required=True, help="the git revision to compare this tree with")
@@ -79,15 +59,12 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=12)
     p.add_argument("--burst", type=int, default=30, help="updates per timed burst")
     args = p.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal)
+    side, critic, hidden = VARIANTS[args.variant]
     with tempfile.TemporaryDirectory() as tmp:
         package_at(args.against, Path(tmp))
         sys.path.insert(0, tmp)
-        sides = {args.against: build(RENAMED, args.variant, args.threads), "tree": build("softac", args.variant,
-                                                                                         args.threads)}
+        sides = {rev: make_learner(side, critic, hidden, args.threads, package)
+                 for rev, package in ((args.against, RENAMED), ("tree", "softac"))}
         med = alternating_bursts(sides, args.rounds, args.burst)
     names = list(med)
     for side in names:

@@ -8,7 +8,7 @@ Before each timed update one of: nothing (back to back), a write of 8 MB (more t
 L3), one BipedalWalker env step with the learner's action (what the loop does), or a 1 ms sleep (the core idles, as
 it does while a 2-thread run's second thread waits). Kinds alternate in bursts, their order reversed every other
 round, so drift in the machine's speed reaches all alike; the figure is each kind's median ms per update. The
-learner is built as bench/update_pair.py builds it (``algo.compile: on``, BipedalWalker's sizes, batch 256).
+learner is bench/update_pair.py's (``make_learner``: ``algo.compile: on``, BipedalWalker's sizes, batch 256).
 """
 
 from __future__ import annotations
@@ -37,19 +37,9 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from softac.algos.sac import SACLearner
-    from softac.config import SACConfig
-    from speed import _filled_buffer
+    from update_pair import make_learner
 
-    torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # as a run does
-    tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if args.critic == "quantile" else {}
-    cfg = SACConfig(hidden_sizes=(256, 256), batch_size=256, lr_actor=1e-5, lr_critic=1e-5, lr_alpha=1e-5,
-                    learn_alpha=True, compile="on", **tqc)
-    space, buf = _filled_buffer(cfg)
-    torch.manual_seed(0)
-    sac = SACLearner(cfg, space, 4)
-    sac.compile_update(10 ** 9)
+    sac, buf = make_learner("single-source", args.critic, threads=args.threads)
     print(f"{type(sac._step).__name__}, {args.critic} critics, {args.threads} threads", flush=True)
     env = gym.make("BipedalWalker-v3")
     state = {"obs": env.reset(seed=0)[0]}

@@ -40,6 +40,37 @@ def alternating_bursts(learners: dict, rounds: int, burst: int) -> dict[str, flo
     return {side: statistics.median(v) for side, v in times.items()}
 
 
+def make_learner(side: str, critic: str = "quantile", hidden: tuple[int, ...] = (256, 256), threads: int = 1,
+                 package: str = "softac"):
+    """``(learner, replay)`` for one side, built as a run builds it (``algo.compile: on``, ``algo.precision:
+    auto``, denormals flushed, BipedalWalker's sizes, batch 256) on a replay of random transitions and compiled;
+    ``package``: the softac to build it from (bench/update_ab.py's older commit is another)."""
+    import importlib
+
+    import torch
+
+    from speed import _filled_buffer
+
+    fast = importlib.import_module(f"{package}.fast")
+    SACLearner = importlib.import_module(f"{package}.algos.sac").SACLearner
+    SACConfig = importlib.import_module(f"{package}.config").SACConfig
+
+    torch.set_num_threads(threads)
+    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal): denormal Adam moments slow every op
+    tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if critic == "quantile" else {}
+    crossq = dict(crossq=True, policy_delay=3, adam_beta1=0.5) if side == "crossq" else {}
+    cfg = SACConfig(hidden_sizes=hidden, batch_size=256, lr_actor=1e-5, lr_critic=1e-5, lr_alpha=1e-5,
+                    learn_alpha=True, compile="on", **tqc, **crossq)
+    fast.HAND_WRITTEN.difference_update({"sac", "tqc"})  # ("sac": where an older commit's SAC had one too)
+    if side == "hand-written":
+        fast.HAND_WRITTEN.add("tqc")
+    space, buf = _filled_buffer(cfg)
+    torch.manual_seed(0)
+    learner = SACLearner(cfg, space, 4)
+    learner.compile_update(10 ** 9)
+    return learner, buf
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--critic", choices=["quantile", "ensemble"], default="quantile")
@@ -55,30 +86,9 @@ def main(argv=None) -> int:
         raise SystemExit(f"--sides: {bad[0]!r} is not a side; valid: single-source, hand-written, crossq")
     if "hand-written" in sides and args.critic != "quantile":
         raise SystemExit("--sides hand-written: only TQC (--critic quantile) has a hand-written update now")
-    import torch
-
-    from softac import fast
-    from softac.algos.sac import SACLearner
-    from softac.config import SACConfig
-    from speed import _filled_buffer
-
-    torch.set_num_threads(args.threads)
-    torch.set_flush_denormal(True)  # as a run does (run.flush_denormal): denormal Adam moments slow every op
-    tqc = dict(critic="quantile", n_quantiles=25, top_quantiles_to_drop=2) if args.critic == "quantile" else {}
-    base = dict(hidden_sizes=tuple(int(h) for h in args.hidden.split(",")), batch_size=256, lr_actor=1e-5,
-                lr_critic=1e-5, lr_alpha=1e-5, learn_alpha=True, compile="on", **tqc)
-    learners = {}
-    for side in sides:
-        fast.HAND_WRITTEN.difference_update({"sac", "tqc"})
-        if side == "hand-written":
-            fast.HAND_WRITTEN.add("tqc")
-        extra = dict(crossq=True, policy_delay=3, adam_beta1=0.5) if side == "crossq" else {}
-        cfg = SACConfig(**base, **extra)
-        space, buf = _filled_buffer(cfg)
-        torch.manual_seed(0)
-        learner = SACLearner(cfg, space, 4)
-        learner.compile_update(10 ** 9)
-        learners[side] = (learner, buf)
+    hidden = tuple(int(h) for h in args.hidden.split(","))
+    learners = {side: make_learner(side, args.critic, hidden, args.threads) for side in sides}
+    for side, (learner, _) in learners.items():
         print(f"{side}: {type(learner._step).__name__}", flush=True)
     med = alternating_bursts(learners, args.rounds, args.burst)
     for side in sides:

@@ -41,7 +41,7 @@ def test_each_entry_builds_its_config_learner_and_agent(name):
         assert part is None or issubclass(part, HandWritten)
     # A learner with a pure or hand-written step compiles it; one without keeps the default that compiles nothing.
     assert (type(algo).compile_update is not LearnerBase.compile_update) == entry.compiled_update
-    assert (name in HAND_WRITTEN) == entry.hand_written_default and (name in AUTO_FP32) == entry.auto_fp32
+    assert name not in HAND_WRITTEN and (name in AUTO_FP32) == entry.auto_fp32
     assert set(entry.hand_written_variants) <= HAND_WRITTEN
 
 

@@ -41,12 +41,9 @@ class LearnerEntry:
     """Its pure step over ``softac.losses`` (gradients from autograd, eager or compiled whole), where it has one."""
     hand_written: str | None = None
     """Its update with hand-written gradients (``softac.fast``), where it has one."""
-    hand_written_default: bool = False
-    """Whether the hand-written update runs instead of the pure step (``softac.fast.HAND_WRITTEN`` starts from
-    this; bench/speed.py --gate alternates the two)."""
     hand_written_variants: tuple[str, ...] = ()
-    """Variants of it (:func:`variant`) whose default is the hand-written update although the learner's is the pure
-    step: where the variant's single-source step has not passed its gate (BENCHMARKS.md)."""
+    """Variants of it (:func:`variant`) whose default is the hand-written update: where the variant's single-source
+    step has not passed its gate (BENCHMARKS.md). A learner with no pure step runs its hand-written update always."""
     auto_fp32: bool = False
     """Whether its ``algo.precision: auto`` is fp32-fused wherever it runs (``softac.fast.resolve_precision``)."""
 

@@ -200,9 +200,10 @@ class SACUpdate(HandWritten):
     count of critic steps, as ``SACLearner.update`` chooses."""
 
     @staticmethod
-    def passes_of(sac) -> type[TargetCritics] | type[CrossQCritics]:
-        """How ``sac``'s critics run: CrossQ's (``algo.crossq``) or with target critics."""
-        return CrossQCritics if sac.cfg.crossq else TargetCritics
+    def passes_of(sac) -> TargetCritics | CrossQCritics:
+        """How ``sac``'s critics run: CrossQ's (``algo.crossq``, with its critics' renormalisation constants) or
+        with target critics."""
+        return CrossQCritics(sac.critic.batch_renorm_settings()) if sac.cfg.crossq else TargetCritics()
 
     @classmethod
     def fits(cls, sac) -> bool:
@@ -214,14 +215,14 @@ class SACUpdate(HandWritten):
         cfg = sac.cfg
         self.sac = sac
         alpha_hyper = adam_constants(sac.alpha_opt) if sac.alpha_opt is not None else None
-        passes = CrossQCritics(sac.critic.batch_renorm_settings()) if cfg.crossq else TargetCritics()
         critics = sac.critic_kind
         if isinstance(critics, QuantileCritics):  # J_Z's custom op: its compiled backward keeps no [N, B, M, K] pairs
             critics = dataclasses.replace(critics, fused_loss=True)
         self.spec = SACSpec(cfg.activation, critics, cfg.actor_update, sac.actor.fused.weights[-1].shape[0] // 2,
                             sac.actor.log_std_min, sac.actor.log_std_max, cfg.reward_scale, sac.actor.fused.dtype,
                             cfg.tau, sac.alpha_opt is not None,
-                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper), passes)
+                            (adam_constants(sac.actor_opt), adam_constants(sac.critic_opt), alpha_hyper),
+                            self.passes_of(sac))
         self.step = CompiledStep(partial(sac_step, self.spec), "SAC update", autograd=True)
         self.critic_step = None
         if cfg.policy_delay > 1:

@@ -35,11 +35,10 @@ FUSED_DTYPE = {"bf16": torch.bfloat16, "fp32-fused": torch.float32, "fp32": None
 # Learners whose ``auto`` is fp32-fused wherever they run (PPO; why: its registry entry, softac.learners).
 AUTO_FP32 = frozenset(name for name, e in LEARNERS.items() if e.auto_fp32)
 
-# Learners whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``:
-# autograd over ``softac.losses``): their registry entries' ``hand_written_default`` and ``hand_written_variants``
-# (TQC's), a set that bench/speed.py --gate changes to measure one against the other.
-HAND_WRITTEN: set[str] = ({name for name, e in LEARNERS.items() if e.hand_written_default}
-                          | {v for e in LEARNERS.values() for v in e.hand_written_variants})
+# Learners or variants whose hand-written update runs instead of their single-source step (``softac.algos.sac_step``:
+# autograd over ``softac.losses``): the registry entries' ``hand_written_variants`` (TQC's), a set that
+# bench/speed.py --gate changes to measure one against the other.
+HAND_WRITTEN: set[str] = {v for e in LEARNERS.values() for v in e.hand_written_variants}
 
 
 def resolve_precision(learner: str, precision: str, device) -> str:

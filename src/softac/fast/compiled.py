@@ -2,8 +2,8 @@
 
 The single-source steps (``softac.algos.sac_step``, ``td3_step``, ``ppo_step``) and the hand-written update kept
 beside them (``softac.fast.sac``, TQC's) are pure functions of tensors that write their results in place.
-Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the matmuls stay oneDNN's. A failed compile fails before any tensor is written (``fullgraph``), so the eager
-function can take over the same call.
+Inductor turns the ~100-200 small ops around their matmuls into a few C++ kernels; the matmuls stay oneDNN's. A
+failed compile fails before any tensor is written (``fullgraph``), so the eager function can take over the same call.
 """
 
 from __future__ import annotations

@@ -42,8 +42,8 @@ def batch_renorm(x: torch.Tensor, running_mean: torch.Tensor, running_var: torch
     from the running mu and sigma = sqrt(var + eps); ``renorm`` False (the warm-up, while the running statistics
     are not yet trusted) is plain batch normalisation (r = 1, d = 0); a 0-dim bool tensor chooses between the two
     inside the graph (a compiled step reads the warm-up counter without a host sync). Evaluation: (x - mu) / sigma,
-    so one row's output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``: ``batch_moments(x)`` where the
-    caller has them already; ``affine``: the learned gain and bias ``[..., 1, F]``, applied as gamma x_hat + beta
+    so one row's output does not depend on the others. ``running_*: [..., 1, F]``; ``moments``:
+    ``batch_moments(x)`` where the caller has them already; ``affine``: the learned gain and bias ``[..., 1, F]``, applied as gamma x_hat + beta
     (folded into x_hat's per-feature factors, so each element takes one multiply and one add)."""
     if not training:
         scale, offset = torch.rsqrt(running_var + eps), 0.0

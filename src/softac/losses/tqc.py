@@ -59,8 +59,8 @@ def quantile_critic_loss(quantiles: torch.Tensor, target: torch.Tensor, mask: to
 
 def quantile_critic_loss_and_grad(quantiles: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """J_Z (``quantile_critic_loss``, no mask) and its gradient written out, for the hand-written update and the
-    custom op ``quantile_critic_loss_fused``, from one ``[N, B, M, K]`` tensor of pairs:  dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1),
-    u_i = y_i - theta_n^m (the Huber loss's derivative is u inside [-1, 1], its sign outside).
+    custom op ``quantile_critic_loss_fused``, from one ``[N, B, M, K]`` tensor of pairs:
+    dJ_Z / dtheta_n^m = -1/(B M K) sum_i |tau_m - 1{u_i < 0}| clamp(u_i, -1, 1), u_i = y_i - theta_n^m (the Huber loss's derivative is u inside [-1, 1], its sign outside).
     ``quantiles: [N, B, M]``, ``target: [B, K]`` -> (scalar, ``[N, B, M]``)"""
     _, b, m = quantiles.shape
     tau = quantile_fractions(m, quantiles.device).view(1, 1, -1, 1)
